@@ -1,0 +1,222 @@
+//! One tile's points on disk: a 64-byte header followed by fixed-stride [`PointRecord`]s, so the
+//! file can be memory-mapped and read as a slice without parsing.
+//!
+//! Positions are f32 metres relative to the tile origin (the lower corner of the tile core, z = 0),
+//! which keeps sub-millimetre precision for tiles up to a few kilometres while halving the size of
+//! f64 world coordinates. The world position is `origin + pos`.
+
+use bytemuck::{Pod, Zeroable};
+use memmap2::Mmap;
+use std::fs::File;
+use std::io::{self, Write};
+use std::path::Path;
+
+use crate::atomic::AtomicFile;
+use crate::grid::TileKey;
+
+/// The chunk file's format version; files of another version are refused on open.
+pub const CHUNK_FORMAT_VERSION: u32 = 1;
+const MAGIC: [u8; 8] = *b"CTCHUNK\0";
+
+/// `flags` bit: `normal` holds a unit normal from the source.
+pub const FLAG_HAS_NORMAL: u8 = 1;
+/// `flags` bit: `rgb` holds a colour from the source.
+pub const FLAG_HAS_RGB: u8 = 2;
+
+/// One point as stored in a chunk file (40 bytes, little-endian on disk).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
+pub struct PointRecord {
+    /// Position relative to the tile origin, metres.
+    pub pos: [f32; 3],
+    /// Unit normal from the source, or zero (see `flags`).
+    pub normal: [f32; 3],
+    /// Colour, 16 bits per channel (8-bit sources are scaled by 257), or zero.
+    pub rgb: [u16; 3],
+    /// Return intensity as the source gives it.
+    pub intensity: u16,
+    /// Index of the source file in the manifest's `sources`.
+    pub source: u16,
+    /// Scan angle in hundredths of a degree (LAS), 0 when unknown.
+    pub scan_angle: i16,
+    /// ASPRS classification (0 when the source has none).
+    pub class: u8,
+    /// Return number in the low nibble, number of returns in the high nibble.
+    pub returns: u8,
+    /// [`FLAG_HAS_NORMAL`] | [`FLAG_HAS_RGB`].
+    pub flags: u8,
+    /// Zero.
+    pub reserved: u8,
+}
+
+/// The fixed header at the start of every chunk file.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Pod, Zeroable)]
+pub struct ChunkHeader {
+    /// `CTCHUNK\0`.
+    pub magic: [u8; 8],
+    /// [`CHUNK_FORMAT_VERSION`].
+    pub version: u32,
+    /// `size_of::<PointRecord>()`.
+    pub record_size: u32,
+    /// Number of records that follow.
+    pub count: u64,
+    /// World coordinates of the tile origin.
+    pub origin: [f64; 3],
+    /// Tile column.
+    pub key_i: i32,
+    /// Tile row.
+    pub key_j: i32,
+    /// Zero.
+    pub reserved: u64,
+}
+
+const HEADER_LEN: usize = std::mem::size_of::<ChunkHeader>();
+const RECORD_LEN: usize = std::mem::size_of::<PointRecord>();
+const _: () = assert!(HEADER_LEN == 64 && RECORD_LEN == 40);
+
+/// Writes a chunk file atomically and returns the BLAKE3 digest (hex) of its bytes.
+pub fn write_chunk(
+    path: &Path,
+    key: TileKey,
+    origin: [f64; 3],
+    records: &[PointRecord],
+) -> io::Result<String> {
+    let header = ChunkHeader {
+        magic: MAGIC,
+        version: CHUNK_FORMAT_VERSION,
+        record_size: RECORD_LEN as u32,
+        count: records.len() as u64,
+        origin,
+        key_i: key.i,
+        key_j: key.j,
+        reserved: 0,
+    };
+    let mut hasher = blake3::Hasher::new();
+    let mut f = AtomicFile::create(path)?;
+    let head = bytemuck::bytes_of(&header);
+    hasher.update(head);
+    f.write_all(head)?;
+    for block in records.chunks(1 << 16) {
+        let bytes: &[u8] = bytemuck::cast_slice(block);
+        hasher.update(bytes);
+        f.write_all(bytes)?;
+    }
+    f.commit()?;
+    Ok(hasher.finalize().to_hex().to_string())
+}
+
+/// A chunk file opened read-only through a memory map.
+#[derive(Debug)]
+pub struct ChunkFile {
+    map: Mmap,
+    header: ChunkHeader,
+}
+
+impl ChunkFile {
+    /// Maps and checks a chunk file: magic, version, record size and length must all agree.
+    pub fn open(path: &Path) -> io::Result<ChunkFile> {
+        let bad = |msg: String| {
+            io::Error::new(
+                io::ErrorKind::InvalidData,
+                format!("{}: {msg}", path.display()),
+            )
+        };
+        let file = File::open(path)?;
+        // SAFETY: chunk files are written once (atomically) and never modified in place; a
+        // concurrent writer would replace the file by rename, leaving this mapping intact.
+        let map = unsafe { Mmap::map(&file)? };
+        if map.len() < HEADER_LEN {
+            return Err(bad("too short for a chunk header".into()));
+        }
+        let header: ChunkHeader = bytemuck::pod_read_unaligned(&map[..HEADER_LEN]);
+        if header.magic != MAGIC {
+            return Err(bad("not a citytile chunk file (bad magic)".into()));
+        }
+        if header.version != CHUNK_FORMAT_VERSION {
+            return Err(bad(format!(
+                "chunk format version {} but this citytile reads {}; run `citytile ingest` again",
+                header.version, CHUNK_FORMAT_VERSION
+            )));
+        }
+        if header.record_size as usize != RECORD_LEN {
+            return Err(bad(format!("record size {}", header.record_size)));
+        }
+        let want = (header.count as u128) * RECORD_LEN as u128 + HEADER_LEN as u128;
+        if want != map.len() as u128 {
+            return Err(bad(format!(
+                "header says {} points ({} bytes) but the file has {} bytes",
+                header.count,
+                want,
+                map.len()
+            )));
+        }
+        Ok(ChunkFile { map, header })
+    }
+
+    /// The file's header.
+    pub fn header(&self) -> &ChunkHeader {
+        &self.header
+    }
+
+    /// The tile this chunk belongs to.
+    pub fn key(&self) -> TileKey {
+        TileKey {
+            i: self.header.key_i,
+            j: self.header.key_j,
+        }
+    }
+
+    /// All points, straight from the mapping.
+    pub fn records(&self) -> &[PointRecord] {
+        // The mapping is page-aligned and the header is 64 bytes, so records are aligned.
+        bytemuck::cast_slice(&self.map[HEADER_LEN..])
+    }
+
+    /// World position of a record.
+    pub fn world(&self, r: &PointRecord) -> [f64; 3] {
+        let o = self.header.origin;
+        [
+            o[0] + r.pos[0] as f64,
+            o[1] + r.pos[1] as f64,
+            o[2] + r.pos[2] as f64,
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn write_open_roundtrip_and_rejects_damage() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.pts");
+        let recs: Vec<PointRecord> = (0..1000)
+            .map(|i| PointRecord {
+                pos: [i as f32 * 0.25, 1.0, 2.0],
+                class: (i % 7) as u8,
+                ..Default::default()
+            })
+            .collect();
+        let key = TileKey { i: -3, j: 9 };
+        let digest = write_chunk(&p, key, [100.0, 200.0, 0.0], &recs).unwrap();
+        assert_eq!(digest, blake3::hash(&std::fs::read(&p).unwrap()).to_hex().to_string());
+        let c = ChunkFile::open(&p).unwrap();
+        assert_eq!(c.key(), key);
+        assert_eq!(c.records(), &recs[..]);
+        assert_eq!(c.world(&c.records()[4]), [101.0, 201.0, 2.0]);
+
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
+        assert!(ChunkFile::open(&p).unwrap_err().to_string().contains("bytes"));
+        let mut bad = bytes.clone();
+        bad[8] = 99;
+        std::fs::write(&p, &bad).unwrap();
+        assert!(ChunkFile::open(&p).unwrap_err().to_string().contains("version 99"));
+        bad = bytes;
+        bad[0] = b'X';
+        std::fs::write(&p, &bad).unwrap();
+        assert!(ChunkFile::open(&p).unwrap_err().to_string().contains("magic"));
+    }
+}
