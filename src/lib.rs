@@ -1,1 +1,15 @@
+//! # citytile
+//!
+//! Turns city-scale point clouds (LAS/LAZ, PLY, XYZ) into streamable 3D cities. This crate holds
+//! the pipeline stages; the `citytile` binary only parses the command line and calls them.
+//!
+//! Data flows one way: [`config`] reads `region.toml` → [`plan`] lays out the grid and reads the
+//! sources' headers → [`ingest`] streams the points into the chunk store (see the `tiling`
+//! crate). Meshing, seams, LOD and 3D Tiles output build on the chunk store.
 
+pub mod config;
+pub mod error;
+pub mod ingest;
+pub mod plan;
+
+pub use error::{Error, Result};

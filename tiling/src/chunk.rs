@@ -75,35 +75,37 @@ const HEADER_LEN: usize = std::mem::size_of::<ChunkHeader>();
 const RECORD_LEN: usize = std::mem::size_of::<PointRecord>();
 const _: () = assert!(HEADER_LEN == 64 && RECORD_LEN == 40);
 
-/// Writes a chunk file atomically and returns the BLAKE3 digest (hex) of its bytes.
-pub fn write_chunk(
-    path: &Path,
-    key: TileKey,
-    origin: [f64; 3],
-    records: &[PointRecord],
-) -> io::Result<String> {
-    let header = ChunkHeader {
+/// The header of a chunk holding `count` points of tile `key`.
+pub fn chunk_header(key: TileKey, origin: [f64; 3], count: u64) -> ChunkHeader {
+    ChunkHeader {
         magic: MAGIC,
         version: CHUNK_FORMAT_VERSION,
         record_size: RECORD_LEN as u32,
-        count: records.len() as u64,
+        count,
         origin,
         key_i: key.i,
         key_j: key.j,
         reserved: 0,
-    };
-    let mut hasher = blake3::Hasher::new();
-    let mut f = AtomicFile::create(path)?;
-    let head = bytemuck::bytes_of(&header);
-    hasher.update(head);
-    f.write_all(head)?;
-    for block in records.chunks(1 << 16) {
-        let bytes: &[u8] = bytemuck::cast_slice(block);
-        hasher.update(bytes);
-        f.write_all(bytes)?;
     }
-    f.commit()?;
-    Ok(hasher.finalize().to_hex().to_string())
+}
+
+/// BLAKE3 digest (hex) of the chunk file these would make.
+pub fn chunk_digest(header: &ChunkHeader, records: &[PointRecord]) -> String {
+    let mut hasher = blake3::Hasher::new();
+    hasher.update(bytemuck::bytes_of(header));
+    hasher.update(bytemuck::cast_slice(records));
+    hasher.finalize().to_hex().to_string()
+}
+
+/// Writes a chunk file atomically.
+pub fn write_chunk(path: &Path, header: &ChunkHeader, records: &[PointRecord]) -> io::Result<()> {
+    debug_assert_eq!(header.count, records.len() as u64);
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(bytemuck::bytes_of(header))?;
+    for block in records.chunks(1 << 16) {
+        f.write_all(bytemuck::cast_slice(block))?;
+    }
+    f.commit()
 }
 
 /// A chunk file opened read-only through a memory map.
@@ -200,8 +202,15 @@ mod tests {
             })
             .collect();
         let key = TileKey { i: -3, j: 9 };
-        let digest = write_chunk(&p, key, [100.0, 200.0, 0.0], &recs).unwrap();
-        assert_eq!(digest, blake3::hash(&std::fs::read(&p).unwrap()).to_hex().to_string());
+        let h = chunk_header(key, [100.0, 200.0, 0.0], recs.len() as u64);
+        write_chunk(&p, &h, &recs).unwrap();
+        let digest = chunk_digest(&h, &recs);
+        assert_eq!(
+            digest,
+            blake3::hash(&std::fs::read(&p).unwrap())
+                .to_hex()
+                .to_string()
+        );
         let c = ChunkFile::open(&p).unwrap();
         assert_eq!(c.key(), key);
         assert_eq!(c.records(), &recs[..]);
@@ -209,14 +218,23 @@ mod tests {
 
         let bytes = std::fs::read(&p).unwrap();
         std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
-        assert!(ChunkFile::open(&p).unwrap_err().to_string().contains("bytes"));
+        assert!(ChunkFile::open(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("bytes"));
         let mut bad = bytes.clone();
         bad[8] = 99;
         std::fs::write(&p, &bad).unwrap();
-        assert!(ChunkFile::open(&p).unwrap_err().to_string().contains("version 99"));
+        assert!(ChunkFile::open(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("version 99"));
         bad = bytes;
         bad[0] = b'X';
         std::fs::write(&p, &bad).unwrap();
-        assert!(ChunkFile::open(&p).unwrap_err().to_string().contains("magic"));
+        assert!(ChunkFile::open(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("magic"));
     }
 }

@@ -308,9 +308,10 @@ fn axis_units(ctx: &Ctx, pj: &Pj) -> AxisUnits {
         }
         let finite = |v: Option<&f64>| v.copied().filter(|f| f.is_finite() && *f > 0.0);
         let (h, v) = match (kind, factors.len()) {
-            (CrsKind::Projected | CrsKind::Geocentric, n) => {
-                (finite(factors.first()), if n >= 3 { finite(factors.get(2)) } else { None })
-            }
+            (CrsKind::Projected | CrsKind::Geocentric, n) => (
+                finite(factors.first()),
+                if n >= 3 { finite(factors.get(2)) } else { None },
+            ),
             (CrsKind::Geographic, 3) => (None, finite(factors.get(2))),
             (CrsKind::Other, 1) => (None, finite(factors.first())),
             _ => (None, None),
@@ -467,7 +468,11 @@ mod tests {
         let t = CrsTransform::new(&ft, &utm).unwrap();
         let (mut x, mut y, mut z) = (vec![636_500.0], vec![849_200.0], vec![1000.0]);
         t.transform(&mut x, &mut y, &mut z).unwrap();
-        assert!((z[0] - 304.8).abs() < 1e-9, "z in feet becomes metres: {}", z[0]);
+        assert!(
+            (z[0] - 304.8).abs() < 1e-9,
+            "z in feet becomes metres: {}",
+            z[0]
+        );
         // Known location (Autzen stadium, Eugene OR) is near UTM 10N 493 000 E, 4 877 000 N.
         assert!((x[0] - 493_000.0).abs() < 3_000.0, "x {}", x[0]);
         assert!((y[0] - 4_877_000.0).abs() < 3_000.0, "y {}", y[0]);

@@ -32,7 +32,8 @@ impl std::str::FromStr for TileKey {
             .split_once('_')
             .ok_or_else(|| format!("tile key `{s}` is not of the form i_j"))?;
         Ok(TileKey {
-            i: a.parse().map_err(|_| format!("tile key `{s}`: bad column"))?,
+            i: a.parse()
+                .map_err(|_| format!("tile key `{s}`: bad column"))?,
             j: b.parse().map_err(|_| format!("tile key `{s}`: bad row"))?,
         })
     }
@@ -127,12 +128,20 @@ impl TileGrid {
     /// four near a corner. Ordered by (j, i).
     pub fn keys_with_skirt_containing(&self, x: f64, y: f64) -> impl Iterator<Item = TileKey> {
         let s = self.skirt;
+        // Coordinates beyond the i32 key range (e.g. 1e300) belong to no tile.
+        let lim = i32::MAX as i64;
+        let ok = |v: i64| (-lim..lim).contains(&v);
         // Tile i's skirted box is [x0 - s, x0 + size + s): the candidates are the tiles whose
         // cores hold x - s .. x + s; the filter settles the half-open edges exactly.
         let i0 = self.index(x - s, 0);
         let i1 = self.index(x + s, 0);
         let j0 = self.index(y - s, 1);
         let j1 = self.index(y + s, 1);
+        let (i0, i1, j0, j1) = if ok(i0) && ok(i1) && ok(j0) && ok(j1) {
+            (i0, i1, j0, j1)
+        } else {
+            (0, -1, 0, -1)
+        };
         let grid = *self;
         (j0..=j1).flat_map(move |j| {
             (i0..=i1).filter_map(move |i| {
@@ -182,6 +191,70 @@ impl TileGrid {
     }
 }
 
+/// Maps the tile keys of a region to dense indices 0..n (in the order given) with one array
+/// lookup, for per-point binning where a hash map would cost more than the rest of the work.
+#[derive(Clone, Debug)]
+pub struct TileIndex {
+    keys: Vec<TileKey>,
+    i0: i64,
+    j0: i64,
+    w: i64,
+    h: i64,
+    slots: Vec<u32>,
+}
+
+impl TileIndex {
+    /// An index over `keys` (no duplicates). Memory is one u32 per tile of their bounding box.
+    pub fn new(keys: Vec<TileKey>) -> TileIndex {
+        let (mut i0, mut j0, mut i1, mut j1) = (i64::MAX, i64::MAX, i64::MIN, i64::MIN);
+        for k in &keys {
+            i0 = i0.min(k.i as i64);
+            j0 = j0.min(k.j as i64);
+            i1 = i1.max(k.i as i64);
+            j1 = j1.max(k.j as i64);
+        }
+        let (w, h) = if keys.is_empty() {
+            (0, 0)
+        } else {
+            (i1 - i0 + 1, j1 - j0 + 1)
+        };
+        let mut slots = vec![u32::MAX; (w * h) as usize];
+        for (n, k) in keys.iter().enumerate() {
+            slots[((k.j as i64 - j0) * w + (k.i as i64 - i0)) as usize] = n as u32;
+        }
+        TileIndex {
+            keys,
+            i0,
+            j0,
+            w,
+            h,
+            slots,
+        }
+    }
+    /// The dense index of a key, if it is in the set.
+    #[inline]
+    pub fn get(&self, k: TileKey) -> Option<u32> {
+        let (di, dj) = (k.i as i64 - self.i0, k.j as i64 - self.j0);
+        if di < 0 || dj < 0 || di >= self.w || dj >= self.h {
+            return None;
+        }
+        let s = self.slots[(dj * self.w + di) as usize];
+        (s != u32::MAX).then_some(s)
+    }
+    /// The keys, in index order.
+    pub fn keys(&self) -> &[TileKey] {
+        &self.keys
+    }
+    /// Number of tiles.
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+    /// True when there are no tiles.
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,9 +282,13 @@ mod tests {
         let g = TileGrid::new([3.0, -7.0], 10.0, 2.5).unwrap();
         let mut rng = 12345u64;
         for _ in 0..20_000 {
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             let x = ((rng >> 11) as f64 / (1u64 << 53) as f64) * 60.0 - 30.0;
-            rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             let y = ((rng >> 11) as f64 / (1u64 << 53) as f64) * 60.0 - 30.0;
             let got: Vec<_> = g.keys_with_skirt_containing(x, y).collect();
             let mut want = Vec::new();
@@ -226,6 +303,24 @@ mod tests {
             assert_eq!(got, want, "point ({x}, {y})");
             assert!(got.contains(&g.key_of(x, y)));
         }
+    }
+
+    #[test]
+    fn huge_coordinates_fall_in_no_tile() {
+        let g = TileGrid::new([0.0, 0.0], 50.0, 4.0).unwrap();
+        assert_eq!(g.keys_with_skirt_containing(1e300, 5.0).count(), 0);
+        assert_eq!(g.keys_with_skirt_containing(5.0, -1e300).count(), 0);
+        assert_eq!(g.keys_with_skirt_containing(1e11, 5.0).count(), 0);
+    }
+
+    #[test]
+    fn tile_index_lookup() {
+        let keys = vec![TileKey { i: 5, j: -2 }, TileKey { i: 7, j: 1 }];
+        let idx = TileIndex::new(keys);
+        assert_eq!(idx.get(TileKey { i: 7, j: 1 }), Some(1));
+        assert_eq!(idx.get(TileKey { i: 6, j: 0 }), None);
+        assert_eq!(idx.get(TileKey { i: 99, j: 0 }), None);
+        assert!(TileIndex::new(vec![]).get(TileKey { i: 0, j: 0 }).is_none());
     }
 
     #[test]

@@ -25,6 +25,6 @@ pub mod quadtree;
 pub use bounds::{Bounds2, Bounds3};
 pub use chunk::{ChunkFile, ChunkHeader, PointRecord, CHUNK_FORMAT_VERSION};
 pub use crs::{Crs, CrsError, CrsTransform};
-pub use grid::{GridError, TileGrid, TileKey};
+pub use grid::{GridError, TileGrid, TileIndex, TileKey};
 pub use manifest::{Manifest, ManifestError, SourceEntry, TileEntry, MANIFEST_VERSION};
 pub use quadtree::QuadKey;

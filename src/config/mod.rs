@@ -1,0 +1,213 @@
+//! `region.toml`: what a region is, where its points come from, how it is tiled and where the
+//! build goes. Every key is defined once here with its documentation; the README's reference
+//! table mirrors these doc comments. Unknown keys are errors that name the file, line and column
+//! and suggest the nearest valid key.
+
+mod load;
+mod polygon;
+
+pub use load::{load, load_str};
+pub use polygon::RegionShape;
+
+use serde::Deserialize;
+use std::path::PathBuf;
+use toml::Spanned;
+
+/// The whole region file.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegionFile {
+    /// `[region]`: name, working CRS and extent.
+    pub region: RegionSection,
+    /// `[[sources]]`: the point clouds to read (at least one).
+    #[serde(default)]
+    pub sources: Vec<SourceSection>,
+    /// `[tiling]`: tile grid and skirt.
+    #[serde(default)]
+    pub tiling: TilingSection,
+    /// `[output]`: where the build goes.
+    #[serde(default)]
+    pub output: OutputSection,
+}
+
+/// `[region]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RegionSection {
+    /// Name of the region, used in outputs. Required.
+    pub name: String,
+    /// Working CRS: any projected CRS PROJ knows, as `EPSG:xxxx`, WKT or a PROJ string.
+    /// Coordinates are processed in its unit, which must be metres. Required.
+    pub crs: Spanned<String>,
+    /// Region extent as `[xmin, ymin, xmax, ymax]` in the working CRS.
+    pub bbox: Option<Spanned<[f64; 4]>>,
+    /// Region extent as a polygon file (GeoJSON `.geojson`/`.json`, or WKT `.wkt`), relative to
+    /// the region file. Mutually exclusive with `bbox`. Without either, the region is the extent
+    /// of all sources.
+    pub polygon: Option<Spanned<String>>,
+    /// CRS of the polygon file's coordinates. Default: EPSG:4326 (longitude, latitude) for
+    /// GeoJSON, as RFC 7946 requires, and the working CRS for WKT.
+    pub polygon_crs: Option<Spanned<String>>,
+    /// Free-text note of the vertical datum of the heights (e.g. `NAP`, `IGN69`), carried into
+    /// the outputs' metadata. Heights are kept as the sources give them.
+    pub vertical_datum: Option<String>,
+}
+
+/// `[[sources]]`: one entry per file or glob.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSection {
+    /// File path or glob (`*`, `?`, `[...]`, `**`), relative to the region file. Required.
+    pub path: Spanned<String>,
+    /// `auto` (default: from the file's magic bytes), `las`, `laz`, `ply` or `xyz`.
+    #[serde(default)]
+    pub format: Format,
+    /// CRS of the file's coordinates. Overrides the file's own (LAS WKT or GeoTIFF keys);
+    /// required for files that carry none (PLY, XYZ, LAS without CRS records).
+    pub crs: Option<Spanned<String>>,
+    /// Keep only points of these ASPRS classes (default: all).
+    pub classes: Option<Vec<u8>>,
+    /// Drop points of these ASPRS classes (default: none), applied after `classes`.
+    #[serde(default)]
+    pub exclude_classes: Vec<u8>,
+    /// What the source is, for later evaluation (e.g. `lidar`, `mvs`). Default `lidar`.
+    #[serde(default = "default_role")]
+    pub role: String,
+    /// XYZ only: column names in order, from `x`, `y`, `z`, `intensity`, `class`, `r`, `g`,
+    /// `b`, `nx`, `ny`, `nz`, `skip`. Default `["x", "y", "z"]` (further columns ignored).
+    pub columns: Option<Vec<Spanned<String>>>,
+    /// XYZ only: field separator, one character, or `auto` (default: commas, semicolons, tabs
+    /// or spaces).
+    pub delimiter: Option<Spanned<String>>,
+    /// XYZ only: lines to skip at the top (a header row). Default 0.
+    #[serde(default)]
+    pub skip_lines: u64,
+}
+
+fn default_role() -> String {
+    "lidar".to_string()
+}
+
+/// A source's file format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    /// Decide from the file's first bytes.
+    #[default]
+    Auto,
+    /// ASPRS LAS 1.0–1.4.
+    Las,
+    /// LASzip-compressed LAS.
+    Laz,
+    /// Stanford PLY, ASCII or binary.
+    Ply,
+    /// Delimited text, one point per line.
+    Xyz,
+}
+
+impl Format {
+    /// The lower-case name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Format::Auto => "auto",
+            Format::Las => "las",
+            Format::Laz => "laz",
+            Format::Ply => "ply",
+            Format::Xyz => "xyz",
+        }
+    }
+}
+
+/// `[tiling]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TilingSection {
+    /// Edge of a square tile core, metres. Default 250.
+    #[serde(default = "default_tile_size")]
+    pub tile_size: Spanned<f64>,
+    /// Overlap on every side of a tile, metres (0 ≤ skirt ≤ tile_size). Default 8.
+    #[serde(default = "default_skirt")]
+    pub skirt: Spanned<f64>,
+    /// Grid origin `[x, y]` in the working CRS. Default `[0, 0]`: tiles aligned to multiples
+    /// of the tile size, so re-runs and neighbouring regions get the same tile keys.
+    #[serde(default)]
+    pub origin: Option<Spanned<[f64; 2]>>,
+    /// Refuse regions needing more tiles than this. Default 1,000,000.
+    #[serde(default = "default_max_tiles")]
+    pub max_tiles: u64,
+}
+
+impl Default for TilingSection {
+    fn default() -> Self {
+        TilingSection {
+            tile_size: default_tile_size(),
+            skirt: default_skirt(),
+            origin: None,
+            max_tiles: default_max_tiles(),
+        }
+    }
+}
+
+fn default_tile_size() -> Spanned<f64> {
+    Spanned::new(0..0, 250.0)
+}
+fn default_skirt() -> Spanned<f64> {
+    Spanned::new(0..0, 8.0)
+}
+fn default_max_tiles() -> u64 {
+    1_000_000
+}
+
+/// `[output]`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSection {
+    /// Build folder, relative to the region file. Default `build`.
+    #[serde(default = "default_dir")]
+    pub dir: PathBuf,
+}
+
+impl Default for OutputSection {
+    fn default() -> Self {
+        OutputSection { dir: default_dir() }
+    }
+}
+
+fn default_dir() -> PathBuf {
+    PathBuf::from("build")
+}
+
+/// A region file that parsed, with where it came from (for messages and relative paths).
+#[derive(Debug)]
+pub struct Region {
+    /// The region file's path as given.
+    pub path: PathBuf,
+    /// The folder relative paths are resolved against.
+    pub dir: PathBuf,
+    /// Its text (for turning spans into line:column).
+    pub text: String,
+    /// The parsed contents.
+    pub file: RegionFile,
+}
+
+impl Region {
+    /// `line:column` (1-based) of a byte offset in the region file.
+    pub fn place(&self, offset: usize) -> String {
+        load::line_col(&self.text, offset)
+    }
+
+    /// An input error at a spanned value of the region file.
+    pub fn error_at<T>(&self, v: &Spanned<T>, msg: impl std::fmt::Display) -> crate::Error {
+        let span = v.span();
+        if span.is_empty() && span.start == 0 {
+            crate::Error::input(&self.path, msg)
+        } else {
+            crate::Error::input_at(&self.path, self.place(span.start), msg)
+        }
+    }
+
+    /// The build folder.
+    pub fn output_dir(&self) -> PathBuf {
+        self.dir.join(&self.file.output.dir)
+    }
+}

@@ -1,0 +1,227 @@
+//! LAS 1.0–1.4 and LAZ (point formats 0–10) through the `las` crate (with LASzip via `laz`).
+
+use super::{Batch, PointReader};
+use crate::error::{Error, Result};
+use std::fs::File;
+use std::io::{BufReader, Seek, SeekFrom};
+use std::path::{Path, PathBuf};
+use tiling::chunk::FLAG_HAS_RGB;
+use tiling::{Bounds3, PointRecord};
+
+/// What a LAS/LAZ header tells before any point is read.
+#[derive(Debug, Clone)]
+pub struct LasHeader {
+    /// Points the header announces.
+    pub count: u64,
+    /// Bounds the header announces (source CRS).
+    pub bounds: Bounds3,
+    /// `1.4` etc.
+    pub version: String,
+    /// Point data format number (0–10).
+    pub point_format: u8,
+    /// LASzip-compressed.
+    pub compressed: bool,
+    /// CRS from the WKT VLR, or from GeoTIFF keys as `EPSG:code`, with where it came from.
+    pub crs: Option<(String, &'static str)>,
+    /// LAZ points per chunk (`None` for LAS, or LAZ with variable-size chunks): ranges that
+    /// start on a chunk boundary can be decoded independently without waste.
+    pub laz_chunk: Option<u64>,
+}
+
+fn las_err(path: &Path, place: &str, e: impl std::fmt::Display, what: &str) -> Error {
+    Error::input_at(path, place, format!("{e}; {what}"))
+}
+
+/// Reads and checks the header of a LAS/LAZ file.
+pub fn read_header(path: &Path) -> Result<LasHeader> {
+    let mut f = File::open(path).map_err(|e| Error::io("open", path, e))?;
+    let file_len = f.metadata().map_err(|e| Error::io("read", path, e))?.len();
+    let raw = las::raw::Header::read_from(&mut f)
+        .map_err(|e| las_err(path, "header", e, "the file is not a valid LAS/LAZ file"))?;
+    f.seek(SeekFrom::Start(0))
+        .map_err(|e| Error::io("read", path, e))?;
+    let reader = las::Reader::with_options(
+        BufReader::new(f),
+        las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
+    )
+    .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
+    let h = reader.header();
+    let t = h.transforms();
+    for (axis, tr) in [("x", t.x), ("y", t.y), ("z", t.z)] {
+        if !(tr.scale.is_finite() && tr.scale != 0.0 && tr.offset.is_finite()) {
+            return Err(Error::input_at(
+                path,
+                "header",
+                format!(
+                    "{axis} scale factor {} / offset {} cannot encode coordinates; the header is damaged",
+                    tr.scale, tr.offset
+                ),
+            ));
+        }
+    }
+    let count = h.number_of_points();
+    let fmt = h.point_format();
+    let compressed = fmt.is_compressed;
+    if !compressed {
+        // Uncompressed: the point records must fit in the file.
+        let record = u64::from(raw.point_data_record_length);
+        let have = file_len.saturating_sub(u64::from(raw.offset_to_point_data)) / record.max(1);
+        if have < count {
+            return Err(Error::input_at(
+                path,
+                "header",
+                format!(
+                    "the header announces {count} points but the file holds only {have}; \
+                     the file is truncated or its header is wrong"
+                ),
+            ));
+        }
+    }
+    let b = h.bounds();
+    let crs = if let Some(wkt) = h.get_wkt_crs_bytes() {
+        let s = String::from_utf8_lossy(wkt)
+            .trim_end_matches('\0')
+            .trim()
+            .to_string();
+        (!s.is_empty()).then_some((s, "the file's WKT VLR"))
+    } else {
+        None
+    };
+    let crs = match crs {
+        Some(c) => Some(c),
+        None => geotiff_crs(h).map(|c| (c, "the file's GeoTIFF keys")),
+    };
+    let laz_chunk = if compressed {
+        let vlr = h
+            .vlrs()
+            .iter()
+            .find(|v| v.user_id == "laszip encoded" && v.record_id == 22204)
+            .ok_or_else(|| Error::input_at(path, "header", "LAZ file without its LASzip VLR"))?;
+        let laz = laz::LazVlr::from_buffer(&vlr.data).map_err(|e| {
+            Error::input_at(path, "LASzip VLR", format!("{e}; the file is damaged"))
+        })?;
+        let c = laz.chunk_size();
+        (c != u32::MAX && c > 0).then_some(u64::from(c))
+    } else {
+        None
+    };
+    Ok(LasHeader {
+        count,
+        laz_chunk,
+        bounds: Bounds3 {
+            min: [b.min.x, b.min.y, b.min.z],
+            max: [b.max.x, b.max.y, b.max.z],
+        },
+        version: format!("{}.{}", h.version().major, h.version().minor),
+        point_format: fmt.to_u8().unwrap_or(255),
+        compressed,
+        crs,
+    })
+}
+
+/// `EPSG:h` (or `EPSG:h+v` with a vertical code) from GeoTIFF keys; none for user-defined (32767).
+fn geotiff_crs(h: &las::Header) -> Option<String> {
+    let g = h.get_geotiff_crs().ok().flatten()?;
+    let valid = |c: Option<u16>| c.filter(|c| *c != 0 && *c != 32767);
+    let horizontal = valid(g.get_projected_crs_geo_key_value())
+        .or_else(|| valid(g.get_geodetic_crs_geo_key_value()))?;
+    Some(match valid(g.get_vertical_crs_geo_key_value()) {
+        Some(v) => format!("EPSG:{horizontal}+{v}"),
+        None => format!("EPSG:{horizontal}"),
+    })
+}
+
+/// Streams points from a LAS/LAZ file.
+pub struct LasReader {
+    path: PathBuf,
+    reader: las::Reader,
+    data: las::PointData,
+    index: u64,
+    has_rgb: bool,
+}
+
+impl LasReader {
+    /// Opens `path` and seeks to point `start`. Decompression runs on the calling thread; the
+    /// ingest parallelises over ranges of points instead.
+    pub fn open(path: &Path, start: u64) -> Result<LasReader> {
+        let f = File::open(path).map_err(|e| Error::io("open", path, e))?;
+        let mut reader = las::Reader::with_options(
+            BufReader::with_capacity(1 << 20, f),
+            las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
+        )
+        .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
+        if start > 0 {
+            reader.seek(start).map_err(|e| {
+                las_err(
+                    path,
+                    &format!("point {start}"),
+                    e,
+                    "the file is damaged or truncated",
+                )
+            })?;
+        }
+        let has_rgb = reader.header().point_format().has_color;
+        let data = las::PointDataBuilder::new()
+            .for_header(reader.header())
+            .build();
+        Ok(LasReader {
+            path: path.to_path_buf(),
+            reader,
+            data,
+            index: start,
+            has_rgb,
+        })
+    }
+}
+
+impl PointReader for LasReader {
+    fn read(&mut self, max: usize, out: &mut Batch) -> Result<usize> {
+        out.clear();
+        let n = self
+            .reader
+            .fill_points(max as u64, &mut self.data)
+            .map_err(|e| {
+                las_err(
+                    &self.path,
+                    &format!("point {}", self.index),
+                    e,
+                    "the file is damaged or truncated (or its header announces more points than it holds)",
+                )
+            })? as usize;
+        if n == 0 {
+            return Ok(0);
+        }
+        let d = &self.data;
+        out.x.extend(d.x());
+        out.y.extend(d.y());
+        out.z.extend(d.z());
+        out.attrs.resize(n, PointRecord::default());
+        for (a, v) in out.attrs.iter_mut().zip(d.intensity()) {
+            a.intensity = v;
+        }
+        for (a, v) in out.attrs.iter_mut().zip(d.classification()) {
+            a.class = v;
+        }
+        for ((a, r), nr) in out
+            .attrs
+            .iter_mut()
+            .zip(d.return_number())
+            .zip(d.number_of_returns())
+        {
+            a.returns = r.min(15) | (nr.min(15) << 4);
+        }
+        for (a, v) in out.attrs.iter_mut().zip(d.scan_angle_degrees()) {
+            a.scan_angle = (v * 100.0).round().clamp(-32768.0, 32767.0) as i16;
+        }
+        if self.has_rgb {
+            if let Some(rgb) = d.rgb() {
+                for (a, (r, g, b)) in out.attrs.iter_mut().zip(rgb) {
+                    a.rgb = [r, g, b];
+                    a.flags |= FLAG_HAS_RGB;
+                }
+            }
+        }
+        self.index += n as u64;
+        Ok(n)
+    }
+}

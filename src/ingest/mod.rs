@@ -1,0 +1,79 @@
+//! Ingest: stream every source in bounded batches, reproject to the working CRS, filter, and
+//! bin each point into every tile whose core-plus-skirt holds it, ending in the chunk store.
+//!
+//! One reader per format behind [`PointReader`]; [`sources`] finds and describes the files;
+//! [`bins`] spills per-tile buffers to disk under a memory budget; [`store`] turns the spills into
+//! sorted chunk files and the manifest; [`run`] drives it all in parallel.
+
+pub mod bins;
+pub mod las;
+pub mod ply;
+pub mod run;
+pub mod sources;
+pub mod store;
+pub mod xyz;
+
+pub use run::{ingest, IngestOptions, IngestSummary};
+pub use sources::{SourceInfo, XyzSpec};
+
+use crate::error::Result;
+use tiling::PointRecord;
+
+/// A batch of points as read: world coordinates in the source CRS (structure of arrays, as PROJ
+/// wants them) and the other attributes in record form (`pos` unset).
+#[derive(Default, Debug)]
+pub struct Batch {
+    /// x (easting or longitude).
+    pub x: Vec<f64>,
+    /// y (northing or latitude).
+    pub y: Vec<f64>,
+    /// z (height).
+    pub z: Vec<f64>,
+    /// Attributes, one per point.
+    pub attrs: Vec<PointRecord>,
+}
+
+impl Batch {
+    /// Empties the batch, keeping its allocations.
+    pub fn clear(&mut self) {
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.attrs.clear();
+    }
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+    /// Appends one point.
+    pub fn push(&mut self, p: [f64; 3], a: PointRecord) {
+        self.x.push(p[0]);
+        self.y.push(p[1]);
+        self.z.push(p[2]);
+        self.attrs.push(a);
+    }
+}
+
+/// Reads a source's points in order, a batch at a time.
+pub trait PointReader {
+    /// Replaces `out` with up to `max` next points; returns how many (0 at the end).
+    fn read(&mut self, max: usize, out: &mut Batch) -> Result<usize>;
+}
+
+/// Opens a reader on `src` positioned at point `start` (only LAS/LAZ can start past 0).
+pub fn open_reader(src: &SourceInfo, start: u64) -> Result<Box<dyn PointReader>> {
+    use crate::config::Format;
+    match src.format {
+        Format::Las | Format::Laz => Ok(Box::new(las::LasReader::open(&src.path, start)?)),
+        Format::Ply => Ok(Box::new(ply::PlyReader::open(&src.path)?)),
+        Format::Xyz => Ok(Box::new(xyz::XyzReader::open(
+            &src.path,
+            src.xyz.clone().unwrap_or_default(),
+        )?)),
+        Format::Auto => Err(crate::Error::Internal("format not resolved".into())),
+    }
+}

@@ -1,0 +1,345 @@
+//! The ingest driver: split sources into work units, read and bin them in parallel, then build
+//! the chunk store and publish its manifest.
+
+use super::bins::{seq, Bins, SpillDir, SpillRecord};
+use super::store::{collect_garbage, finalise};
+use super::{open_reader, Batch, SourceInfo};
+use crate::config::Format;
+use crate::error::{Error, Result};
+use crate::plan::Plan;
+use indicatif::ProgressBar;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::fs;
+use std::time::Instant;
+use tiling::{Crs, CrsTransform, Manifest, SourceEntry};
+
+/// Points per work unit of a LAS/LAZ file (rounded to whole LAZ chunks): large enough that
+/// opening a reader is negligible, small enough to keep both cores busy on one big file.
+const UNIT_POINTS: u64 = 2_000_000;
+
+/// How to ingest.
+#[derive(Debug, Clone)]
+pub struct IngestOptions {
+    /// Memory budget in bytes for buffers (the largest tile must still fit once, when sorted).
+    pub memory: u64,
+    /// Points read per batch.
+    pub batch: usize,
+}
+
+impl Default for IngestOptions {
+    fn default() -> Self {
+        IngestOptions {
+            memory: 2 << 30,
+            batch: 1 << 16,
+        }
+    }
+}
+
+/// What an ingest did (the `--json` summary).
+#[derive(Debug, Clone, Serialize)]
+pub struct IngestSummary {
+    /// Region name.
+    pub region: String,
+    /// Chunk store folder.
+    pub store: String,
+    /// Source files read.
+    pub sources: usize,
+    /// Points read.
+    pub points_read: u64,
+    /// Points kept (in at least one tile).
+    pub points_kept: u64,
+    /// Points outside every tile.
+    pub dropped_outside: u64,
+    /// Points with non-finite coordinates.
+    pub dropped_invalid: u64,
+    /// Points removed by class filters.
+    pub dropped_class: u64,
+    /// Non-empty tiles.
+    pub tiles: usize,
+    /// Stored points (skirt points count in every tile they are in).
+    pub points_stored: u64,
+    /// Chunk files written.
+    pub chunks_written: usize,
+    /// Chunk files kept from an earlier ingest (same content).
+    pub chunks_reused: usize,
+    /// Wall time, seconds.
+    pub seconds: f64,
+    /// Points read per second.
+    pub points_per_second: f64,
+    /// Peak resident memory of the process, bytes (Linux).
+    pub peak_rss_bytes: Option<u64>,
+    /// Worker threads.
+    pub threads: usize,
+}
+
+/// A range of points of one source.
+#[derive(Debug, Clone, Copy)]
+struct Unit {
+    source: usize,
+    start: u64,
+    count: Option<u64>,
+}
+
+#[derive(Debug, Default, Clone, Copy)]
+struct Counts {
+    read: u64,
+    kept: u64,
+    outside: u64,
+    invalid: u64,
+    class: u64,
+}
+
+impl Counts {
+    fn add(&mut self, o: &Counts) {
+        self.read += o.read;
+        self.kept += o.kept;
+        self.outside += o.outside;
+        self.invalid += o.invalid;
+        self.class += o.class;
+    }
+}
+
+fn units(sources: &[SourceInfo]) -> Vec<Unit> {
+    let mut out = Vec::new();
+    for (i, s) in sources.iter().enumerate() {
+        let splittable =
+            matches!(s.format, Format::Las) || (s.format == Format::Laz && s.laz_chunk.is_some());
+        match (s.count, splittable) {
+            (Some(n), true) if n > UNIT_POINTS => {
+                let step = match s.laz_chunk {
+                    Some(c) => UNIT_POINTS.div_ceil(c) * c,
+                    None => UNIT_POINTS,
+                };
+                let mut start = 0;
+                while start < n {
+                    out.push(Unit {
+                        source: i,
+                        start,
+                        count: Some(step.min(n - start)),
+                    });
+                    start += step;
+                }
+            }
+            _ => out.push(Unit {
+                source: i,
+                start: 0,
+                count: None,
+            }),
+        }
+    }
+    out
+}
+
+/// Holds the store's lock file for the duration of an ingest.
+struct StoreLock(#[allow(dead_code)] fs::File);
+
+fn lock_store(dir: &std::path::Path) -> Result<StoreLock> {
+    let path = dir.join(".lock");
+    let f = fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| Error::io("create", &path, e))?;
+    match f.try_lock() {
+        Ok(()) => Ok(StoreLock(f)),
+        Err(std::fs::TryLockError::WouldBlock) => Err(Error::Resumable(format!(
+            "{}: another citytile is ingesting into this store; wait for it to finish",
+            dir.display()
+        ))),
+        Err(std::fs::TryLockError::Error(e)) => Err(Error::io("lock", &path, e)),
+    }
+}
+
+/// Reads every source of the plan into the chunk store at `plan.store_dir()`.
+pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Result<IngestSummary> {
+    let started = Instant::now();
+    let store = plan.store_dir();
+    let tiles_dir = store.join("tiles");
+    fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
+    let _lock = lock_store(&store)?;
+    let spill = SpillDir::create(&store.join("spill"))?;
+    let threads = rayon::current_num_threads();
+    let bins_bytes = (opts.memory / (4 * threads as u64)).max(16 << 20) as usize;
+
+    let work = units(&plan.sources);
+    progress.set_length(plan.header_points());
+    progress.set_message("reading");
+    let per_unit: Vec<Result<(usize, Counts)>> = work
+        .par_iter()
+        .map(|u| {
+            read_unit(plan, u, &spill, bins_bytes, opts.batch, progress).map(|c| (u.source, c))
+        })
+        .collect();
+    let mut counts = vec![Counts::default(); plan.sources.len()];
+    for r in per_unit {
+        let (s, c) = r?;
+        counts[s].add(&c);
+    }
+    progress.set_message("writing chunks");
+    let done = finalise(plan, &spill, &tiles_dir, opts.memory, progress)?;
+    spill.remove()?;
+
+    let sources: Vec<SourceEntry> = plan
+        .sources
+        .iter()
+        .zip(&counts)
+        .map(|(s, c)| SourceEntry {
+            path: s.rel.clone(),
+            format: s.format.name().to_string(),
+            role: s.role.clone(),
+            crs: s.crs.clone(),
+            points_read: c.read,
+            points_kept: c.kept,
+            dropped_outside: c.outside,
+            dropped_invalid: c.invalid,
+            dropped_class: c.class,
+        })
+        .collect();
+    let manifest = Manifest::new(
+        plan.name.clone(),
+        plan.crs.clone(),
+        plan.grid,
+        sources,
+        done.tiles,
+    );
+    let manifest_path = store.join("manifest.json");
+    manifest
+        .write(&manifest_path)
+        .map_err(|e| Error::io("write", &manifest_path, e))?;
+    collect_garbage(&tiles_dir, &manifest.tiles)?;
+
+    let mut total = Counts::default();
+    for c in &counts {
+        total.add(c);
+    }
+    for (s, c) in plan.sources.iter().zip(&counts) {
+        if c.invalid > 0 {
+            tracing::warn!(
+                "{}: {} point(s) with NaN/infinite coordinates (or that PROJ cannot transform) dropped",
+                s.path.display(),
+                c.invalid
+            );
+        }
+        if c.outside > 0 {
+            tracing::info!(
+                "{}: {} point(s) outside the region's tiles dropped",
+                s.path.display(),
+                c.outside
+            );
+        }
+        if let Some(n) = s.count {
+            if n != c.read {
+                tracing::warn!(
+                    "{}: header announces {n} points, {} were read",
+                    s.path.display(),
+                    c.read
+                );
+            }
+        }
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(IngestSummary {
+        region: plan.name.clone(),
+        store: store.display().to_string(),
+        sources: plan.sources.len(),
+        points_read: total.read,
+        points_kept: total.kept,
+        dropped_outside: total.outside,
+        dropped_invalid: total.invalid,
+        dropped_class: total.class,
+        tiles: manifest.tiles.len(),
+        points_stored: manifest.stored_points(),
+        chunks_written: done.written,
+        chunks_reused: done.reused,
+        seconds,
+        points_per_second: total.read as f64 / seconds.max(1e-9),
+        peak_rss_bytes: peak_rss_bytes(),
+        threads,
+    })
+}
+
+fn read_unit(
+    plan: &Plan,
+    u: &Unit,
+    spill: &SpillDir,
+    bins_bytes: usize,
+    batch_size: usize,
+    progress: &ProgressBar,
+) -> Result<Counts> {
+    let src = &plan.sources[u.source];
+    let from = Crs::parse(&src.crs).map_err(|e| Error::input(&src.path, e))?;
+    let to = Crs::parse(&plan.crs).map_err(|e| Error::input(&plan.region_path, e))?;
+    let transform = CrsTransform::new(&from, &to).map_err(|e| Error::input(&src.path, e))?;
+    let mut reader = open_reader(src, u.start)?;
+    let mut bins = Bins::new(spill, plan.tiles.len(), bins_bytes);
+    let mut batch = Batch::default();
+    let mut c = Counts::default();
+    let mut index = u.start;
+    let grid = plan.grid;
+    loop {
+        let want = match u.count {
+            Some(n) => (n - (index - u.start)).min(batch_size as u64) as usize,
+            None => batch_size,
+        };
+        if want == 0 {
+            break;
+        }
+        let n = reader.read(want, &mut batch)?;
+        if n == 0 {
+            break;
+        }
+        transform
+            .transform(&mut batch.x, &mut batch.y, &mut batch.z)
+            .map_err(|e| Error::input(&src.path, e))?;
+        for k in 0..n {
+            let (x, y, z) = (batch.x[k], batch.y[k], batch.z[k]);
+            let a = batch.attrs[k];
+            if !(x.is_finite() && y.is_finite() && z.is_finite()) {
+                c.invalid += 1;
+                continue;
+            }
+            if !src.keeps_class(a.class) {
+                c.class += 1;
+                continue;
+            }
+            let s = seq(src.index, index + k as u64);
+            let mut kept = false;
+            for key in grid.keys_with_skirt_containing(x, y) {
+                let Some(t) = plan.tiles.get(key) else {
+                    continue;
+                };
+                let o = grid.tile_origin(key);
+                let mut rec = a;
+                rec.source = src.index;
+                rec.pos = [(x - o[0]) as f32, (y - o[1]) as f32, z as f32];
+                bins.push(t, SpillRecord { seq: s, rec })?;
+                kept = true;
+            }
+            if kept {
+                c.kept += 1;
+            } else {
+                c.outside += 1;
+            }
+        }
+        c.read += n as u64;
+        index += n as u64;
+        progress.inc(n as u64);
+    }
+    bins.flush()?;
+    Ok(c)
+}
+
+/// Peak resident set size of this process (VmHWM), where the OS reports it.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let s = fs::read_to_string("/proc/self/status").ok()?;
+    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// The manifest of a finished store, if there is one.
+pub fn load_manifest(plan: &Plan) -> Option<Manifest> {
+    Manifest::load(&plan.store_dir().join("manifest.json")).ok()
+}

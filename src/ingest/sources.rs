@@ -1,0 +1,348 @@
+//! Finding and describing the sources: expand each `[[sources]]` path or glob, detect the format
+//! from the file's first bytes, read its header, and settle its CRS.
+
+use super::las::read_header as las_header;
+use super::ply::read_header as ply_header;
+use super::xyz::Column;
+pub use super::xyz::XyzSpec;
+use crate::config::{Format, Region, SourceSection};
+use crate::error::{Error, Result};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use tiling::{Bounds3, Crs};
+
+/// One source file, resolved.
+#[derive(Debug, Clone)]
+pub struct SourceInfo {
+    /// Position in the ingest's source list (stored in each point record).
+    pub index: u16,
+    /// Index of the `[[sources]]` entry it came from.
+    pub entry: usize,
+    /// Path to open.
+    pub path: PathBuf,
+    /// Path relative to the region file, as recorded in the manifest.
+    pub rel: String,
+    /// Resolved format (never `Auto`).
+    pub format: Format,
+    /// Role from region.toml.
+    pub role: String,
+    /// CRS definition its coordinates are in.
+    pub crs: String,
+    /// Where the CRS came from (region.toml, the file's WKT VLR, …).
+    pub crs_from: &'static str,
+    /// PROJ's short label for the CRS, e.g. `EPSG:2154 (RGF93 v1 / Lambert-93)`.
+    pub crs_label: String,
+    /// Points announced by the header (none for text).
+    pub count: Option<u64>,
+    /// Bounds announced by the header, in the source CRS.
+    pub bounds: Option<Bounds3>,
+    /// Classes to keep (all when `None`).
+    pub classes: Option<Vec<u8>>,
+    /// Classes to drop.
+    pub exclude: Vec<u8>,
+    /// Layout of a text source.
+    pub xyz: Option<XyzSpec>,
+    /// LAZ chunk size, for splitting the file into independent ranges.
+    pub laz_chunk: Option<u64>,
+    /// Human description, e.g. `LAS 1.4 format 8, LAZ`.
+    pub detail: String,
+}
+
+impl SourceInfo {
+    /// Whether a point of class `c` passes the class filters.
+    #[inline]
+    pub fn keeps_class(&self, c: u8) -> bool {
+        self.classes.as_ref().is_none_or(|k| k.contains(&c)) && !self.exclude.contains(&c)
+    }
+}
+
+/// Resolves every `[[sources]]` entry of the region into files, in a stable order: entries in
+/// file order, the files of a glob sorted by path.
+pub fn resolve(region: &Region) -> Result<Vec<SourceInfo>> {
+    let mut out: Vec<SourceInfo> = Vec::new();
+    for (entry, s) in region.file.sources.iter().enumerate() {
+        let files = expand(region, s)?;
+        for path in files {
+            if let Some(prev) = out.iter().find(|o| o.path == path) {
+                return Err(region.error_at(
+                    &s.path,
+                    format!(
+                        "{} is already a source (entry {} of [[sources]]); list each file once",
+                        path.display(),
+                        prev.entry + 1
+                    ),
+                ));
+            }
+            if out.len() >= u16::MAX as usize {
+                return Err(region.error_at(
+                    &s.path,
+                    "more than 65535 source files; merge small files or split the region",
+                ));
+            }
+            let info = describe(region, entry, s, path, out.len() as u16)?;
+            out.push(info);
+        }
+    }
+    Ok(out)
+}
+
+fn expand(region: &Region, s: &SourceSection) -> Result<Vec<PathBuf>> {
+    let given = s.path.get_ref();
+    let is_glob = given.contains(['*', '?', '[']);
+    let full = region.dir.join(given);
+    if !is_glob {
+        if !full.exists() {
+            return Err(region.error_at(
+                &s.path,
+                format!("source file {} does not exist", full.display()),
+            ));
+        }
+        if full.is_dir() {
+            return Err(region.error_at(
+                &s.path,
+                format!(
+                    "{} is a folder; give a file or a glob such as \"{}/*.laz\"",
+                    full.display(),
+                    given.trim_end_matches('/')
+                ),
+            ));
+        }
+        return Ok(vec![full]);
+    }
+    let pattern = format!(
+        "{}/{}",
+        glob::Pattern::escape(&region.dir.to_string_lossy()),
+        given
+    );
+    let paths = glob::glob(&pattern)
+        .map_err(|e| region.error_at(&s.path, format!("bad glob pattern: {e}")))?;
+    let mut files = Vec::new();
+    for p in paths {
+        let p = p.map_err(|e| region.error_at(&s.path, format!("cannot list files: {e}")))?;
+        if p.is_file() {
+            files.push(p);
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(region.error_at(
+            &s.path,
+            format!(
+                "`{given}` matches no file (looked in {}); check the path, it is relative to the region file",
+                region.dir.display()
+            ),
+        ));
+    }
+    Ok(files)
+}
+
+/// The format a file's first bytes show.
+fn sniff(path: &Path) -> Result<Option<Format>> {
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io("open", path, e))?;
+    let mut head = [0u8; 4];
+    let mut n = 0;
+    while n < 4 {
+        match f
+            .read(&mut head[n..])
+            .map_err(|e| Error::io("read", path, e))?
+        {
+            0 => break,
+            k => n += k,
+        }
+    }
+    Ok(match &head[..n] {
+        b"LASF" => Some(Format::Las),
+        b"ply\n" | b"ply\r" => Some(Format::Ply),
+        _ => None,
+    })
+}
+
+fn describe(
+    region: &Region,
+    entry: usize,
+    s: &SourceSection,
+    path: PathBuf,
+    index: u16,
+) -> Result<SourceInfo> {
+    let sniffed = sniff(&path)?;
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let format = match (s.format, sniffed) {
+        (Format::Auto, Some(f)) => f,
+        (Format::Auto, None) if ["xyz", "txt", "csv", "pts", "asc"].contains(&ext.as_str()) => {
+            Format::Xyz
+        }
+        (Format::Auto, None) => {
+            return Err(Error::input_at(
+                &path,
+                "byte 0",
+                "unknown format (not LAS/LAZ, not PLY); set `format` in its [[sources]] entry",
+            ))
+        }
+        (Format::Las | Format::Laz, Some(Format::Las)) => Format::Las,
+        (Format::Ply, Some(Format::Ply)) => Format::Ply,
+        (Format::Xyz, None) => Format::Xyz,
+        (declared, _) => {
+            let want = match declared {
+                Format::Las | Format::Laz => "`LASF`",
+                Format::Ply => "`ply`",
+                _ => "text",
+            };
+            return Err(Error::input_at(
+                &path,
+                "byte 0",
+                format!(
+                    "wrong magic bytes for format `{}`: expected {want}; check the file or its `format` in region.toml",
+                    declared.name()
+                ),
+            ));
+        }
+    };
+    let (mut format, count, bounds, file_crs, laz_chunk, detail) = match format {
+        Format::Las => {
+            let h = las_header(&path)?;
+            let detail = format!(
+                "LAS {} format {}{}",
+                h.version,
+                h.point_format,
+                if h.compressed { ", LAZ" } else { "" }
+            );
+            (
+                Format::Las,
+                Some(h.count),
+                Some(h.bounds),
+                h.crs,
+                h.laz_chunk,
+                (detail, h.compressed),
+            )
+        }
+        Format::Ply => {
+            let h = ply_header(&path)?;
+            let detail = format!(
+                "PLY {}{}{}",
+                h.encoding,
+                if h.has_normals { ", normals" } else { "" },
+                if h.has_rgb { ", colours" } else { "" }
+            );
+            (
+                Format::Ply,
+                Some(h.count),
+                None,
+                None,
+                None,
+                (detail, false),
+            )
+        }
+        _ => (
+            Format::Xyz,
+            None,
+            None,
+            None,
+            None,
+            ("text".to_string(), false),
+        ),
+    };
+    if detail.1 {
+        format = Format::Laz;
+    }
+    let (crs, crs_from, crs_label) = match (&s.crs, file_crs) {
+        (Some(c), _) => {
+            let parsed = Crs::parse(c.get_ref()).map_err(|e| region.error_at(c, e))?;
+            (c.get_ref().clone(), "region.toml", parsed.label())
+        }
+        (None, Some((c, from))) => {
+            let parsed = Crs::parse(&c).map_err(|e| {
+                Error::input(
+                    &path,
+                    format!("{e}; its CRS ({from}) is unusable: set `crs` in its [[sources]] entry"),
+                )
+            })?;
+            (c, from, parsed.label())
+        }
+        (None, None) => {
+            return Err(Error::input(
+                &path,
+                format!(
+                    "has no CRS ({}); add `crs = \"EPSG:xxxx\"` to its [[sources]] entry (entry {}, {}) in {}",
+                    match format {
+                        Format::Las | Format::Laz => "no WKT or GeoTIFF records in the header",
+                        _ => "this format carries none",
+                    },
+                    entry + 1,
+                    region.place(s.path.span().start),
+                    region.path.display()
+                ),
+            ))
+        }
+    };
+    let xyz = (format == Format::Xyz)
+        .then(|| xyz_spec(region, s))
+        .transpose()?;
+    let rel = path
+        .strip_prefix(&region.dir)
+        .unwrap_or(&path)
+        .to_string_lossy()
+        .into_owned();
+    Ok(SourceInfo {
+        index,
+        entry,
+        path,
+        rel,
+        format,
+        role: s.role.clone(),
+        crs,
+        crs_from,
+        crs_label,
+        count,
+        bounds,
+        classes: s.classes.clone(),
+        exclude: s.exclude_classes.clone(),
+        xyz,
+        laz_chunk,
+        detail: detail.0,
+    })
+}
+
+fn xyz_spec(region: &Region, s: &SourceSection) -> Result<XyzSpec> {
+    let mut spec = XyzSpec {
+        skip_lines: s.skip_lines,
+        ..Default::default()
+    };
+    if let Some(cols) = &s.columns {
+        spec.columns = cols
+            .iter()
+            .map(|c| {
+                Column::parse(c.get_ref()).ok_or_else(|| {
+                    region.error_at(
+                        c,
+                        format!(
+                            "unknown column `{}` (valid: {})",
+                            c.get_ref(),
+                            Column::NAMES
+                        ),
+                    )
+                })
+            })
+            .collect::<Result<_>>()?;
+        for need in [Column::X, Column::Y, Column::Z] {
+            if !spec.columns.contains(&need) {
+                return Err(region.error_at(&cols[0], "`columns` must name x, y and z"));
+            }
+        }
+    }
+    if let Some(d) = &s.delimiter {
+        let v = d.get_ref();
+        spec.delimiter =
+            match v.as_str() {
+                "auto" => None,
+                _ if v.chars().count() == 1 => v.chars().next(),
+                _ => return Err(region.error_at(
+                    d,
+                    "`delimiter` must be one character (\",\", \";\", \"\\t\", \" \") or \"auto\"",
+                )),
+            };
+    }
+    Ok(spec)
+}
