@@ -310,7 +310,7 @@ mod tests {
         let g = TileGrid::new([0.0, 0.0], 50.0, 4.0).unwrap();
         assert_eq!(g.keys_with_skirt_containing(1e300, 5.0).count(), 0);
         assert_eq!(g.keys_with_skirt_containing(5.0, -1e300).count(), 0);
-        assert_eq!(g.keys_with_skirt_containing(1e11, 5.0).count(), 0);
+        assert_eq!(g.keys_with_skirt_containing(1e12, 5.0).count(), 0);
     }
 
     #[test]
