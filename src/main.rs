@@ -62,6 +62,9 @@ struct IngestArgs {
     /// Memory budget for buffers, e.g. 512MiB or 2GiB.
     #[arg(long, default_value = "2GiB", value_parser = parse_bytes)]
     memory: u64,
+    /// Points read per batch (output does not depend on it).
+    #[arg(long, default_value_t = 65536, value_parser = clap::value_parser!(u32).range(1..=16_777_216))]
+    batch: u32,
 }
 
 fn parse_bytes(s: &str) -> Result<u64, String> {
@@ -146,7 +149,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
             let pb = progress(g);
             let options = IngestOptions {
                 memory: opts.memory,
-                ..Default::default()
+                batch: opts.batch as usize,
             };
             let summary = ingest(&plan, &options, &pb)?;
             pb.finish_and_clear();

@@ -2,7 +2,7 @@
 
 use super::Region;
 use crate::error::{Error, Result};
-use geo::{Coord, Intersects, MultiPolygon, Polygon, Rect};
+use geo::{Coord, MultiPolygon, Polygon, Rect, Relate};
 use tiling::{Bounds2, Crs, CrsTransform, TileGrid, TileKey};
 
 /// The region's extent in the working CRS.
@@ -103,7 +103,10 @@ impl RegionShape {
                             y: b.max[1],
                         },
                     );
-                    mp.intersects(&rect)
+                    // Interiors must overlap: a tile that only touches the boundary of the
+                    // region holds none of it (cores are half-open).
+                    let m = mp.relate(&rect);
+                    m.is_intersects() && !m.is_touches()
                 })
                 .collect(),
         })

@@ -109,11 +109,15 @@ fn expand(region: &Region, s: &SourceSection) -> Result<Vec<PathBuf>> {
         }
         return Ok(vec![full]);
     }
-    let pattern = format!(
-        "{}/{}",
-        glob::Pattern::escape(&region.dir.to_string_lossy()),
-        given
-    );
+    let pattern = if Path::new(given).is_absolute() {
+        given.clone()
+    } else {
+        format!(
+            "{}/{}",
+            glob::Pattern::escape(&region.dir.to_string_lossy()),
+            given
+        )
+    };
     let paths = glob::glob(&pattern)
         .map_err(|e| region.error_at(&s.path, format!("bad glob pattern: {e}")))?;
     let mut files = Vec::new();

@@ -1,0 +1,171 @@
+//! Helpers shared by the integration tests: running the binary, making regions, writing
+//! synthetic LAS files, and reading chunk stores back.
+
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The real LiDAR samples beside the repository (`../shared/data`), or `CITYTILE_SHARED_DATA`.
+pub fn shared_data() -> PathBuf {
+    let p = std::env::var_os("CITYTILE_SHARED_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data"));
+    assert!(
+        p.join("ahn3-delft-3dfier").is_dir(),
+        "the shared LiDAR samples are missing at {}; set CITYTILE_SHARED_DATA to the shared/data folder",
+        p.display()
+    );
+    p
+}
+
+/// The repository's fixtures folder.
+pub fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+/// Runs citytile with `args` in `dir`.
+pub fn citytile(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_citytile"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .expect("citytile runs")
+}
+
+/// Runs citytile and expects success; returns stdout.
+pub fn ok(dir: &Path, args: &[&str]) -> String {
+    let out = citytile(dir, args);
+    assert!(
+        out.status.success(),
+        "citytile {args:?} failed ({:?}):\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Runs citytile, expects exit code 2 (bad input) and a one-line error; returns it.
+pub fn bad_input(dir: &Path, args: &[&str]) -> String {
+    let out = citytile(dir, args);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "expected exit 2 for {args:?}, stderr:\n{err}"
+    );
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(lines.len(), 1, "one error line expected:\n{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    lines[0].to_string()
+}
+
+/// Copies the Montpellier fixture into a fresh temporary folder.
+pub fn montpellier_copy() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let src = fixtures().join("montpellier");
+    std::fs::create_dir_all(dir.path().join("data")).unwrap();
+    for e in std::fs::read_dir(src.join("data")).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), dir.path().join("data").join(e.file_name())).unwrap();
+    }
+    std::fs::copy(src.join("region.toml"), dir.path().join("region.toml")).unwrap();
+    dir
+}
+
+/// Writes `text` as `region.toml` in `dir` and returns its path.
+pub fn write_region(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("region.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// A point for [`write_las`].
+#[derive(Clone, Copy, Debug)]
+pub struct P {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub class: u8,
+}
+
+/// Writes a LAS 1.2 (point format 1) or LAZ file without CRS records.
+pub fn write_las(path: &Path, points: &[P], scale: f64) {
+    let mut b = las::Builder::from((1, 2));
+    b.point_format = las::point::Format::new(1).unwrap();
+    b.transforms = las::Vector {
+        x: las::Transform { scale, offset: 0.0 },
+        y: las::Transform { scale, offset: 0.0 },
+        z: las::Transform { scale, offset: 0.0 },
+    };
+    if path.extension().is_some_and(|e| e == "laz") {
+        b.point_format.is_compressed = true;
+    }
+    let header = b.into_header().unwrap();
+    let mut w = las::Writer::from_path(path, header).unwrap();
+    for p in points {
+        let pt = las::Point {
+            x: p.x,
+            y: p.y,
+            z: p.z,
+            classification: las::point::Classification::new(p.class).unwrap(),
+            gps_time: Some(0.0),
+            ..Default::default()
+        };
+        w.write_point(pt).unwrap();
+    }
+    w.close().unwrap();
+}
+
+/// Every point of a LAS/LAZ file as (x, y, z, class), read independently with the las crate.
+pub fn read_las(path: &Path) -> Vec<(f64, f64, f64, u8)> {
+    let mut r = las::Reader::from_path(path).unwrap();
+    let pd = r.read_all().unwrap();
+    pd.x()
+        .zip(pd.y())
+        .zip(pd.z())
+        .zip(pd.classification())
+        .map(|(((x, y), z), c)| (x, y, z, c))
+        .collect()
+}
+
+/// The store's manifest and each tile's records.
+pub fn read_store(
+    build: &Path,
+) -> (
+    tiling::Manifest,
+    Vec<(tiling::TileEntry, tiling::ChunkFile)>,
+) {
+    let store = build.join("chunks");
+    let m = tiling::Manifest::load(&store.join("manifest.json")).unwrap();
+    let tiles = m
+        .tiles
+        .iter()
+        .map(|t| {
+            let c = tiling::ChunkFile::open(&store.join("tiles").join(&t.file)).unwrap();
+            (t.clone(), c)
+        })
+        .collect();
+    (m, tiles)
+}
+
+/// Every file below `dir` with its bytes, sorted by path (for byte-identity checks).
+pub fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    fn walk(base: &Path, d: &Path, out: &mut Vec<(String, Vec<u8>)>) {
+        for e in std::fs::read_dir(d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(base, &p, out);
+            } else if p.file_name().unwrap() != ".lock" {
+                out.push((
+                    p.strip_prefix(base).unwrap().display().to_string(),
+                    std::fs::read(&p).unwrap(),
+                ));
+            }
+        }
+    }
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
