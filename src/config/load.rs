@@ -96,7 +96,7 @@ mod tests {
         assert_eq!(*r.file.tiling.tile_size.get_ref(), 250.0);
         assert_eq!(*r.file.tiling.skirt.get_ref(), 8.0);
         assert_eq!(r.file.sources[0].role, "lidar");
-        assert_eq!(r.output_dir(), Path::new("./build"));
+        assert_eq!(r.output_dir(), Path::new("build"));
     }
 
     #[test]

@@ -206,8 +206,18 @@ impl Region {
         }
     }
 
+    /// A path from the region file, resolved against its folder (`a.laz`, not `./a.laz`, when
+    /// the region file is in the current folder).
+    pub fn resolve(&self, rel: impl AsRef<std::path::Path>) -> PathBuf {
+        if self.dir == std::path::Path::new(".") {
+            rel.as_ref().to_path_buf()
+        } else {
+            self.dir.join(rel)
+        }
+    }
+
     /// The build folder.
     pub fn output_dir(&self) -> PathBuf {
-        self.dir.join(&self.file.output.dir)
+        self.resolve(&self.file.output.dir)
     }
 }

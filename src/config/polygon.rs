@@ -34,7 +34,7 @@ impl RegionShape {
                 Ok(Some(RegionShape::Bbox(Bounds2::new([x0, y0], [x1, y1]))))
             }
             (None, Some(p)) => {
-                let path = region.dir.join(p.get_ref());
+                let path = region.resolve(p.get_ref());
                 let text = std::fs::read_to_string(&path).map_err(|e| {
                     region.error_at(
                         p,

@@ -28,8 +28,18 @@ pub struct LasHeader {
     pub laz_chunk: Option<u64>,
 }
 
-fn las_err(path: &Path, place: &str, e: impl std::fmt::Display, what: &str) -> Error {
-    Error::input_at(path, place, format!("{e}; {what}"))
+fn las_err(path: &Path, place: &str, e: las::Error, what: &str) -> Error {
+    let truncated = matches!(&e, las::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof)
+        || matches!(&e, las::Error::LasZipError(laz::LasZipError::IoError(io)) if io.kind() == std::io::ErrorKind::UnexpectedEof);
+    if truncated {
+        Error::input_at(
+            path,
+            place,
+            "the file ends early: it is truncated or damaged (or its header announces more than it holds)",
+        )
+    } else {
+        Error::input_at(path, place, format!("{e}; {what}"))
+    }
 }
 
 /// Reads and checks the header of a LAS/LAZ file.

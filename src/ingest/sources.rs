@@ -89,7 +89,7 @@ pub fn resolve(region: &Region) -> Result<Vec<SourceInfo>> {
 fn expand(region: &Region, s: &SourceSection) -> Result<Vec<PathBuf>> {
     let given = s.path.get_ref();
     let is_glob = given.contains(['*', '?', '[']);
-    let full = region.dir.join(given);
+    let full = region.resolve(given);
     if !is_glob {
         if !full.exists() {
             return Err(region.error_at(
@@ -109,7 +109,7 @@ fn expand(region: &Region, s: &SourceSection) -> Result<Vec<PathBuf>> {
         }
         return Ok(vec![full]);
     }
-    let pattern = if Path::new(given).is_absolute() {
+    let pattern = if Path::new(given).is_absolute() || region.dir == Path::new(".") {
         given.clone()
     } else {
         format!(
@@ -173,7 +173,13 @@ fn describe(
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    let format = match (s.format, sniffed) {
+    // A LAS/LAZ/PLY extension declares the format as much as `format` does.
+    let declared = match (s.format, ext.as_str()) {
+        (Format::Auto, "las" | "laz") => Format::Las,
+        (Format::Auto, "ply") => Format::Ply,
+        (f, _) => f,
+    };
+    let format = match (declared, sniffed) {
         (Format::Auto, Some(f)) => f,
         (Format::Auto, None) if ["xyz", "txt", "csv", "pts", "asc"].contains(&ext.as_str()) => {
             Format::Xyz
@@ -198,8 +204,8 @@ fn describe(
                 &path,
                 "byte 0",
                 format!(
-                    "wrong magic bytes for format `{}`: expected {want}; check the file or its `format` in region.toml",
-                    declared.name()
+                    "wrong magic bytes for a {} file: expected {want}; the file is damaged or not what its name or `format` says",
+                    declared.name().to_uppercase()
                 ),
             ));
         }
@@ -286,6 +292,7 @@ fn describe(
         .transpose()?;
     let rel = path
         .strip_prefix(&region.dir)
+        .or_else(|_| path.strip_prefix(""))
         .unwrap_or(&path)
         .to_string_lossy()
         .into_owned();
