@@ -6,6 +6,7 @@ use crate::error::{Error, Result};
 use crate::ingest::sources::{resolve, SourceInfo};
 use crate::ingest::{open_reader, Batch};
 use serde::Serialize;
+use std::collections::HashMap;
 use std::path::PathBuf;
 use tiling::{Bounds2, Crs, CrsTransform, Manifest, TileGrid, TileIndex};
 
@@ -44,6 +45,8 @@ pub struct Plan {
     pub sources: Vec<SourceInfo>,
     /// Each source's 2-D extent in the working CRS (from its header; `None` if it has none).
     pub source_extents: Vec<Option<Bounds2>>,
+    /// Whether each source is already in the working CRS (no reprojection needed).
+    pub same_crs: Vec<bool>,
     /// The region's tiles and their dense indices.
     pub tiles: TileIndex,
     /// Estimated points per tile (core plus skirt), in `tiles` order.
@@ -91,11 +94,22 @@ impl Plan {
             },
         )?;
         let sources = resolve(region)?;
+        // One transform per distinct source CRS: PROJ's set-up costs database look-ups.
+        let mut transforms: HashMap<String, CrsTransform> = HashMap::new();
         let mut source_extents = Vec::with_capacity(sources.len());
+        let mut same_crs = Vec::with_capacity(sources.len());
         for s in &sources {
+            if !transforms.contains_key(&s.crs) {
+                let t = Crs::parse(&s.crs)
+                    .and_then(|c| CrsTransform::new(&c, &working))
+                    .map_err(|e| Error::input(&s.path, e))?;
+                transforms.insert(s.crs.clone(), t);
+            }
+            let t = &transforms[&s.crs];
+            same_crs.push(t.is_identity());
             source_extents.push(match &s.bounds {
                 Some(b) => Some(
-                    extent_in(&s.crs, &working, b.xy())
+                    extent_in(t, b.xy())
                         .map_err(|e| Error::input(&s.path, format!("header bounds: {e}")))?,
                 ),
                 None => None,
@@ -108,7 +122,7 @@ impl Plan {
                 let mut b = Bounds2::empty();
                 for (s, e) in sources.iter().zip(source_extents.iter_mut()) {
                     if e.is_none() {
-                        *e = Some(scan_extent(s, &working)?);
+                        *e = Some(scan_extent(s, &transforms[&s.crs])?);
                     }
                     b = b.union(e.as_ref().expect("just set"));
                 }
@@ -140,6 +154,7 @@ impl Plan {
             extent_from,
             sources,
             source_extents,
+            same_crs,
             tiles,
             estimates,
             estimates_complete,
@@ -160,9 +175,7 @@ impl Plan {
 
 /// A box in `from` as a box in the working CRS, by transforming a 5×5 lattice over it (enough
 /// for the gentle curvature of projections over a source's extent).
-fn extent_in(from: &str, working: &Crs, b: Bounds2) -> std::result::Result<Bounds2, String> {
-    let src = Crs::parse(from).map_err(|e| e.to_string())?;
-    let t = CrsTransform::new(&src, working).map_err(|e| e.to_string())?;
+fn extent_in(t: &CrsTransform, b: Bounds2) -> std::result::Result<Bounds2, String> {
     if t.is_identity() {
         return Ok(b);
     }
@@ -189,9 +202,7 @@ fn extent_in(from: &str, working: &Crs, b: Bounds2) -> std::result::Result<Bound
 }
 
 /// Reads a source without header bounds (PLY, XYZ) to find its extent in the working CRS.
-fn scan_extent(s: &SourceInfo, working: &Crs) -> Result<Bounds2> {
-    let src = Crs::parse(&s.crs).map_err(|e| Error::input(&s.path, e))?;
-    let t = CrsTransform::new(&src, working).map_err(|e| Error::input(&s.path, e))?;
+fn scan_extent(s: &SourceInfo, t: &CrsTransform) -> Result<Bounds2> {
     let mut r = open_reader(s, 0)?;
     let mut batch = Batch::default();
     let mut b = Bounds2::empty();

@@ -109,3 +109,28 @@ fn killed_ingests_resume_to_identical_output() {
         "resumed store differs"
     );
 }
+
+#[test]
+fn headers_that_understate_their_bounds_lose_no_point() {
+    // Source b's header claims it covers only the south-west tile, but its points spread over
+    // all 16: tiles finalised early (when a's units are done) must take b's points later.
+    let honest = tempfile::tempdir().unwrap();
+    let lying = tempfile::tempdir().unwrap();
+    for d in [honest.path(), lying.path()] {
+        write_las(&d.join("a.las"), &city(40_000, 10.0), 0.001);
+        write_las(&d.join("b.las"), &city(900_000, 30.0), 0.001);
+        write_region(
+            d,
+            "[region]\nname = \"c\"\ncrs = \"EPSG:2154\"\nbbox = [5000, 8000, 5400, 8400]\n[[sources]]\npath = \"*.las\"\ncrs = \"EPSG:2154\"\n[tiling]\ntile_size = 100\nskirt = 5\n",
+        );
+    }
+    let b = lying.path().join("b.las");
+    let mut bytes = std::fs::read(&b).unwrap();
+    // LAS header: max x at byte 179, min x 187, max y 195, min y 203.
+    bytes[179..187].copy_from_slice(&5050f64.to_le_bytes());
+    bytes[195..203].copy_from_slice(&8050f64.to_le_bytes());
+    std::fs::write(&b, bytes).unwrap();
+    ok(honest.path(), &["ingest", "region.toml", "--quiet"]);
+    ok(lying.path(), &["ingest", "region.toml", "--quiet", "--threads", "2"]);
+    assert!(snapshot(&honest.path().join("build")) == snapshot(&lying.path().join("build")));
+}

@@ -57,11 +57,28 @@ impl SpillDir {
         self.dir.join(format!("{tile}.spill"))
     }
 
-    /// Appends records to a tile's spill file.
-    pub fn append(&self, tile: u32, recs: &[SpillRecord]) -> Result<()> {
-        let _g = self.locks[tile as usize % STRIPES]
+    fn lock(&self, tile: u32) -> std::sync::MutexGuard<'_, ()> {
+        self.locks[tile as usize % STRIPES]
             .lock()
-            .unwrap_or_else(|p| p.into_inner());
+            .unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Appends records to a tile's spill file; then calls `after` still holding the tile's lock
+    /// (the store uses it to notice appends to tiles it already finalised).
+    pub fn append(&self, tile: u32, recs: &[SpillRecord], after: impl FnOnce()) -> Result<()> {
+        let _g = self.lock(tile);
+        self.append_locked(tile, recs)?;
+        after();
+        Ok(())
+    }
+
+    /// Runs `f` holding a tile's lock, so no append to it is under way.
+    pub fn with_tile<T>(&self, tile: u32, f: impl FnOnce() -> T) -> T {
+        let _g = self.lock(tile);
+        f()
+    }
+
+    fn append_locked(&self, tile: u32, recs: &[SpillRecord]) -> Result<()> {
         let path = self.path(tile);
         let mut f = OpenOptions::new()
             .create(true)
@@ -78,9 +95,16 @@ impl SpillDir {
     }
 }
 
+/// Called for every tile a worker spills to, under the tile's lock, after the append.
+pub trait OnSpill: Sync {
+    /// `tile` just received points.
+    fn spilled(&self, tile: u32);
+}
+
 /// One worker's per-tile buffers.
 pub struct Bins<'a> {
     spill: &'a SpillDir,
+    on_spill: &'a dyn OnSpill,
     bufs: Vec<Vec<SpillRecord>>,
     touched: Vec<u32>,
     held: usize,
@@ -89,9 +113,15 @@ pub struct Bins<'a> {
 
 impl<'a> Bins<'a> {
     /// Buffers for `tiles` tiles holding at most `limit_bytes` before spilling.
-    pub fn new(spill: &'a SpillDir, tiles: usize, limit_bytes: usize) -> Bins<'a> {
+    pub fn new(
+        spill: &'a SpillDir,
+        on_spill: &'a dyn OnSpill,
+        tiles: usize,
+        limit_bytes: usize,
+    ) -> Bins<'a> {
         Bins {
             spill,
+            on_spill,
             bufs: (0..tiles).map(|_| Vec::new()).collect(),
             touched: Vec::new(),
             held: 0,
@@ -119,7 +149,7 @@ impl<'a> Bins<'a> {
         self.touched.sort_unstable();
         for &t in &self.touched {
             let b = &mut self.bufs[t as usize];
-            self.spill.append(t, b)?;
+            self.spill.append(t, b, || self.on_spill.spilled(t))?;
             b.clear();
             if b.capacity() > (1 << 16) {
                 b.shrink_to(1 << 16);

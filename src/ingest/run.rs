@@ -1,8 +1,8 @@
 //! The ingest driver: split sources into work units, read and bin them in parallel, then build
 //! the chunk store and publish its manifest.
 
-use super::bins::{seq, Bins, SpillDir, SpillRecord};
-use super::store::{collect_garbage, finalise};
+use super::bins::{seq, Bins, OnSpill, SpillDir, SpillRecord};
+use super::store::{collect_garbage, finalise_tile, publish_chunks, Budget, Finalised};
 use super::{open_reader, Batch, SourceInfo};
 use crate::config::Format;
 use crate::error::{Error, Result};
@@ -11,6 +11,8 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fs;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::Mutex;
 use std::time::Instant;
 use tiling::{Crs, CrsTransform, Manifest, SourceEntry};
 
@@ -65,6 +67,10 @@ pub struct IngestSummary {
     pub chunks_reused: usize,
     /// Wall time, seconds.
     pub seconds: f64,
+    /// Of which reading, reprojecting and binning.
+    pub seconds_read: f64,
+    /// Of which sorting and writing chunk files and the manifest.
+    pub seconds_write: f64,
     /// Points read per second.
     pub points_per_second: f64,
     /// Peak resident memory of the process, bytes (Linux).
@@ -131,6 +137,99 @@ fn units(sources: &[SourceInfo]) -> Vec<Unit> {
     out
 }
 
+/// Which tiles can be finalised while reading goes on. A tile is finalised as soon as every
+/// unit whose source's extent (from its header) reaches the tile is done, so chunk files are
+/// sorted and written while other sources are still being read. Headers can understate their
+/// bounds: a tile that receives points after it was finalised is marked dirty and finalised
+/// again at the end, so correctness never depends on the headers.
+struct Tracker {
+    expected: Vec<Vec<u32>>,
+    pending: Vec<AtomicU32>,
+    finalised: Vec<AtomicBool>,
+    dirty: Vec<AtomicBool>,
+    done: Mutex<Vec<Option<Finalised>>>,
+}
+
+impl OnSpill for Tracker {
+    fn spilled(&self, tile: u32) {
+        if self.finalised[tile as usize].load(Ordering::SeqCst) {
+            self.dirty[tile as usize].store(true, Ordering::SeqCst);
+        }
+    }
+}
+
+impl Tracker {
+    fn new(plan: &Plan, work: &[Unit], identity: &[bool]) -> Tracker {
+        let n = plan.tiles.len();
+        let all: Vec<u32> = (0..n as u32).collect();
+        let expected: Vec<Vec<u32>> = plan
+            .source_extents
+            .iter()
+            .zip(identity)
+            .map(|(e, same_crs)| match e {
+                Some(e) => {
+                    let size = (e.max[0] - e.min[0]).max(e.max[1] - e.min[1]);
+                    let margin = plan.grid.skirt + 0.01 + if *same_crs { 0.0 } else { 0.01 * size };
+                    plan.grid
+                        .keys_covering(&e.expanded(margin), u64::MAX)
+                        .map(|keys| keys.into_iter().filter_map(|k| plan.tiles.get(k)).collect())
+                        .unwrap_or_else(|_| all.clone())
+                }
+                None => all.clone(),
+            })
+            .collect();
+        let pending: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
+        for u in work {
+            for &t in &expected[u.source] {
+                pending[t as usize].fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        Tracker {
+            expected,
+            pending,
+            finalised: (0..n).map(|_| AtomicBool::new(false)).collect(),
+            dirty: (0..n).map(|_| AtomicBool::new(false)).collect(),
+            done: Mutex::new((0..n).map(|_| None).collect()),
+        }
+    }
+
+    fn finalise(
+        &self,
+        plan: &Plan,
+        spill: &SpillDir,
+        tiles_dir: &std::path::Path,
+        t: u32,
+        budget: &Budget,
+    ) -> Result<()> {
+        let r = finalise_tile(plan, spill, tiles_dir, t, budget, || {
+            self.finalised[t as usize].store(true, Ordering::SeqCst);
+            self.dirty[t as usize].store(false, Ordering::SeqCst);
+        })?;
+        let mut done = self.done.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, Some(old))) = std::mem::replace(&mut done[t as usize], r) {
+            old.abandon();
+        }
+        Ok(())
+    }
+
+    /// A unit is done: finalise the tiles no other unit is expected to touch.
+    fn unit_done(
+        &self,
+        plan: &Plan,
+        spill: &SpillDir,
+        tiles_dir: &std::path::Path,
+        u: &Unit,
+        budget: &Budget,
+    ) -> Result<()> {
+        for &t in &self.expected[u.source] {
+            if self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1 {
+                self.finalise(plan, spill, tiles_dir, t, budget)?;
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Holds the store's lock file for the duration of an ingest.
 struct StoreLock(#[allow(dead_code)] fs::File);
 
@@ -164,21 +263,69 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     let bins_bytes = (opts.memory / (4 * threads as u64)).max(16 << 20) as usize;
 
     let work = units(&plan.sources);
+    // Sources already in the working CRS (the common case) need no PROJ call per unit.
+    let identity = &plan.same_crs;
+    let tracker = Tracker::new(plan, &work, identity);
+    let budget = Budget::new(opts.memory);
     progress.set_length(plan.header_points());
     progress.set_message("reading");
     let per_unit: Vec<Result<(usize, Counts)>> = work
         .par_iter()
         .map(|u| {
-            read_unit(plan, u, &spill, bins_bytes, opts.batch, progress).map(|c| (u.source, c))
+            let c = read_unit(plan, u, identity[u.source], &spill, &tracker, bins_bytes, opts.batch, progress)?;
+            tracker.unit_done(plan, &spill, &tiles_dir, u, &budget)?;
+            Ok((u.source, c))
         })
         .collect();
     let mut counts = vec![Counts::default(); plan.sources.len()];
+    let mut first_error = None;
     for r in per_unit {
-        let (s, c) = r?;
-        counts[s].add(&c);
+        match r {
+            Ok((s, c)) => counts[s].add(&c),
+            Err(e) => {
+                first_error.get_or_insert(e);
+            }
+        }
     }
+    let abandon_all = |tracker: Tracker| {
+        let done = tracker.done.into_inner().unwrap_or_else(|p| p.into_inner());
+        done.into_iter()
+            .flatten()
+            .filter_map(|(_, p)| p)
+            .for_each(|p| p.abandon());
+    };
+    if let Some(e) = first_error {
+        abandon_all(tracker);
+        return Err(e);
+    }
+    let seconds_read = started.elapsed().as_secs_f64();
+    tracing::info!("read and binned {} source(s) in {seconds_read:.2} s", plan.sources.len());
     progress.set_message("writing chunks");
-    let done = finalise(plan, &spill, &tiles_dir, opts.memory, progress)?;
+    // Tiles no unit expected (points beyond a header's bounds) and tiles that received points
+    // after they were finalised.
+    let late: Vec<u32> = (0..plan.tiles.len() as u32)
+        .filter(|&t| {
+            !tracker.finalised[t as usize].load(Ordering::SeqCst)
+                || tracker.dirty[t as usize].load(Ordering::SeqCst)
+        })
+        .collect();
+    if let Err(e) = late
+        .par_iter()
+        .try_for_each(|&t| tracker.finalise(plan, &spill, &tiles_dir, t, &budget))
+    {
+        abandon_all(tracker);
+        return Err(e);
+    }
+    let done = tracker.done.into_inner().unwrap_or_else(|p| p.into_inner());
+    let mut tiles = Vec::new();
+    let mut pending = Vec::new();
+    for (entry, p) in done.into_iter().flatten() {
+        tiles.push(entry);
+        pending.extend(p);
+    }
+    let written = pending.len();
+    let reused = tiles.len() - written;
+    publish_chunks(pending, &tiles_dir)?;
     spill.remove()?;
 
     let sources: Vec<SourceEntry> = plan
@@ -202,7 +349,7 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         plan.crs.clone(),
         plan.grid,
         sources,
-        done.tiles,
+        tiles,
     );
     let manifest_path = store.join("manifest.json");
     manifest
@@ -251,33 +398,47 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         dropped_class: total.class,
         tiles: manifest.tiles.len(),
         points_stored: manifest.stored_points(),
-        chunks_written: done.written,
-        chunks_reused: done.reused,
+        chunks_written: written,
+        chunks_reused: reused,
         seconds,
+        seconds_read,
+        seconds_write: seconds - seconds_read,
         points_per_second: total.read as f64 / seconds.max(1e-9),
         peak_rss_bytes: peak_rss_bytes(),
         threads,
     })
 }
 
+fn source_transform(plan: &Plan, src: &SourceInfo) -> Result<CrsTransform> {
+    let from = Crs::parse(&src.crs).map_err(|e| Error::input(&src.path, e))?;
+    let to = Crs::parse(&plan.crs).map_err(|e| Error::input(&plan.region_path, e))?;
+    CrsTransform::new(&from, &to).map_err(|e| Error::input(&src.path, e))
+}
+
+#[allow(clippy::too_many_arguments)]
 fn read_unit(
     plan: &Plan,
     u: &Unit,
+    identity: bool,
     spill: &SpillDir,
+    tracker: &Tracker,
     bins_bytes: usize,
     batch_size: usize,
     progress: &ProgressBar,
 ) -> Result<Counts> {
     let src = &plan.sources[u.source];
-    let from = Crs::parse(&src.crs).map_err(|e| Error::input(&src.path, e))?;
-    let to = Crs::parse(&plan.crs).map_err(|e| Error::input(&plan.region_path, e))?;
-    let transform = CrsTransform::new(&from, &to).map_err(|e| Error::input(&src.path, e))?;
+    let transform = if identity {
+        None
+    } else {
+        Some(source_transform(plan, src)?)
+    };
     let mut reader = open_reader(src, u.start)?;
-    let mut bins = Bins::new(spill, plan.tiles.len(), bins_bytes);
+    let mut bins = Bins::new(spill, tracker, plan.tiles.len(), bins_bytes);
     let mut batch = Batch::default();
     let mut c = Counts::default();
     let mut index = u.start;
     let grid = plan.grid;
+    let mut keys = [tiling::TileKey { i: 0, j: 0 }; 4];
     loop {
         let want = match u.count {
             Some(n) => (n - (index - u.start)).min(batch_size as u64) as usize,
@@ -290,9 +451,10 @@ fn read_unit(
         if n == 0 {
             break;
         }
-        transform
-            .transform(&mut batch.x, &mut batch.y, &mut batch.z)
-            .map_err(|e| Error::input(&src.path, e))?;
+        if let Some(t) = &transform {
+            t.transform(&mut batch.x, &mut batch.y, &mut batch.z)
+                .map_err(|e| Error::input(&src.path, e))?;
+        }
         for k in 0..n {
             let (x, y, z) = (batch.x[k], batch.y[k], batch.z[k]);
             let a = batch.attrs[k];
@@ -306,7 +468,8 @@ fn read_unit(
             }
             let s = seq(src.index, index + k as u64);
             let mut kept = false;
-            for key in grid.keys_with_skirt_containing(x, y) {
+            let n_keys = grid.skirt_keys(x, y, &mut keys);
+            for &key in &keys[..n_keys] {
                 let Some(t) = plan.tiles.get(key) else {
                     continue;
                 };

@@ -7,6 +7,7 @@ use super::xyz::Column;
 pub use super::xyz::XyzSpec;
 use crate::config::{Format, Region, SourceSection};
 use crate::error::{Error, Result};
+use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use tiling::{Bounds3, Crs};
@@ -60,6 +61,8 @@ impl SourceInfo {
 /// file order, the files of a glob sorted by path.
 pub fn resolve(region: &Region) -> Result<Vec<SourceInfo>> {
     let mut out: Vec<SourceInfo> = Vec::new();
+    // Parsing a CRS costs PROJ database look-ups; sources usually share one.
+    let mut labels: HashMap<String, String> = HashMap::new();
     for (entry, s) in region.file.sources.iter().enumerate() {
         let files = expand(region, s)?;
         for path in files {
@@ -79,7 +82,7 @@ pub fn resolve(region: &Region) -> Result<Vec<SourceInfo>> {
                     "more than 65535 source files; merge small files or split the region",
                 ));
             }
-            let info = describe(region, entry, s, path, out.len() as u16)?;
+            let info = describe(region, entry, s, path, out.len() as u16, &mut labels)?;
             out.push(info);
         }
     }
@@ -167,6 +170,7 @@ fn describe(
     s: &SourceSection,
     path: PathBuf,
     index: u16,
+    labels: &mut HashMap<String, String>,
 ) -> Result<SourceInfo> {
     let sniffed = sniff(&path)?;
     let ext = path
@@ -257,19 +261,27 @@ fn describe(
     if detail.1 {
         format = Format::Laz;
     }
+    let mut label_of = |def: &str| -> std::result::Result<String, tiling::CrsError> {
+        if let Some(l) = labels.get(def) {
+            return Ok(l.clone());
+        }
+        let l = Crs::parse(def)?.label();
+        labels.insert(def.to_string(), l.clone());
+        Ok(l)
+    };
     let (crs, crs_from, crs_label) = match (&s.crs, file_crs) {
         (Some(c), _) => {
-            let parsed = Crs::parse(c.get_ref()).map_err(|e| region.error_at(c, e))?;
-            (c.get_ref().clone(), "region.toml", parsed.label())
+            let label = label_of(c.get_ref()).map_err(|e| region.error_at(c, e))?;
+            (c.get_ref().clone(), "region.toml", label)
         }
         (None, Some((c, from))) => {
-            let parsed = Crs::parse(&c).map_err(|e| {
+            let label = label_of(&c).map_err(|e| {
                 Error::input(
                     &path,
                     format!("{e}; its CRS ({from}) is unusable: set `crs` in its [[sources]] entry"),
                 )
             })?;
-            (c, from, parsed.label())
+            (c, from, label)
         }
         (None, None) => {
             return Err(Error::input(

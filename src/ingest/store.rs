@@ -7,31 +7,29 @@ use crate::error::{Error, Result};
 use crate::plan::Plan;
 use rayon::prelude::*;
 use std::fs;
-use std::io::Read;
 use std::path::Path;
 use std::sync::{Condvar, Mutex};
-use tiling::chunk::{chunk_digest, chunk_header, write_chunk};
+use tiling::atomic::{sync_dir, PendingFile};
+use tiling::chunk::{chunk_digest, chunk_header, write_chunk_pending};
 use tiling::{Bounds3, PointRecord, TileEntry};
-
-/// What finalising did.
-pub struct Finalised {
-    /// Entries of the non-empty tiles, in tile order.
-    pub tiles: Vec<TileEntry>,
-    /// Chunk files written.
-    pub written: usize,
-    /// Chunk files already present with the same content.
-    pub reused: usize,
-}
 
 /// A byte budget shared by parallel workers: a job waits until its bytes fit, except that one
 /// job always runs (a tile larger than the budget is processed alone).
-struct Budget {
+pub struct Budget {
     used: Mutex<u64>,
     freed: Condvar,
     limit: u64,
 }
 
 impl Budget {
+    /// A budget of `limit` bytes.
+    pub fn new(limit: u64) -> Budget {
+        Budget {
+            used: Mutex::new(0),
+            freed: Condvar::new(),
+            limit,
+        }
+    }
     fn acquire(&self, n: u64) {
         let mut used = self.used.lock().unwrap_or_else(|p| p.into_inner());
         while *used > 0 && *used + n > self.limit {
@@ -45,87 +43,97 @@ impl Budget {
     }
 }
 
-/// Turns every tile's spill file into a chunk file in `tiles_dir`.
-pub fn finalise(
-    plan: &Plan,
-    spill: &SpillDir,
-    tiles_dir: &Path,
-    memory: u64,
-    progress: &indicatif::ProgressBar,
-) -> Result<Finalised> {
-    let jobs: Vec<(u32, u64)> = (0..plan.tiles.len() as u32)
-        .filter_map(|t| fs::metadata(spill.path(t)).ok().map(|m| (t, m.len())))
-        .collect();
-    progress.set_length(jobs.len() as u64);
-    progress.set_position(0);
-    // Sorting needs the records twice over (spill + chunk form).
-    let budget = Budget {
-        used: Mutex::new(0),
-        freed: Condvar::new(),
-        limit: memory,
-    };
-    let results: Vec<Result<(TileEntry, bool)>> = jobs
-        .par_iter()
-        .map(|&(t, bytes)| {
-            let need = bytes * 2;
-            budget.acquire(need);
-            let r = finalise_tile(plan, spill, tiles_dir, t);
-            budget.release(need);
-            progress.inc(1);
-            r
-        })
-        .collect();
-    let mut tiles = Vec::with_capacity(results.len());
-    let (mut written, mut reused) = (0, 0);
-    for r in results {
-        let (entry, was_written) = r?;
-        if was_written {
-            written += 1;
-        } else {
-            reused += 1;
-        }
-        tiles.push(entry);
-    }
-    Ok(Finalised {
-        tiles,
-        written,
-        reused,
-    })
-}
+/// A finalised tile: its manifest entry and, if its chunk is new, the file on its way to disk.
+pub type Finalised = (TileEntry, Option<PendingFile>);
 
-fn read_spill(path: &Path) -> Result<Vec<SpillRecord>> {
-    let mut f = fs::File::open(path).map_err(|e| Error::io("read", path, e))?;
-    let len = f.metadata().map_err(|e| Error::io("read", path, e))?.len() as usize;
-    let size = std::mem::size_of::<SpillRecord>();
-    if !len.is_multiple_of(size) {
-        return Err(Error::Internal(format!(
-            "{}: spill file of {len} bytes is not whole records",
-            path.display()
-        )));
-    }
-    let mut recs = vec![SpillRecord::default(); len / size];
-    f.read_exact(bytemuck::cast_slice_mut(&mut recs))
-        .map_err(|e| Error::io("read", path, e))?;
-    Ok(recs)
-}
-
-fn finalise_tile(
+/// Sorts a tile's spill into its chunk file, within the memory budget. The spill file stays
+/// (the tile may receive more points if a source's header understated its bounds).
+/// `mark` runs under the tile's spill lock just before the spill is read.
+pub fn finalise_tile(
     plan: &Plan,
     spill: &SpillDir,
     tiles_dir: &Path,
     t: u32,
-) -> Result<(TileEntry, bool)> {
-    let key = plan.tiles.keys()[t as usize];
-    let spill_path = spill.path(t);
-    let mut recs = read_spill(&spill_path)?;
-    // Sequence numbers are unique, so an unstable sort gives one order.
-    if recs.len() > 1 << 16 {
-        recs.par_sort_unstable_by_key(|r| r.seq);
-    } else {
-        recs.sort_unstable_by_key(|r| r.seq);
+    budget: &Budget,
+    mark: impl FnOnce(),
+) -> Result<Option<Finalised>> {
+    let path = spill.path(t);
+    let Ok(meta) = fs::metadata(&path) else {
+        spill.with_tile(t, mark);
+        return Ok(None);
+    };
+    let need = meta.len() * 2;
+    budget.acquire(need);
+    let r = spill
+        .with_tile(t, || {
+            mark();
+            map_spill(&path)
+        })
+        .and_then(|map| sorted_records(&map))
+        .and_then(|recs| write_tile(plan, tiles_dir, t, recs));
+    budget.release(need);
+    r.map(Some)
+}
+
+/// Waits for every new chunk file (their writeback started as each was written) and renames
+/// them into place, then makes the renames durable, so a manifest written after this names
+/// only complete files.
+pub fn publish_chunks(pending: Vec<PendingFile>, tiles_dir: &Path) -> Result<()> {
+    pending
+        .into_par_iter()
+        .map(|p| {
+            let path = p.path().to_path_buf();
+            p.finish().map_err(|e| Error::io("write", &path, e))
+        })
+        .collect::<Result<Vec<()>>>()?;
+    sync_dir(tiles_dir).map_err(|e| Error::io("sync", tiles_dir, e))
+}
+
+/// A tile's spill file, mapped read-only. Appends after mapping are not seen (and are caught by
+/// the dirty flag), so the mapping is a consistent snapshot.
+fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
+    let f = fs::File::open(path).map_err(|e| Error::io("read", path, e))?;
+    // SAFETY: spill files are only ever appended to; the mapped prefix never changes.
+    let map = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::io("map", path, e))?;
+    if !map.len().is_multiple_of(std::mem::size_of::<SpillRecord>()) {
+        return Err(Error::Internal(format!(
+            "{}: spill file of {} bytes is not whole records",
+            path.display(),
+            map.len()
+        )));
     }
-    let records: Vec<PointRecord> = recs.iter().map(|r| r.rec).collect();
-    drop(recs);
+    Ok(map)
+}
+
+/// The records of a spill in sequence order.
+fn sorted_records(map: &[u8]) -> Result<Vec<PointRecord>> {
+    let recs: &[SpillRecord] = bytemuck::try_cast_slice(map)
+        .map_err(|e| Error::Internal(format!("spill mapping: {e}")))?;
+    if recs.len() > u32::MAX as usize {
+        return Err(Error::Input(format!(
+            "a tile holds {} points, more than 4.29 billion; use smaller tiles",
+            recs.len()
+        )));
+    }
+    // Sort (key, index) pairs, not 48-byte records. The spill is a concatenation of runs already
+    // in order (one per flush of a worker), which the stable sort detects and merges; keys are
+    // unique, so there is one order.
+    let mut order: Vec<(u64, u32)> = recs
+        .iter()
+        .enumerate()
+        .map(|(i, r)| (r.seq, i as u32))
+        .collect();
+    if order.len() > 1 << 16 {
+        order.par_sort_by_key(|o| o.0);
+    } else {
+        order.sort_by_key(|o| o.0);
+    }
+    Ok(order.iter().map(|o| recs[o.1 as usize].rec).collect())
+}
+
+/// Writes one tile's chunk (returned pending), or finds it already written.
+fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: Vec<PointRecord>) -> Result<Finalised> {
+    let key = plan.tiles.keys()[t as usize];
     let o = plan.grid.tile_origin(key);
     let origin = [o[0], o[1], 0.0];
     let mut bounds = Bounds3::empty();
@@ -141,11 +149,14 @@ fn finalise_tile(
     let file = format!("{key}-{}.pts", &digest[..16]);
     let path = tiles_dir.join(&file);
     let expected_len = 64 + records.len() as u64 * std::mem::size_of::<PointRecord>() as u64;
+    // Files under their final name are complete (renamed only after fsync), and the name
+    // carries the content digest: an equal file needs no rewrite.
     let exists = fs::metadata(&path).is_ok_and(|m| m.len() == expected_len);
-    if !exists {
-        write_chunk(&path, &header, &records).map_err(|e| Error::io("write", &path, e))?;
-    }
-    fs::remove_file(&spill_path).map_err(|e| Error::io("remove", &spill_path, e))?;
+    let pending = if exists {
+        None
+    } else {
+        Some(write_chunk_pending(&path, &header, &records).map_err(|e| Error::io("write", &path, e))?)
+    };
     Ok((
         TileEntry {
             key,
@@ -155,7 +166,7 @@ fn finalise_tile(
             bounds,
             digest,
         },
-        !exists,
+        pending,
     ))
 }
 

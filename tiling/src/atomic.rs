@@ -48,6 +48,58 @@ impl AtomicFile {
     }
 }
 
+impl AtomicFile {
+    /// Flushes the data and asks the OS to start writing it to disk, without waiting, and
+    /// leaves the file under its temporary name. [`PendingFile::finish`] later waits for the
+    /// data and renames it into place, so many files can reach the disk in parallel while the
+    /// caller computes, and a final name never holds a partial file.
+    pub fn into_pending(mut self) -> io::Result<PendingFile> {
+        let file = self.file.take().expect("not committed");
+        let file = file.into_inner().map_err(|e| e.into_error())?;
+        start_writeback(&file);
+        Ok(PendingFile {
+            path: self.path.clone(),
+            tmp: self.tmp.clone(),
+        })
+    }
+}
+
+#[cfg(target_os = "linux")]
+fn start_writeback(f: &File) {
+    use std::os::fd::AsRawFd;
+    // SAFETY: a valid open descriptor; the call only schedules writeback.
+    unsafe {
+        libc::sync_file_range(f.as_raw_fd(), 0, 0, libc::SYNC_FILE_RANGE_WRITE);
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn start_writeback(_: &File) {}
+
+/// A fully written file under its temporary name, on its way to disk.
+#[derive(Debug)]
+pub struct PendingFile {
+    path: PathBuf,
+    tmp: PathBuf,
+}
+
+impl PendingFile {
+    /// Waits until the data is on disk and renames the file into place. Sync the folder
+    /// afterwards ([`sync_dir`]) to make the renames durable.
+    pub fn finish(self) -> io::Result<()> {
+        File::open(&self.tmp)?.sync_all()?;
+        fs::rename(&self.tmp, &self.path)
+    }
+    /// Where the file will be.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+    /// Removes the temporary file.
+    pub fn abandon(self) {
+        let _ = fs::remove_file(&self.tmp);
+    }
+}
+
 impl Write for AtomicFile {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         self.file.as_mut().expect("not committed").write(buf)
@@ -104,5 +156,13 @@ mod tests {
         assert_eq!(leftovers.len(), 1, "temporary file left behind");
         write_atomic(&p, b"three").unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"three");
+
+        let mut f = AtomicFile::create(&p).unwrap();
+        f.write_all(b"four").unwrap();
+        let pending = f.into_pending().unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"three", "not in place before finish");
+        pending.finish().unwrap();
+        assert_eq!(fs::read(&p).unwrap(), b"four");
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 }

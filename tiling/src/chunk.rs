@@ -11,7 +11,7 @@ use std::fs::File;
 use std::io::{self, Write};
 use std::path::Path;
 
-use crate::atomic::AtomicFile;
+use crate::atomic::{AtomicFile, PendingFile};
 use crate::grid::TileKey;
 
 /// The chunk file's format version; files of another version are refused on open.
@@ -93,19 +93,35 @@ pub fn chunk_header(key: TileKey, origin: [f64; 3], count: u64) -> ChunkHeader {
 pub fn chunk_digest(header: &ChunkHeader, records: &[PointRecord]) -> String {
     let mut hasher = blake3::Hasher::new();
     hasher.update(bytemuck::bytes_of(header));
-    hasher.update(bytemuck::cast_slice(records));
+    let bytes: &[u8] = bytemuck::cast_slice(records);
+    if bytes.len() > 1 << 22 {
+        hasher.update_rayon(bytes);
+    } else {
+        hasher.update(bytes);
+    }
     hasher.finalize().to_hex().to_string()
 }
 
 /// Writes a chunk file atomically.
 pub fn write_chunk(path: &Path, header: &ChunkHeader, records: &[PointRecord]) -> io::Result<()> {
+    write_chunk_pending(path, header, records)?.finish()?;
+    crate::atomic::sync_dir(path.parent().unwrap_or(Path::new(".")))
+}
+
+/// Writes a chunk file under a temporary name and starts its writeback; it appears at `path`
+/// when [`PendingFile::finish`] is called.
+pub fn write_chunk_pending(
+    path: &Path,
+    header: &ChunkHeader,
+    records: &[PointRecord],
+) -> io::Result<PendingFile> {
     debug_assert_eq!(header.count, records.len() as u64);
     let mut f = AtomicFile::create(path)?;
     f.write_all(bytemuck::bytes_of(header))?;
     for block in records.chunks(1 << 16) {
         f.write_all(bytemuck::cast_slice(block))?;
     }
-    f.commit()
+    f.into_pending()
 }
 
 /// A chunk file opened read-only through a memory map.

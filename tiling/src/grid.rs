@@ -94,8 +94,17 @@ impl TileGrid {
         })
     }
 
+    #[inline]
     fn index(&self, v: f64, axis: usize) -> i64 {
-        ((v - self.origin[axis]) / self.tile_size).floor() as i64
+        // floor() without a libm call (baseline x86-64 has no rounding instruction): truncate,
+        // then step down for negative non-integers. `as` saturates, so huge values stay huge.
+        let q = (v - self.origin[axis]) / self.tile_size;
+        let t = q as i64;
+        if (t as f64) > q {
+            t - 1
+        } else {
+            t
+        }
     }
 
     /// The tile whose core holds (x, y). Coordinates must be finite and within the index range
@@ -127,30 +136,52 @@ impl TileGrid {
     /// Every tile whose core-plus-skirt (half-open) contains (x, y): one tile inside a core, up to
     /// four near a corner. Ordered by (j, i).
     pub fn keys_with_skirt_containing(&self, x: f64, y: f64) -> impl Iterator<Item = TileKey> {
-        let s = self.skirt;
-        // Coordinates beyond the i32 key range (e.g. 1e300) belong to no tile.
-        let lim = i32::MAX as i64;
-        let ok = |v: i64| (-lim..lim).contains(&v);
-        // Tile i's skirted box is [x0 - s, x0 + size + s): the candidates are the tiles whose
-        // cores hold x - s .. x + s; the filter settles the half-open edges exactly.
-        let i0 = self.index(x - s, 0);
-        let i1 = self.index(x + s, 0);
-        let j0 = self.index(y - s, 1);
-        let j1 = self.index(y + s, 1);
-        let (i0, i1, j0, j1) = if ok(i0) && ok(i1) && ok(j0) && ok(j1) {
-            (i0, i1, j0, j1)
-        } else {
-            (0, -1, 0, -1)
+        let mut keys = [TileKey { i: 0, j: 0 }; 4];
+        let n = self.skirt_keys(x, y, &mut keys);
+        keys.into_iter().take(n)
+    }
+
+    /// The tiles of [`TileGrid::keys_with_skirt_containing`] written into `out`; returns how many.
+    /// The hot path of binning: no iterator state, one division per axis.
+    #[inline]
+    pub fn skirt_keys(&self, x: f64, y: f64, out: &mut [TileKey; 4]) -> usize {
+        let (Some(xs), Some(ys)) = (self.axis_candidates(x, 0), self.axis_candidates(y, 1)) else {
+            return 0;
         };
-        let grid = *self;
-        (j0..=j1).flat_map(move |j| {
-            (i0..=i1).filter_map(move |i| {
-                let k = TileKey {
-                    i: i as i32,
-                    j: j as i32,
-                };
-                grid.skirt_bounds(k).contains_half_open(x, y).then_some(k)
-            })
+        let mut n = 0;
+        for j in ys.iter().flatten() {
+            for i in xs.iter().flatten() {
+                out[n] = TileKey { i: *i, j: *j };
+                n += 1;
+            }
+        }
+        n
+    }
+
+    /// The (at most two, ascending) indices along one axis whose skirted interval holds v:
+    /// tile k's interval is [o + k·size − skirt, o + (k+1)·size + skirt).
+    #[inline]
+    fn axis_candidates(&self, v: f64, axis: usize) -> Option<[Option<i32>; 2]> {
+        let lim = i32::MAX as i64;
+        let k = self.index(v, axis);
+        if !(-lim + 1..lim - 1).contains(&k) {
+            return None;
+        }
+        let lo = self.origin[axis] + k as f64 * self.tile_size;
+        let hi = lo + self.tile_size;
+        let s = self.skirt;
+        // v lies in tile k's core, so in its skirted interval (floor may round at the edge:
+        // check it like the neighbours).
+        let inside = |t: i64| {
+            let a = self.origin[axis] + t as f64 * self.tile_size;
+            v >= a - s && v < a + self.tile_size + s
+        };
+        let prev = (v < lo + s && inside(k - 1)).then_some(k as i32 - 1);
+        let next = (v >= hi - s && inside(k + 1)).then_some(k as i32 + 1);
+        let this = inside(k).then_some(k as i32);
+        Some(match (prev, this, next) {
+            (Some(p), t, _) => [Some(p), t],
+            (None, t, n) => [t, n],
         })
     }
 

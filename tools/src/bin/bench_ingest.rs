@@ -1,1 +1,124 @@
-fn main() {}
+//! Ingest benchmark (issue: foundation). In one run, on the Montpellier fixture scaled to ~2M
+//! and ~20M points as LAS and LAZ:
+//! - raw decode rate: every point read with the `las` crate and discarded, over the same 1M-point
+//!   ranges and the same thread pool as the ingest (the reference);
+//! - `citytile ingest` (a child process, all cores): points/s and peak RSS;
+//! and prints ingest / raw-decode ratios (target ≥ 0.7) and peak RSS 20M / 2M (target ≤ 1.2).
+//!
+//! Run: `cargo run --release -p citytile-tools --bin bench_ingest` (data go to tools/data/).
+
+use anyhow::Context;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn citytile() -> PathBuf {
+    root().join("target/release/citytile")
+}
+
+fn dataset(copies: usize, compressed: bool) -> anyhow::Result<PathBuf> {
+    let name = format!("scaled_{copies}x_{}", if compressed { "laz" } else { "las" });
+    let dir = root().join("tools/data").join(&name);
+    let marker = dir.join("COMPLETE");
+    if !marker.exists() {
+        let t = Instant::now();
+        let _ = std::fs::remove_dir_all(&dir);
+        let n = citytile_tools::scale_fixture(
+            &root().join("fixtures/montpellier/data"),
+            &dir.join("data"),
+            copies,
+            5,
+            10,
+            compressed,
+        )?;
+        std::fs::write(
+            dir.join("region.toml"),
+            "[region]\nname = \"scaled\"\ncrs = \"EPSG:2154\"\n[[sources]]\npath = \"data/*\"\n[tiling]\ntile_size = 100\nskirt = 4\n",
+        )?;
+        std::fs::write(&marker, n.to_string())?;
+        eprintln!("generated {name}: {n} points in {:.1} s", t.elapsed().as_secs_f64());
+    }
+    Ok(dir)
+}
+
+struct Row {
+    name: String,
+    points: u64,
+    raw_1t: f64,
+    raw: f64,
+    ingest: f64,
+    rss: u64,
+}
+
+fn measure(copies: usize, compressed: bool) -> anyhow::Result<Row> {
+    let dir = dataset(copies, compressed)?;
+    let data = dir.join("data");
+    // Warm the page cache so neither side pays for the disk.
+    citytile_tools::raw_decode(&data, 1_000_000)?;
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let t = Instant::now();
+    let n = one.install(|| citytile_tools::raw_decode(&data, 1_000_000))?;
+    let raw_1t = n as f64 / t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let n2 = citytile_tools::raw_decode(&data, 1_000_000)?;
+    let raw = n2 as f64 / t.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(dir.join("build"));
+    let out = Command::new(citytile())
+        .args(["ingest", "region.toml", "--json", "--quiet"])
+        .current_dir(&dir)
+        .output()
+        .context("run citytile (build it first: cargo build --release)")?;
+    anyhow::ensure!(out.status.success(), "ingest failed: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    let ingest = v["ingest"]["points_per_second"].as_f64().unwrap_or(0.0);
+    let rss = v["ingest"]["peak_rss_bytes"].as_u64().unwrap_or(0);
+    anyhow::ensure!(v["ingest"]["points_read"].as_u64() == Some(n), "ingest read a different count");
+    Ok(Row {
+        name: format!("{}M {}", (n as f64 / 1e6).round(), if compressed { "LAZ" } else { "LAS" }),
+        points: n,
+        raw_1t,
+        raw,
+        ingest,
+        rss,
+    })
+}
+
+fn main() -> anyhow::Result<()> {
+    let threads = rayon::current_num_threads();
+    println!("ingest benchmark, {threads} threads; rates in million points per second\n");
+    println!(
+        "{:<10} {:>11} {:>12} {:>12} {:>12} {:>15} {:>13}",
+        "dataset", "points", "raw 1 thr", "raw all", "ingest", "ingest/raw all", "peak RSS MiB"
+    );
+    let mut rows = Vec::new();
+    for compressed in [false, true] {
+        for copies in [5, 50] {
+            let r = measure(copies, compressed)?;
+            println!(
+                "{:<10} {:>11} {:>12.2} {:>12.2} {:>12.2} {:>15.2} {:>13.0}",
+                r.name,
+                r.points,
+                r.raw_1t / 1e6,
+                r.raw / 1e6,
+                r.ingest / 1e6,
+                r.ingest / r.raw,
+                r.rss as f64 / (1 << 20) as f64
+            );
+            rows.push(r);
+        }
+    }
+    println!();
+    for pair in rows.chunks(2) {
+        println!(
+            "peak RSS {} / {}: {:.2} (target ≤ 1.2)",
+            pair[1].name,
+            pair[0].name,
+            pair[1].rss as f64 / pair[0].rss as f64
+        );
+    }
+    Ok(())
+}

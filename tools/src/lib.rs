@@ -1,0 +1,104 @@
+//! Shared pieces of citytile's fixture generators and benchmarks (not part of the product).
+
+use std::path::Path;
+
+/// Writes `copies` copies of the Montpellier fixture (six LAZ files, 405,937 points, 150 m ×
+/// 100 m) side by side, `per_file` copies per output file, as LAS or LAZ 1.4 format 8 with the
+/// source's CRS. Copies are laid out in rows of `cols` blocks. Streams: one copy in memory.
+pub fn scale_fixture(
+    fixture_dir: &Path,
+    out_dir: &Path,
+    copies: usize,
+    per_file: usize,
+    cols: usize,
+    compressed: bool,
+) -> anyhow::Result<u64> {
+    std::fs::create_dir_all(out_dir)?;
+    let mut files: Vec<_> = std::fs::read_dir(fixture_dir)?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<Result<_, _>>()?;
+    files.retain(|p| p.extension().is_some_and(|e| e == "laz"));
+    files.sort();
+    let mut block: Vec<las::Point> = Vec::new();
+    let mut header = None;
+    for f in &files {
+        let mut r = las::Reader::from_path(f)?;
+        if header.is_none() {
+            header = Some(r.header().clone());
+        }
+        let pd = r.read_all()?;
+        // las 0.11's `points()` leaves `nir` unset for formats 8 and 10; the column has it.
+        let nir: Vec<u16> = pd.nir().map(|n| n.collect()).unwrap_or_default();
+        for (k, p) in pd.points().enumerate() {
+            let mut p = p?;
+            if let Some(n) = nir.get(k) {
+                p.nir = Some(*n);
+            }
+            block.push(p);
+        }
+    }
+    let header = header.ok_or_else(|| anyhow::anyhow!("no LAZ files in {}", fixture_dir.display()))?;
+    let (x0, y0) = (770_500.0, 6_277_500.0);
+    let mut written = 0u64;
+    let ext = if compressed { "laz" } else { "las" };
+    for file in 0..copies.div_ceil(per_file) {
+        let mut b = las::Builder::from(header.clone());
+        b.point_format.is_compressed = compressed;
+        let mut w = las::Writer::from_path(out_dir.join(format!("part_{file:03}.{ext}")), b.into_header()?)?;
+        for c in file * per_file..((file + 1) * per_file).min(copies) {
+            let (dx, dy) = ((c % cols) as f64 * 150.0, (c / cols) as f64 * 100.0);
+            for p in &block {
+                let mut q = p.clone();
+                q.x = x0 + (p.x - x0) + dx;
+                q.y = y0 + (p.y - y0) + dy;
+                w.write_point(q)?;
+                written += 1;
+            }
+        }
+        w.close()?;
+    }
+    Ok(written)
+}
+
+/// Reads every point of every LAS/LAZ file in `dir` with the `las` crate and discards it,
+/// in ranges of `unit` points spread over the current rayon pool: the raw decode rate.
+pub fn raw_decode(dir: &Path, unit: u64) -> anyhow::Result<u64> {
+    use rayon::prelude::*;
+    let mut files: Vec<_> = std::fs::read_dir(dir)?
+        .map(|e| e.map(|e| e.path()))
+        .collect::<Result<_, _>>()?;
+    files.sort();
+    let mut units = Vec::new();
+    for f in &files {
+        let n = las::Reader::from_path(f)?.header().number_of_points();
+        let mut s = 0;
+        while s < n {
+            units.push((f.clone(), s, unit.min(n - s)));
+            s += unit;
+        }
+    }
+    let counts: Vec<anyhow::Result<u64>> = units
+        .par_iter()
+        .map(|(f, start, count)| {
+            let file = std::io::BufReader::with_capacity(1 << 20, std::fs::File::open(f)?);
+            let mut r = las::Reader::with_options(
+                file,
+                las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
+            )?;
+            r.seek(*start)?;
+            let mut pd = las::PointDataBuilder::new().for_header(r.header()).build();
+            let (mut left, mut sum) = (*count, 0.0f64);
+            while left > 0 {
+                let n = r.fill_points(left.min(1 << 16), &mut pd)?;
+                if n == 0 {
+                    break;
+                }
+                sum += pd.x().sum::<f64>();
+                left -= n;
+            }
+            std::hint::black_box(sum);
+            Ok(*count - left)
+        })
+        .collect();
+    counts.into_iter().sum()
+}
