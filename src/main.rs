@@ -195,7 +195,20 @@ fn run(cli: &Cli) -> Result<(), Error> {
     Ok(())
 }
 
+/// glibc raises its mmap threshold each time a large block is freed, after which large
+/// buffers come from the heap and are never returned: peak memory then creeps up with the
+/// number of tiles processed. A fixed 1 MiB threshold keeps large buffers in their own mappings,
+/// returned on free, so peak memory depends on the largest tile, not on the city.
+fn pin_malloc_mmap_threshold() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt is called once, before any other thread exists.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
+    }
+}
+
 fn main() -> ExitCode {
+    pin_malloc_mmap_threshold();
     let cli = Cli::parse();
     init_logs(&cli.global);
     match run(&cli) {

@@ -131,6 +131,9 @@ fn headers_that_understate_their_bounds_lose_no_point() {
     bytes[195..203].copy_from_slice(&8050f64.to_le_bytes());
     std::fs::write(&b, bytes).unwrap();
     ok(honest.path(), &["ingest", "region.toml", "--quiet"]);
-    ok(lying.path(), &["ingest", "region.toml", "--quiet", "--threads", "2"]);
+    ok(
+        lying.path(),
+        &["ingest", "region.toml", "--quiet", "--threads", "2"],
+    );
     assert!(snapshot(&honest.path().join("build")) == snapshot(&lying.path().join("build")));
 }

@@ -150,10 +150,8 @@ impl<'a> Bins<'a> {
         for &t in &self.touched {
             let b = &mut self.bufs[t as usize];
             self.spill.append(t, b, || self.on_spill.spilled(t))?;
-            b.clear();
-            if b.capacity() > (1 << 16) {
-                b.shrink_to(1 << 16);
-            }
+            // Release the buffer: kept capacities would add up over many tiles.
+            *b = Vec::new();
         }
         self.touched.clear();
         self.held = 0;

@@ -11,7 +11,7 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fs;
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
 use tiling::{Crs, CrsTransform, Manifest, SourceEntry};
@@ -260,7 +260,9 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     let _lock = lock_store(&store)?;
     let spill = SpillDir::create(&store.join("spill"))?;
     let threads = rayon::current_num_threads();
-    let bins_bytes = (opts.memory / (4 * threads as u64)).max(16 << 20) as usize;
+    // Small per-worker buffers: spilling more often costs little (appends of sorted runs), and
+    // keeps peak memory independent of the amount of data; the budget goes to sorting tiles.
+    let bins_bytes = (opts.memory / (16 * threads as u64)).clamp(4 << 20, 16 << 20) as usize;
 
     let work = units(&plan.sources);
     // Sources already in the working CRS (the common case) need no PROJ call per unit.
@@ -269,13 +271,45 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     let budget = Budget::new(opts.memory);
     progress.set_length(plan.header_points());
     progress.set_message("reading");
-    let per_unit: Vec<Result<(usize, Counts)>> = work
-        .par_iter()
-        .map(|u| {
-            let c = read_unit(plan, u, identity[u.source], &spill, &tracker, bins_bytes, opts.batch, progress)?;
-            tracker.unit_done(plan, &spill, &tiles_dir, u, &budget)?;
-            Ok((u.source, c))
-        })
+    // Workers take units in order from a shared counter (rather than rayon's halving split),
+    // so sources are read roughly in path order and tiles complete, and reach the disk, in a
+    // wave behind the readers instead of all at the end.
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Result<Counts>>>> =
+        Mutex::new((0..work.len()).map(|_| None).collect());
+    rayon::broadcast(|_| loop {
+        if failed.load(Ordering::SeqCst) {
+            break;
+        }
+        let i = next.fetch_add(1, Ordering::SeqCst);
+        let Some(u) = work.get(i) else { break };
+        let r = read_unit(
+            plan,
+            u,
+            identity[u.source],
+            &spill,
+            &tracker,
+            bins_bytes,
+            opts.batch,
+            progress,
+        )
+        .and_then(|c| {
+            tracker
+                .unit_done(plan, &spill, &tiles_dir, u, &budget)
+                .map(|_| c)
+        });
+        if r.is_err() {
+            failed.store(true, Ordering::SeqCst);
+        }
+        results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
+    });
+    let per_unit: Vec<Result<(usize, Counts)>> = results
+        .into_inner()
+        .unwrap_or_else(|p| p.into_inner())
+        .into_iter()
+        .zip(&work)
+        .filter_map(|(r, u)| r.map(|r| r.map(|c| (u.source, c))))
         .collect();
     let mut counts = vec![Counts::default(); plan.sources.len()];
     let mut first_error = None;
@@ -299,7 +333,10 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         return Err(e);
     }
     let seconds_read = started.elapsed().as_secs_f64();
-    tracing::info!("read and binned {} source(s) in {seconds_read:.2} s", plan.sources.len());
+    tracing::info!(
+        "read and binned {} source(s) in {seconds_read:.2} s",
+        plan.sources.len()
+    );
     progress.set_message("writing chunks");
     // Tiles no unit expected (points beyond a header's bounds) and tiles that received points
     // after they were finalised.

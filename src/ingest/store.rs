@@ -132,7 +132,12 @@ fn sorted_records(map: &[u8]) -> Result<Vec<PointRecord>> {
 }
 
 /// Writes one tile's chunk (returned pending), or finds it already written.
-fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: Vec<PointRecord>) -> Result<Finalised> {
+fn write_tile(
+    plan: &Plan,
+    tiles_dir: &Path,
+    t: u32,
+    records: Vec<PointRecord>,
+) -> Result<Finalised> {
     let key = plan.tiles.keys()[t as usize];
     let o = plan.grid.tile_origin(key);
     let origin = [o[0], o[1], 0.0];
@@ -155,7 +160,10 @@ fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: Vec<PointRecord>) 
     let pending = if exists {
         None
     } else {
-        Some(write_chunk_pending(&path, &header, &records).map_err(|e| Error::io("write", &path, e))?)
+        Some(
+            write_chunk_pending(&path, &header, &records)
+                .map_err(|e| Error::io("write", &path, e))?,
+        )
     };
     Ok((
         TileEntry {

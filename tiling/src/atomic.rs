@@ -160,7 +160,11 @@ mod tests {
         let mut f = AtomicFile::create(&p).unwrap();
         f.write_all(b"four").unwrap();
         let pending = f.into_pending().unwrap();
-        assert_eq!(fs::read(&p).unwrap(), b"three", "not in place before finish");
+        assert_eq!(
+            fs::read(&p).unwrap(),
+            b"three",
+            "not in place before finish"
+        );
         pending.finish().unwrap();
         assert_eq!(fs::read(&p).unwrap(), b"four");
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 1);

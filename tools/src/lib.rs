@@ -37,14 +37,18 @@ pub fn scale_fixture(
             block.push(p);
         }
     }
-    let header = header.ok_or_else(|| anyhow::anyhow!("no LAZ files in {}", fixture_dir.display()))?;
+    let header =
+        header.ok_or_else(|| anyhow::anyhow!("no LAZ files in {}", fixture_dir.display()))?;
     let (x0, y0) = (770_500.0, 6_277_500.0);
     let mut written = 0u64;
     let ext = if compressed { "laz" } else { "las" };
     for file in 0..copies.div_ceil(per_file) {
         let mut b = las::Builder::from(header.clone());
         b.point_format.is_compressed = compressed;
-        let mut w = las::Writer::from_path(out_dir.join(format!("part_{file:03}.{ext}")), b.into_header()?)?;
+        let mut w = las::Writer::from_path(
+            out_dir.join(format!("part_{file:03}.{ext}")),
+            b.into_header()?,
+        )?;
         for c in file * per_file..((file + 1) * per_file).min(copies) {
             let (dx, dy) = ((c % cols) as f64 * 150.0, (c / cols) as f64 * 100.0);
             for p in &block {

@@ -3,7 +3,8 @@
 //! - raw decode rate: every point read with the `las` crate and discarded, over the same 1M-point
 //!   ranges and the same thread pool as the ingest (the reference);
 //! - `citytile ingest` (a child process, all cores): points/s and peak RSS;
-//! and prints ingest / raw-decode ratios (target ≥ 0.7) and peak RSS 20M / 2M (target ≤ 1.2).
+//!
+//! It prints ingest / raw-decode ratios (target ≥ 0.7) and peak RSS 20M / 2M (target ≤ 1.2).
 //!
 //! Run: `cargo run --release -p citytile-tools --bin bench_ingest` (data go to tools/data/).
 
@@ -21,7 +22,10 @@ fn citytile() -> PathBuf {
 }
 
 fn dataset(copies: usize, compressed: bool) -> anyhow::Result<PathBuf> {
-    let name = format!("scaled_{copies}x_{}", if compressed { "laz" } else { "las" });
+    let name = format!(
+        "scaled_{copies}x_{}",
+        if compressed { "laz" } else { "las" }
+    );
     let dir = root().join("tools/data").join(&name);
     let marker = dir.join("COMPLETE");
     if !marker.exists() {
@@ -40,7 +44,10 @@ fn dataset(copies: usize, compressed: bool) -> anyhow::Result<PathBuf> {
             "[region]\nname = \"scaled\"\ncrs = \"EPSG:2154\"\n[[sources]]\npath = \"data/*\"\n[tiling]\ntile_size = 100\nskirt = 4\n",
         )?;
         std::fs::write(&marker, n.to_string())?;
-        eprintln!("generated {name}: {n} points in {:.1} s", t.elapsed().as_secs_f64());
+        eprintln!(
+            "generated {name}: {n} points in {:.1} s",
+            t.elapsed().as_secs_f64()
+        );
     }
     Ok(dir)
 }
@@ -72,13 +79,24 @@ fn measure(copies: usize, compressed: bool) -> anyhow::Result<Row> {
         .current_dir(&dir)
         .output()
         .context("run citytile (build it first: cargo build --release)")?;
-    anyhow::ensure!(out.status.success(), "ingest failed: {}", String::from_utf8_lossy(&out.stderr));
+    anyhow::ensure!(
+        out.status.success(),
+        "ingest failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
     let ingest = v["ingest"]["points_per_second"].as_f64().unwrap_or(0.0);
     let rss = v["ingest"]["peak_rss_bytes"].as_u64().unwrap_or(0);
-    anyhow::ensure!(v["ingest"]["points_read"].as_u64() == Some(n), "ingest read a different count");
+    anyhow::ensure!(
+        v["ingest"]["points_read"].as_u64() == Some(n),
+        "ingest read a different count"
+    );
     Ok(Row {
-        name: format!("{}M {}", (n as f64 / 1e6).round(), if compressed { "LAZ" } else { "LAS" }),
+        name: format!(
+            "{}M {}",
+            (n as f64 / 1e6).round(),
+            if compressed { "LAZ" } else { "LAS" }
+        ),
         points: n,
         raw_1t,
         raw,
