@@ -51,6 +51,15 @@ fn assert_consistent(build: &Path) {
     }
 }
 
+/// Asserts two snapshots are equal, naming the files that differ.
+fn assert_same(got: &[(String, Vec<u8>)], want: &[(String, Vec<u8>)]) {
+    let names = |s: &[(String, Vec<u8>)]| s.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(got), names(want), "files differ");
+    for (g, w) in got.iter().zip(want) {
+        assert!(g.1 == w.1, "{} differs", g.0);
+    }
+}
+
 fn ingest_cmd(dir: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_citytile"));
     c.args(["ingest", "region.toml", "--quiet", "--memory", "64MiB"])
@@ -86,13 +95,13 @@ fn killed_ingests_resume_to_identical_output() {
     let full = t.elapsed();
     let want = snapshot(&reference.path().join("build"));
 
-    // Into an empty store.
+    // Into an empty store. A kill inside the manifest's own atomic write leaves its temporary;
+    // plant one so that case is always covered.
     kill_at_many_points(dir.path(), full, 12);
+    std::fs::create_dir_all(dir.path().join("build/chunks")).unwrap();
+    std::fs::write(dir.path().join("build/chunks/.manifest.json.tmp-1-0"), b"{").unwrap();
     ok(dir.path(), &["ingest", "region.toml", "--quiet"]);
-    assert!(
-        snapshot(&dir.path().join("build")) == want,
-        "resumed store differs"
-    );
+    assert_same(&snapshot(&dir.path().join("build")), &want);
 
     // Over an existing store whose source changed: the old store stays valid until the new
     // manifest replaces it in one rename.
@@ -104,10 +113,7 @@ fn killed_ingests_resume_to_identical_output() {
     assert!(want2 != want);
     kill_at_many_points(dir.path(), full, 12);
     ok(dir.path(), &["ingest", "region.toml", "--quiet"]);
-    assert!(
-        snapshot(&dir.path().join("build")) == want2,
-        "resumed store differs"
-    );
+    assert_same(&snapshot(&dir.path().join("build")), &want2);
 }
 
 #[test]
@@ -135,5 +141,8 @@ fn headers_that_understate_their_bounds_lose_no_point() {
         lying.path(),
         &["ingest", "region.toml", "--quiet", "--threads", "2"],
     );
-    assert!(snapshot(&honest.path().join("build")) == snapshot(&lying.path().join("build")));
+    assert_same(
+        &snapshot(&lying.path().join("build")),
+        &snapshot(&honest.path().join("build")),
+    );
 }

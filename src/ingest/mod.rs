@@ -2,8 +2,8 @@
 //! bin each point into every tile whose core-plus-skirt holds it, ending in the chunk store.
 //!
 //! One reader per format behind [`PointReader`]; [`sources`] finds and describes the files;
-//! [`bins`] spills per-tile buffers to disk under a memory budget; [`store`] turns the spills into
-//! sorted chunk files and the manifest; [`run`] drives it all in parallel.
+//! [`bins`] spills per-tile buffers to disk under a memory budget; [`tracker`] says when a tile has
+//! all its points; [`store`] turns spills into sorted chunk files; [`run`] drives it all.
 
 pub mod bins;
 pub mod las;
@@ -11,6 +11,7 @@ pub mod ply;
 pub mod run;
 pub mod sources;
 pub mod store;
+pub mod tracker;
 pub mod xyz;
 
 pub use run::{ingest, IngestOptions, IngestSummary};

@@ -1,8 +1,9 @@
 //! The ingest driver: split sources into work units, read and bin them in parallel, then build
 //! the chunk store and publish its manifest.
 
-use super::bins::{seq, Bins, OnSpill, SpillDir, SpillRecord};
-use super::store::{collect_garbage, finalise_tile, publish_chunks, Budget, Finalised};
+use super::bins::{seq, Bins, SpillDir, SpillRecord};
+use super::store::{collect_garbage, publish_chunks, remove_stale_temporaries, Budget};
+use super::tracker::{Tracker, Unit};
 use super::{open_reader, Batch, SourceInfo};
 use crate::config::Format;
 use crate::error::{Error, Result};
@@ -11,10 +12,11 @@ use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::fs;
-use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
-use tiling::{Crs, CrsTransform, Manifest, SourceEntry};
+use tiling::{Crs, CrsTransform, Manifest, SourceEntry, TileEntry};
 
 /// Points per work unit of a LAS/LAZ file (rounded to whole LAZ chunks): large enough that
 /// opening a reader is negligible, small enough to keep both cores busy on one big file.
@@ -79,14 +81,6 @@ pub struct IngestSummary {
     pub threads: usize,
 }
 
-/// A range of points of one source.
-#[derive(Debug, Clone, Copy)]
-struct Unit {
-    source: usize,
-    start: u64,
-    count: Option<u64>,
-}
-
 #[derive(Debug, Default, Clone, Copy)]
 struct Counts {
     read: u64,
@@ -137,99 +131,6 @@ fn units(sources: &[SourceInfo]) -> Vec<Unit> {
     out
 }
 
-/// Which tiles can be finalised while reading goes on. A tile is finalised as soon as every
-/// unit whose source's extent (from its header) reaches the tile is done, so chunk files are
-/// sorted and written while other sources are still being read. Headers can understate their
-/// bounds: a tile that receives points after it was finalised is marked dirty and finalised
-/// again at the end, so correctness never depends on the headers.
-struct Tracker {
-    expected: Vec<Vec<u32>>,
-    pending: Vec<AtomicU32>,
-    finalised: Vec<AtomicBool>,
-    dirty: Vec<AtomicBool>,
-    done: Mutex<Vec<Option<Finalised>>>,
-}
-
-impl OnSpill for Tracker {
-    fn spilled(&self, tile: u32) {
-        if self.finalised[tile as usize].load(Ordering::SeqCst) {
-            self.dirty[tile as usize].store(true, Ordering::SeqCst);
-        }
-    }
-}
-
-impl Tracker {
-    fn new(plan: &Plan, work: &[Unit], identity: &[bool]) -> Tracker {
-        let n = plan.tiles.len();
-        let all: Vec<u32> = (0..n as u32).collect();
-        let expected: Vec<Vec<u32>> = plan
-            .source_extents
-            .iter()
-            .zip(identity)
-            .map(|(e, same_crs)| match e {
-                Some(e) => {
-                    let size = (e.max[0] - e.min[0]).max(e.max[1] - e.min[1]);
-                    let margin = plan.grid.skirt + 0.01 + if *same_crs { 0.0 } else { 0.01 * size };
-                    plan.grid
-                        .keys_covering(&e.expanded(margin), u64::MAX)
-                        .map(|keys| keys.into_iter().filter_map(|k| plan.tiles.get(k)).collect())
-                        .unwrap_or_else(|_| all.clone())
-                }
-                None => all.clone(),
-            })
-            .collect();
-        let pending: Vec<AtomicU32> = (0..n).map(|_| AtomicU32::new(0)).collect();
-        for u in work {
-            for &t in &expected[u.source] {
-                pending[t as usize].fetch_add(1, Ordering::Relaxed);
-            }
-        }
-        Tracker {
-            expected,
-            pending,
-            finalised: (0..n).map(|_| AtomicBool::new(false)).collect(),
-            dirty: (0..n).map(|_| AtomicBool::new(false)).collect(),
-            done: Mutex::new((0..n).map(|_| None).collect()),
-        }
-    }
-
-    fn finalise(
-        &self,
-        plan: &Plan,
-        spill: &SpillDir,
-        tiles_dir: &std::path::Path,
-        t: u32,
-        budget: &Budget,
-    ) -> Result<()> {
-        let r = finalise_tile(plan, spill, tiles_dir, t, budget, || {
-            self.finalised[t as usize].store(true, Ordering::SeqCst);
-            self.dirty[t as usize].store(false, Ordering::SeqCst);
-        })?;
-        let mut done = self.done.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some((_, Some(old))) = std::mem::replace(&mut done[t as usize], r) {
-            old.abandon();
-        }
-        Ok(())
-    }
-
-    /// A unit is done: finalise the tiles no other unit is expected to touch.
-    fn unit_done(
-        &self,
-        plan: &Plan,
-        spill: &SpillDir,
-        tiles_dir: &std::path::Path,
-        u: &Unit,
-        budget: &Budget,
-    ) -> Result<()> {
-        for &t in &self.expected[u.source] {
-            if self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1 {
-                self.finalise(plan, spill, tiles_dir, t, budget)?;
-            }
-        }
-        Ok(())
-    }
-}
-
 /// Holds the store's lock file for the duration of an ingest.
 struct StoreLock(#[allow(dead_code)] fs::File);
 
@@ -251,6 +152,18 @@ fn lock_store(dir: &std::path::Path) -> Result<StoreLock> {
     }
 }
 
+/// What every worker of one ingest shares.
+struct Job<'a> {
+    plan: &'a Plan,
+    spill: SpillDir,
+    tiles_dir: PathBuf,
+    tracker: Tracker,
+    budget: Budget,
+    bins_bytes: usize,
+    batch: usize,
+    progress: &'a ProgressBar,
+}
+
 /// Reads every source of the plan into the chunk store at `plan.store_dir()`.
 pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Result<IngestSummary> {
     let started = Instant::now();
@@ -258,22 +171,99 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     let tiles_dir = store.join("tiles");
     fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
     let _lock = lock_store(&store)?;
-    let spill = SpillDir::create(&store.join("spill"))?;
+    // A run killed while writing the manifest leaves its temporary behind.
+    remove_stale_temporaries(&store)?;
     let threads = rayon::current_num_threads();
-    // Small per-worker buffers: spilling more often costs little (appends of sorted runs), and
-    // keeps peak memory independent of the amount of data; the budget goes to sorting tiles.
-    let bins_bytes = (opts.memory / (16 * threads as u64)).clamp(4 << 20, 16 << 20) as usize;
-
     let work = units(&plan.sources);
-    // Sources already in the working CRS (the common case) need no PROJ call per unit.
-    let identity = &plan.same_crs;
-    let tracker = Tracker::new(plan, &work, identity);
-    let budget = Budget::new(opts.memory);
+    let job = Job {
+        plan,
+        spill: SpillDir::create(&store.join("spill"))?,
+        tiles_dir,
+        tracker: Tracker::new(plan, &work),
+        budget: Budget::new(opts.memory),
+        // Small per-worker buffers: spilling more often costs little (appends of sorted runs)
+        // and keeps peak memory independent of the amount of data; the budget goes to sorting.
+        bins_bytes: (opts.memory / (16 * threads as u64)).clamp(4 << 20, 16 << 20) as usize,
+        batch: opts.batch,
+        progress,
+    };
     progress.set_length(plan.header_points());
     progress.set_message("reading");
-    // Workers take units in order from a shared counter (rather than rayon's halving split),
-    // so sources are read roughly in path order and tiles complete, and reach the disk, in a
-    // wave behind the readers instead of all at the end.
+    let counts = match read_all(&job, &work) {
+        Ok(c) => c,
+        Err(e) => {
+            job.tracker.abandon();
+            return Err(e);
+        }
+    };
+    let seconds_read = started.elapsed().as_secs_f64();
+    tracing::info!(
+        "read and binned {} source(s) in {seconds_read:.2} s",
+        plan.sources.len()
+    );
+    progress.set_message("writing chunks");
+    let late = job.tracker.late();
+    let late_result = late.par_iter().try_for_each(|&t| {
+        job.tracker
+            .finalise(plan, &job.spill, &job.tiles_dir, t, &job.budget)
+    });
+    if let Err(e) = late_result {
+        job.tracker.abandon();
+        return Err(e);
+    }
+    let mut tiles: Vec<TileEntry> = Vec::new();
+    let mut pending = Vec::new();
+    for (entry, p) in job.tracker.into_results() {
+        tiles.push(entry);
+        pending.extend(p);
+    }
+    let (written, reused) = (pending.len(), tiles.len() - pending.len());
+    publish_chunks(pending, &job.tiles_dir)?;
+    job.spill.remove()?;
+    let manifest = Manifest::new(
+        plan.name.clone(),
+        plan.crs.clone(),
+        plan.grid,
+        source_entries(plan, &counts),
+        tiles,
+    );
+    let manifest_path = store.join("manifest.json");
+    manifest
+        .write(&manifest_path)
+        .map_err(|e| Error::io("write", &manifest_path, e))?;
+    collect_garbage(&job.tiles_dir, &manifest.tiles)?;
+    warn_about_drops(plan, &counts);
+
+    let mut total = Counts::default();
+    counts.iter().for_each(|c| total.add(c));
+    let seconds = started.elapsed().as_secs_f64();
+    Ok(IngestSummary {
+        region: plan.name.clone(),
+        store: store.display().to_string(),
+        sources: plan.sources.len(),
+        points_read: total.read,
+        points_kept: total.kept,
+        dropped_outside: total.outside,
+        dropped_invalid: total.invalid,
+        dropped_class: total.class,
+        tiles: manifest.tiles.len(),
+        points_stored: manifest.stored_points(),
+        chunks_written: written,
+        chunks_reused: reused,
+        seconds,
+        seconds_read,
+        seconds_write: seconds - seconds_read,
+        points_per_second: total.read as f64 / seconds.max(1e-9),
+        peak_rss_bytes: peak_rss_bytes(),
+        threads,
+    })
+}
+
+/// Runs every unit on every worker of the pool. Workers take units in order from a shared
+/// counter (rather than rayon's halving split), so sources are read roughly in path order and
+/// tiles complete, and reach the disk, in a wave behind the readers. Returns counts per source;
+/// on failure, the error of the first failing unit.
+fn read_all(job: &Job, work: &[Unit]) -> Result<Vec<Counts>> {
     let next = AtomicUsize::new(0);
     let failed = AtomicBool::new(false);
     let results: Mutex<Vec<Option<Result<Counts>>>> =
@@ -284,19 +274,9 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         }
         let i = next.fetch_add(1, Ordering::SeqCst);
         let Some(u) = work.get(i) else { break };
-        let r = read_unit(
-            plan,
-            u,
-            identity[u.source],
-            &spill,
-            &tracker,
-            bins_bytes,
-            opts.batch,
-            progress,
-        )
-        .and_then(|c| {
-            tracker
-                .unit_done(plan, &spill, &tiles_dir, u, &budget)
+        let r = read_unit(job, u).and_then(|c| {
+            job.tracker
+                .unit_done(job.plan, &job.spill, &job.tiles_dir, u, &job.budget)
                 .map(|_| c)
         });
         if r.is_err() {
@@ -304,71 +284,22 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         }
         results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
     });
-    let per_unit: Vec<Result<(usize, Counts)>> = results
-        .into_inner()
-        .unwrap_or_else(|p| p.into_inner())
-        .into_iter()
-        .zip(&work)
-        .filter_map(|(r, u)| r.map(|r| r.map(|c| (u.source, c))))
-        .collect();
-    let mut counts = vec![Counts::default(); plan.sources.len()];
-    let mut first_error = None;
-    for r in per_unit {
+    let mut counts = vec![Counts::default(); job.plan.sources.len()];
+    let results = results.into_inner().unwrap_or_else(|p| p.into_inner());
+    for (r, u) in results.into_iter().zip(work) {
         match r {
-            Ok((s, c)) => counts[s].add(&c),
-            Err(e) => {
-                first_error.get_or_insert(e);
-            }
+            Some(Ok(c)) => counts[u.source].add(&c),
+            Some(Err(e)) => return Err(e),
+            None => {}
         }
     }
-    let abandon_all = |tracker: Tracker| {
-        let done = tracker.done.into_inner().unwrap_or_else(|p| p.into_inner());
-        done.into_iter()
-            .flatten()
-            .filter_map(|(_, p)| p)
-            .for_each(|p| p.abandon());
-    };
-    if let Some(e) = first_error {
-        abandon_all(tracker);
-        return Err(e);
-    }
-    let seconds_read = started.elapsed().as_secs_f64();
-    tracing::info!(
-        "read and binned {} source(s) in {seconds_read:.2} s",
-        plan.sources.len()
-    );
-    progress.set_message("writing chunks");
-    // Tiles no unit expected (points beyond a header's bounds) and tiles that received points
-    // after they were finalised.
-    let late: Vec<u32> = (0..plan.tiles.len() as u32)
-        .filter(|&t| {
-            !tracker.finalised[t as usize].load(Ordering::SeqCst)
-                || tracker.dirty[t as usize].load(Ordering::SeqCst)
-        })
-        .collect();
-    if let Err(e) = late
-        .par_iter()
-        .try_for_each(|&t| tracker.finalise(plan, &spill, &tiles_dir, t, &budget))
-    {
-        abandon_all(tracker);
-        return Err(e);
-    }
-    let done = tracker.done.into_inner().unwrap_or_else(|p| p.into_inner());
-    let mut tiles = Vec::new();
-    let mut pending = Vec::new();
-    for (entry, p) in done.into_iter().flatten() {
-        tiles.push(entry);
-        pending.extend(p);
-    }
-    let written = pending.len();
-    let reused = tiles.len() - written;
-    publish_chunks(pending, &tiles_dir)?;
-    spill.remove()?;
+    Ok(counts)
+}
 
-    let sources: Vec<SourceEntry> = plan
-        .sources
+fn source_entries(plan: &Plan, counts: &[Counts]) -> Vec<SourceEntry> {
+    plan.sources
         .iter()
-        .zip(&counts)
+        .zip(counts)
         .map(|(s, c)| SourceEntry {
             path: s.rel.clone(),
             format: s.format.name().to_string(),
@@ -380,25 +311,11 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
             dropped_invalid: c.invalid,
             dropped_class: c.class,
         })
-        .collect();
-    let manifest = Manifest::new(
-        plan.name.clone(),
-        plan.crs.clone(),
-        plan.grid,
-        sources,
-        tiles,
-    );
-    let manifest_path = store.join("manifest.json");
-    manifest
-        .write(&manifest_path)
-        .map_err(|e| Error::io("write", &manifest_path, e))?;
-    collect_garbage(&tiles_dir, &manifest.tiles)?;
+        .collect()
+}
 
-    let mut total = Counts::default();
-    for c in &counts {
-        total.add(c);
-    }
-    for (s, c) in plan.sources.iter().zip(&counts) {
+fn warn_about_drops(plan: &Plan, counts: &[Counts]) {
+    for (s, c) in plan.sources.iter().zip(counts) {
         if c.invalid > 0 {
             tracing::warn!(
                 "{}: {} point(s) with NaN/infinite coordinates (or that PROJ cannot transform) dropped",
@@ -423,27 +340,6 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
             }
         }
     }
-    let seconds = started.elapsed().as_secs_f64();
-    Ok(IngestSummary {
-        region: plan.name.clone(),
-        store: store.display().to_string(),
-        sources: plan.sources.len(),
-        points_read: total.read,
-        points_kept: total.kept,
-        dropped_outside: total.outside,
-        dropped_invalid: total.invalid,
-        dropped_class: total.class,
-        tiles: manifest.tiles.len(),
-        points_stored: manifest.stored_points(),
-        chunks_written: written,
-        chunks_reused: reused,
-        seconds,
-        seconds_read,
-        seconds_write: seconds - seconds_read,
-        points_per_second: total.read as f64 / seconds.max(1e-9),
-        peak_rss_bytes: peak_rss_bytes(),
-        threads,
-    })
 }
 
 fn source_transform(plan: &Plan, src: &SourceInfo) -> Result<CrsTransform> {
@@ -452,25 +348,18 @@ fn source_transform(plan: &Plan, src: &SourceInfo) -> Result<CrsTransform> {
     CrsTransform::new(&from, &to).map_err(|e| Error::input(&src.path, e))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn read_unit(
-    plan: &Plan,
-    u: &Unit,
-    identity: bool,
-    spill: &SpillDir,
-    tracker: &Tracker,
-    bins_bytes: usize,
-    batch_size: usize,
-    progress: &ProgressBar,
-) -> Result<Counts> {
+/// Reads one unit: decode, reproject, filter, and bin into every tile whose skirt holds a point.
+fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
+    let plan = job.plan;
     let src = &plan.sources[u.source];
-    let transform = if identity {
+    // Sources already in the working CRS (the common case) need no PROJ call.
+    let transform = if plan.same_crs[u.source] {
         None
     } else {
         Some(source_transform(plan, src)?)
     };
     let mut reader = open_reader(src, u.start)?;
-    let mut bins = Bins::new(spill, tracker, plan.tiles.len(), bins_bytes);
+    let mut bins = Bins::new(&job.spill, &job.tracker, plan.tiles.len(), job.bins_bytes);
     let mut batch = Batch::default();
     let mut c = Counts::default();
     let mut index = u.start;
@@ -478,8 +367,8 @@ fn read_unit(
     let mut keys = [tiling::TileKey { i: 0, j: 0 }; 4];
     loop {
         let want = match u.count {
-            Some(n) => (n - (index - u.start)).min(batch_size as u64) as usize,
-            None => batch_size,
+            Some(n) => (n - (index - u.start)).min(job.batch as u64) as usize,
+            None => job.batch,
         };
         if want == 0 {
             break;
@@ -525,7 +414,7 @@ fn read_unit(
         }
         c.read += n as u64;
         index += n as u64;
-        progress.inc(n as u64);
+        job.progress.inc(n as u64);
     }
     bins.flush()?;
     Ok(c)
@@ -537,9 +426,4 @@ pub fn peak_rss_bytes() -> Option<u64> {
     let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb * 1024)
-}
-
-/// The manifest of a finished store, if there is one.
-pub fn load_manifest(plan: &Plan) -> Option<Manifest> {
-    Manifest::load(&plan.store_dir().join("manifest.json")).ok()
 }
