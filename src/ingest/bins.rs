@@ -32,6 +32,9 @@ pub fn seq(source: u16, index: u64) -> u64 {
 
 const STRIPES: usize = 64;
 
+/// Records a flushed tile buffer keeps allocated (about 200 KB).
+const KEEP_RECORDS: usize = 4096;
+
 /// The folder of spill files, one per tile (`<tile index>.spill`), with locks so that two
 /// workers never interleave their appends to the same file.
 pub struct SpillDir {
@@ -150,8 +153,10 @@ impl<'a> Bins<'a> {
         for &t in &self.touched {
             let b = &mut self.bufs[t as usize];
             self.spill.append(t, b, || self.on_spill.spilled(t))?;
-            // Release the buffer: kept capacities would add up over many tiles.
-            *b = Vec::new();
+            // Keep a small buffer (regrowing from nothing costs page faults), but not a large
+            // one: kept capacities add up over many tiles.
+            b.clear();
+            b.shrink_to(KEEP_RECORDS);
         }
         self.touched.clear();
         self.held = 0;

@@ -211,6 +211,11 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         job.tracker.abandon();
         return Err(e);
     }
+    tracing::info!(
+        "finalised {} tile(s) after reading at {:.2} s",
+        late.len(),
+        started.elapsed().as_secs_f64()
+    );
     let mut tiles: Vec<TileEntry> = Vec::new();
     let mut pending = Vec::new();
     for (entry, p) in job.tracker.into_results() {
@@ -219,6 +224,10 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     }
     let (written, reused) = (pending.len(), tiles.len() - pending.len());
     publish_chunks(pending, &job.tiles_dir)?;
+    tracing::info!(
+        "{written} new chunk file(s) on disk at {:.2} s",
+        started.elapsed().as_secs_f64()
+    );
     job.spill.remove()?;
     let manifest = Manifest::new(
         plan.name.clone(),
@@ -348,6 +357,27 @@ fn source_transform(plan: &Plan, src: &SourceInfo) -> Result<CrsTransform> {
     CrsTransform::new(&from, &to).map_err(|e| Error::input(&src.path, e))
 }
 
+/// The part of a tile's core that lies in no other tile's skirt: a point there belongs to this
+/// tile alone.
+struct Interior {
+    tile: u32,
+    origin: [f64; 2],
+    interior: tiling::Bounds2,
+}
+
+impl Interior {
+    fn of(grid: &tiling::TileGrid, key: tiling::TileKey, tile: u32) -> Interior {
+        let core = grid.core_bounds(key);
+        Interior {
+            tile,
+            origin: grid.tile_origin(key),
+            // Shrunk by the skirt, and by a further micrometre so that float rounding at the
+            // boundary always defers to the exact test.
+            interior: core.expanded(-(grid.skirt + 1e-6)),
+        }
+    }
+}
+
 /// Reads one unit: decode, reproject, filter, and bin into every tile whose skirt holds a point.
 fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
     let plan = job.plan;
@@ -365,6 +395,7 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
     let mut index = u.start;
     let grid = plan.grid;
     let mut keys = [tiling::TileKey { i: 0, j: 0 }; 4];
+    let mut fast: Option<Interior> = None;
     loop {
         let want = match u.count {
             Some(n) => (n - (index - u.start)).min(job.batch as u64) as usize,
@@ -393,6 +424,22 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
                 continue;
             }
             let s = seq(src.index, index + k as u64);
+            let mut rec = a;
+            rec.source = src.index;
+            // Fast path: consecutive points are near each other, and most lie in the part of
+            // the last tile that no neighbour's skirt reaches.
+            if let Some(f) = &fast {
+                if x >= f.interior.min[0]
+                    && x < f.interior.max[0]
+                    && y >= f.interior.min[1]
+                    && y < f.interior.max[1]
+                {
+                    rec.pos = [(x - f.origin[0]) as f32, (y - f.origin[1]) as f32, z as f32];
+                    bins.push(f.tile, SpillRecord { seq: s, rec })?;
+                    c.kept += 1;
+                    continue;
+                }
+            }
             let mut kept = false;
             let n_keys = grid.skirt_keys(x, y, &mut keys);
             for &key in &keys[..n_keys] {
@@ -400,11 +447,16 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
                     continue;
                 };
                 let o = grid.tile_origin(key);
-                let mut rec = a;
-                rec.source = src.index;
                 rec.pos = [(x - o[0]) as f32, (y - o[1]) as f32, z as f32];
                 bins.push(t, SpillRecord { seq: s, rec })?;
                 kept = true;
+            }
+            if n_keys == 1 && kept {
+                fast = Some(Interior::of(
+                    &grid,
+                    keys[0],
+                    plan.tiles.get(keys[0]).expect("kept"),
+                ));
             }
             if kept {
                 c.kept += 1;

@@ -69,8 +69,7 @@ pub fn finalise_tile(
             mark();
             map_spill(&path)
         })
-        .and_then(|map| sorted_records(&map))
-        .and_then(|recs| write_tile(plan, tiles_dir, t, recs));
+        .and_then(|map| with_sorted_records(&map, |recs| write_tile(plan, tiles_dir, t, recs)));
     budget.release(need);
     r.map(Some)
 }
@@ -105,8 +104,8 @@ fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
     Ok(map)
 }
 
-/// The records of a spill in sequence order.
-fn sorted_records(map: &[u8]) -> Result<Vec<PointRecord>> {
+/// Sorts a spill's records into sequence order, then calls `f` with them.
+fn with_sorted_records<T>(map: &[u8], f: impl FnOnce(&[PointRecord]) -> Result<T>) -> Result<T> {
     let recs: &[SpillRecord] = bytemuck::try_cast_slice(map)
         .map_err(|e| Error::Internal(format!("spill mapping: {e}")))?;
     if recs.len() > u32::MAX as usize {
@@ -115,9 +114,10 @@ fn sorted_records(map: &[u8]) -> Result<Vec<PointRecord>> {
             recs.len()
         )));
     }
-    // Sort (key, index) pairs, not 48-byte records. The spill is a concatenation of runs already
-    // in order (one per flush of a worker), which the stable sort detects and merges; keys are
-    // unique, so there is one order.
+    // Sort (key, index) pairs, not 48-byte records. The spill is a concatenation of runs
+    // already in order (one per flush of a worker), which the stable sort detects and merges;
+    // keys are unique, so there is one order. (Fresh buffers per tile, not per-thread reuse:
+    // kept buffers would overlap with the other workers' reading and raise peak memory.)
     let mut order: Vec<(u64, u32)> = recs
         .iter()
         .enumerate()
@@ -128,21 +128,18 @@ fn sorted_records(map: &[u8]) -> Result<Vec<PointRecord>> {
     } else {
         order.sort_by_key(|o| o.0);
     }
-    Ok(order.iter().map(|o| recs[o.1 as usize].rec).collect())
+    let records: Vec<PointRecord> = order.iter().map(|o| recs[o.1 as usize].rec).collect();
+    drop(order);
+    f(&records)
 }
 
 /// Writes one tile's chunk (returned pending), or finds it already written.
-fn write_tile(
-    plan: &Plan,
-    tiles_dir: &Path,
-    t: u32,
-    records: Vec<PointRecord>,
-) -> Result<Finalised> {
+fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: &[PointRecord]) -> Result<Finalised> {
     let key = plan.tiles.keys()[t as usize];
     let o = plan.grid.tile_origin(key);
     let origin = [o[0], o[1], 0.0];
     let mut bounds = Bounds3::empty();
-    for r in &records {
+    for r in records {
         bounds.extend([
             origin[0] + r.pos[0] as f64,
             origin[1] + r.pos[1] as f64,
@@ -150,7 +147,7 @@ fn write_tile(
         ]);
     }
     let header = chunk_header(key, origin, records.len() as u64);
-    let digest = chunk_digest(&header, &records);
+    let digest = chunk_digest(&header, records);
     let file = format!("{key}-{}.pts", &digest[..16]);
     let path = tiles_dir.join(&file);
     let expected_len = 64 + records.len() as u64 * std::mem::size_of::<PointRecord>() as u64;
@@ -161,7 +158,7 @@ fn write_tile(
         None
     } else {
         Some(
-            write_chunk_pending(&path, &header, &records)
+            write_chunk_pending(&path, &header, records)
                 .map_err(|e| Error::io("write", &path, e))?,
         )
     };
