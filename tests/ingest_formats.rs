@@ -72,7 +72,8 @@ fn check_grid_store(dir: &std::path::Path, expect_normals: bool, expect_class: b
     let mut seen = 0;
     for (t, chunk) in &tiles {
         let core = m.grid.core_bounds(t.key);
-        for r in chunk.records() {
+        assert_eq!(chunk.normals().is_some(), expect_normals);
+        for (k, r) in chunk.records().iter().enumerate() {
             let w = chunk.world(r);
             if !core.contains_half_open(w[0], w[1]) {
                 continue;
@@ -87,7 +88,7 @@ fn check_grid_store(dir: &std::path::Path, expect_normals: bool, expect_class: b
                 assert_eq!(r.class, if (i + j) % 2 == 0 { 2 } else { 6 });
             }
             if expect_normals {
-                assert_eq!(r.normal, [0.0, 0.0, 1.0], "normals are normalised");
+                assert_eq!(chunk.normals().unwrap()[k], [0.0, 0.0, 1.0], "normalised");
                 assert_eq!(
                     r.flags & (FLAG_HAS_NORMAL | FLAG_HAS_RGB),
                     FLAG_HAS_NORMAL | FLAG_HAS_RGB

@@ -19,6 +19,8 @@ pub struct SpillRecord {
     pub seq: u64,
     /// The record, position already tile-local.
     pub rec: PointRecord,
+    /// The source's normal, or zero.
+    pub normal: [f32; 3],
 }
 
 /// Bits of the sequence number holding the point index (up to 1.1·10¹² points per file).

@@ -32,6 +32,8 @@ pub struct Batch {
     pub z: Vec<f64>,
     /// Attributes, one per point.
     pub attrs: Vec<PointRecord>,
+    /// Normals from the source, one per point, or empty when the source has none.
+    pub normals: Vec<[f32; 3]>,
 }
 
 impl Batch {
@@ -41,6 +43,7 @@ impl Batch {
         self.y.clear();
         self.z.clear();
         self.attrs.clear();
+        self.normals.clear();
     }
     /// Number of points.
     pub fn len(&self) -> usize {
@@ -50,12 +53,25 @@ impl Batch {
     pub fn is_empty(&self) -> bool {
         self.x.is_empty()
     }
-    /// Appends one point.
+    /// Appends one point (without a normal).
     pub fn push(&mut self, p: [f64; 3], a: PointRecord) {
         self.x.push(p[0]);
         self.y.push(p[1]);
         self.z.push(p[2]);
         self.attrs.push(a);
+    }
+
+    /// Appends one point with its normal (zero if it has none); use for every point of a
+    /// batch or for none.
+    pub fn push_with_normal(&mut self, p: [f64; 3], a: PointRecord, n: [f32; 3]) {
+        self.push(p, a);
+        self.normals.push(n);
+    }
+
+    /// The normal of point `k` (zero when the source has none).
+    #[inline]
+    pub fn normal(&self, k: usize) -> [f32; 3] {
+        self.normals.get(k).copied().unwrap_or_default()
     }
 }
 

@@ -250,13 +250,16 @@ impl PointReader for PlyReader {
             if self.info.has_normals {
                 let [x, y, z] = v.n;
                 let len = (x * x + y * y + z * z).sqrt();
-                if len.is_finite() && len > 0.0 {
-                    a.normal = [x / len, y / len, z / len];
+                let n = if len.is_finite() && len > 0.0 {
+                    [x / len, y / len, z / len]
                 } else {
                     a.flags &= !FLAG_HAS_NORMAL;
-                }
+                    [0.0; 3]
+                };
+                out.push_with_normal(v.p, a, n);
+            } else {
+                out.push(v.p, a);
             }
-            out.push(v.p, a);
             self.index += 1;
         }
         Ok(out.len())

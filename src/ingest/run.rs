@@ -426,6 +426,7 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
             let s = seq(src.index, index + k as u64);
             let mut rec = a;
             rec.source = src.index;
+            let normal = batch.normal(k);
             // Fast path: consecutive points are near each other, and most lie in the part of
             // the last tile that no neighbour's skirt reaches.
             if let Some(f) = &fast {
@@ -435,7 +436,14 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
                     && y < f.interior.max[1]
                 {
                     rec.pos = [(x - f.origin[0]) as f32, (y - f.origin[1]) as f32, z as f32];
-                    bins.push(f.tile, SpillRecord { seq: s, rec })?;
+                    bins.push(
+                        f.tile,
+                        SpillRecord {
+                            seq: s,
+                            rec,
+                            normal,
+                        },
+                    )?;
                     c.kept += 1;
                     continue;
                 }
@@ -448,7 +456,14 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
                 };
                 let o = grid.tile_origin(key);
                 rec.pos = [(x - o[0]) as f32, (y - o[1]) as f32, z as f32];
-                bins.push(t, SpillRecord { seq: s, rec })?;
+                bins.push(
+                    t,
+                    SpillRecord {
+                        seq: s,
+                        rec,
+                        normal,
+                    },
+                )?;
                 kept = true;
             }
             if n_keys == 1 && kept {

@@ -10,6 +10,7 @@ use std::fs;
 use std::path::Path;
 use std::sync::{Condvar, Mutex};
 use tiling::atomic::{sync_dir, PendingFile};
+use tiling::chunk::FLAG_HAS_NORMAL;
 use tiling::chunk::{chunk_digest, chunk_header, write_chunk_pending};
 use tiling::{Bounds3, PointRecord, TileEntry};
 
@@ -69,7 +70,11 @@ pub fn finalise_tile(
             mark();
             map_spill(&path)
         })
-        .and_then(|map| with_sorted_records(&map, |recs| write_tile(plan, tiles_dir, t, recs)));
+        .and_then(|map| {
+            with_sorted_records(&map, |recs, normals| {
+                write_tile(plan, tiles_dir, t, recs, normals)
+            })
+        });
     budget.release(need);
     r.map(Some)
 }
@@ -105,7 +110,10 @@ fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
 }
 
 /// Sorts a spill's records into sequence order, then calls `f` with them.
-fn with_sorted_records<T>(map: &[u8], f: impl FnOnce(&[PointRecord]) -> Result<T>) -> Result<T> {
+fn with_sorted_records<T>(
+    map: &[u8],
+    f: impl FnOnce(&[PointRecord], Option<&[[f32; 3]]>) -> Result<T>,
+) -> Result<T> {
     let recs: &[SpillRecord] = bytemuck::try_cast_slice(map)
         .map_err(|e| Error::Internal(format!("spill mapping: {e}")))?;
     if recs.len() > u32::MAX as usize {
@@ -129,12 +137,22 @@ fn with_sorted_records<T>(map: &[u8], f: impl FnOnce(&[PointRecord]) -> Result<T
         order.sort_by_key(|o| o.0);
     }
     let records: Vec<PointRecord> = order.iter().map(|o| recs[o.1 as usize].rec).collect();
+    let normals: Option<Vec<[f32; 3]>> = records
+        .iter()
+        .any(|r| r.flags & FLAG_HAS_NORMAL != 0)
+        .then(|| order.iter().map(|o| recs[o.1 as usize].normal).collect());
     drop(order);
-    f(&records)
+    f(&records, normals.as_deref())
 }
 
 /// Writes one tile's chunk (returned pending), or finds it already written.
-fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: &[PointRecord]) -> Result<Finalised> {
+fn write_tile(
+    plan: &Plan,
+    tiles_dir: &Path,
+    t: u32,
+    records: &[PointRecord],
+    normals: Option<&[[f32; 3]]>,
+) -> Result<Finalised> {
     let key = plan.tiles.keys()[t as usize];
     let o = plan.grid.tile_origin(key);
     let origin = [o[0], o[1], 0.0];
@@ -146,11 +164,13 @@ fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: &[PointRecord]) ->
             r.pos[2] as f64,
         ]);
     }
-    let header = chunk_header(key, origin, records.len() as u64);
-    let digest = chunk_digest(&header, records);
+    let header = chunk_header(key, origin, records.len() as u64, normals.is_some());
+    let digest = chunk_digest(&header, records, normals);
     let file = format!("{key}-{}.pts", &digest[..16]);
     let path = tiles_dir.join(&file);
-    let expected_len = 64 + records.len() as u64 * std::mem::size_of::<PointRecord>() as u64;
+    let expected_len = 64
+        + records.len() as u64
+            * (std::mem::size_of::<PointRecord>() + normals.map_or(0, |_| 12)) as u64;
     // Files under their final name are complete (renamed only after fsync), and the name
     // carries the content digest: an equal file needs no rewrite.
     let exists = fs::metadata(&path).is_ok_and(|m| m.len() == expected_len);
@@ -158,7 +178,7 @@ fn write_tile(plan: &Plan, tiles_dir: &Path, t: u32, records: &[PointRecord]) ->
         None
     } else {
         Some(
-            write_chunk_pending(&path, &header, records)
+            write_chunk_pending(&path, &header, records, normals)
                 .map_err(|e| Error::io("write", &path, e))?,
         )
     };

@@ -214,13 +214,16 @@ impl XyzReader {
         }
         if a.flags & FLAG_HAS_NORMAL != 0 {
             let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if len.is_finite() && len > 0.0 {
-                a.normal = [n[0] / len, n[1] / len, n[2] / len];
+            let n = if len.is_finite() && len > 0.0 {
+                [n[0] / len, n[1] / len, n[2] / len]
             } else {
                 a.flags &= !FLAG_HAS_NORMAL;
-            }
+                [0.0; 3]
+            };
+            out.push_with_normal(p, a, n);
+        } else {
+            out.push(p, a);
         }
-        out.push(p, a);
         Ok(())
     }
 }
@@ -255,7 +258,7 @@ mod tests {
         let mut b = Batch::default();
         while r.read(2, &mut b)? > 0 {
             for k in 0..b.len() {
-                all.push([b.x[k], b.y[k], b.z[k]], b.attrs[k]);
+                all.push_with_normal([b.x[k], b.y[k], b.z[k]], b.attrs[k], b.normal(k));
             }
         }
         Ok(all)
@@ -310,7 +313,7 @@ mod tests {
             ..Default::default()
         };
         let b = read_all("1 2 3 0 0 2\n1\t2;3, 0 0 0\n", spec).unwrap();
-        assert_eq!(b.attrs[0].normal, [0.0, 0.0, 1.0]);
+        assert_eq!(b.normal(0), [0.0, 0.0, 1.0]);
         assert_eq!(b.attrs[0].flags & FLAG_HAS_NORMAL, FLAG_HAS_NORMAL);
         assert_eq!(
             b.attrs[1].flags & FLAG_HAS_NORMAL,

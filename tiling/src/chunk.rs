@@ -1,5 +1,10 @@
-//! One tile's points on disk: a 64-byte header followed by fixed-stride [`PointRecord`]s, so the
-//! file can be memory-mapped and read as a slice without parsing.
+//! One tile's points on disk: a 64-byte header, fixed-stride [`PointRecord`]s, and, when the
+//! source gave normals, a section of one normal per record. The file is memory-mapped and read
+//! as slices without parsing.
+//!
+//! Normals live in their own section because most inputs (aerial LiDAR) have none: a 12-byte
+//! field in every record would make chunks 40% larger for nothing. Computed normals are derived
+//! data and belong to the stage that computes them.
 //!
 //! Positions are f32 metres relative to the tile origin (the lower corner of the tile core, z = 0),
 //! which keeps sub-millimetre precision for tiles up to a few kilometres while halving the size of
@@ -15,22 +20,22 @@ use crate::atomic::{AtomicFile, PendingFile};
 use crate::grid::TileKey;
 
 /// The chunk file's format version; files of another version are refused on open.
-pub const CHUNK_FORMAT_VERSION: u32 = 1;
+pub const CHUNK_FORMAT_VERSION: u32 = 2;
 const MAGIC: [u8; 8] = *b"CTCHUNK\0";
 
-/// `flags` bit: `normal` holds a unit normal from the source.
+/// `flags` bit: the point has a unit normal from the source (in the normals section).
 pub const FLAG_HAS_NORMAL: u8 = 1;
+/// `ChunkHeader::sections` bit: a normals section follows the records.
+pub const SECTION_NORMALS: u32 = 1;
 /// `flags` bit: `rgb` holds a colour from the source.
 pub const FLAG_HAS_RGB: u8 = 2;
 
-/// One point as stored in a chunk file (40 bytes, little-endian on disk).
+/// One point as stored in a chunk file (28 bytes, little-endian on disk).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Pod, Zeroable)]
 pub struct PointRecord {
     /// Position relative to the tile origin, metres.
     pub pos: [f32; 3],
-    /// Unit normal from the source, or zero (see `flags`).
-    pub normal: [f32; 3],
     /// Colour, 16 bits per channel (8-bit sources are scaled by 257), or zero.
     pub rgb: [u16; 3],
     /// Return intensity as the source gives it.
@@ -67,16 +72,19 @@ pub struct ChunkHeader {
     pub key_i: i32,
     /// Tile row.
     pub key_j: i32,
+    /// Optional sections after the records ([`SECTION_NORMALS`]).
+    pub sections: u32,
     /// Zero.
-    pub reserved: u64,
+    pub reserved: u32,
 }
 
 const HEADER_LEN: usize = std::mem::size_of::<ChunkHeader>();
 const RECORD_LEN: usize = std::mem::size_of::<PointRecord>();
-const _: () = assert!(HEADER_LEN == 64 && RECORD_LEN == 40);
+const NORMAL_LEN: usize = std::mem::size_of::<[f32; 3]>();
+const _: () = assert!(HEADER_LEN == 64 && RECORD_LEN == 28);
 
-/// The header of a chunk holding `count` points of tile `key`.
-pub fn chunk_header(key: TileKey, origin: [f64; 3], count: u64) -> ChunkHeader {
+/// The header of a chunk holding `count` points of tile `key`, with a normals section or not.
+pub fn chunk_header(key: TileKey, origin: [f64; 3], count: u64, normals: bool) -> ChunkHeader {
     ChunkHeader {
         magic: MAGIC,
         version: CHUNK_FORMAT_VERSION,
@@ -85,26 +93,41 @@ pub fn chunk_header(key: TileKey, origin: [f64; 3], count: u64) -> ChunkHeader {
         origin,
         key_i: key.i,
         key_j: key.j,
+        sections: if normals { SECTION_NORMALS } else { 0 },
         reserved: 0,
     }
 }
 
 /// BLAKE3 digest (hex) of the chunk file these would make.
-pub fn chunk_digest(header: &ChunkHeader, records: &[PointRecord]) -> String {
+pub fn chunk_digest(
+    header: &ChunkHeader,
+    records: &[PointRecord],
+    normals: Option<&[[f32; 3]]>,
+) -> String {
     let mut hasher = blake3::Hasher::new();
     hasher.update(bytemuck::bytes_of(header));
-    let bytes: &[u8] = bytemuck::cast_slice(records);
-    if bytes.len() > 1 << 22 {
-        hasher.update_rayon(bytes);
-    } else {
-        hasher.update(bytes);
+    let sections: [&[u8]; 2] = [
+        bytemuck::cast_slice(records),
+        normals.map_or(&[][..], bytemuck::cast_slice),
+    ];
+    for bytes in sections {
+        if bytes.len() > 1 << 22 {
+            hasher.update_rayon(bytes);
+        } else {
+            hasher.update(bytes);
+        }
     }
     hasher.finalize().to_hex().to_string()
 }
 
 /// Writes a chunk file atomically.
-pub fn write_chunk(path: &Path, header: &ChunkHeader, records: &[PointRecord]) -> io::Result<()> {
-    write_chunk_pending(path, header, records)?.finish()?;
+pub fn write_chunk(
+    path: &Path,
+    header: &ChunkHeader,
+    records: &[PointRecord],
+    normals: Option<&[[f32; 3]]>,
+) -> io::Result<()> {
+    write_chunk_pending(path, header, records, normals)?.finish()?;
     crate::atomic::sync_dir(path.parent().unwrap_or(Path::new(".")))
 }
 
@@ -114,12 +137,20 @@ pub fn write_chunk_pending(
     path: &Path,
     header: &ChunkHeader,
     records: &[PointRecord],
+    normals: Option<&[[f32; 3]]>,
 ) -> io::Result<PendingFile> {
     debug_assert_eq!(header.count, records.len() as u64);
+    debug_assert_eq!(header.sections & SECTION_NORMALS != 0, normals.is_some());
     let mut f = AtomicFile::create(path)?;
     f.write_all(bytemuck::bytes_of(header))?;
     for block in records.chunks(1 << 16) {
         f.write_all(bytemuck::cast_slice(block))?;
+    }
+    if let Some(n) = normals {
+        debug_assert_eq!(n.len(), records.len());
+        for block in n.chunks(1 << 16) {
+            f.write_all(bytemuck::cast_slice(block))?;
+        }
     }
     f.into_pending()
 }
@@ -160,7 +191,16 @@ impl ChunkFile {
         if header.record_size as usize != RECORD_LEN {
             return Err(bad(format!("record size {}", header.record_size)));
         }
-        let want = (header.count as u128) * RECORD_LEN as u128 + HEADER_LEN as u128;
+        if header.sections & !SECTION_NORMALS != 0 {
+            return Err(bad(format!("unknown sections {:#x}", header.sections)));
+        }
+        let per_point = RECORD_LEN
+            + if header.sections & SECTION_NORMALS != 0 {
+                NORMAL_LEN
+            } else {
+                0
+            };
+        let want = (header.count as u128) * per_point as u128 + HEADER_LEN as u128;
         if want != map.len() as u128 {
             return Err(bad(format!(
                 "header says {} points ({} bytes) but the file has {} bytes",
@@ -188,7 +228,16 @@ impl ChunkFile {
     /// All points, straight from the mapping.
     pub fn records(&self) -> &[PointRecord] {
         // The mapping is page-aligned and the header is 64 bytes, so records are aligned.
-        bytemuck::cast_slice(&self.map[HEADER_LEN..])
+        let end = HEADER_LEN + self.header.count as usize * RECORD_LEN;
+        bytemuck::cast_slice(&self.map[HEADER_LEN..end])
+    }
+
+    /// One normal per record (zero where a point has none), when the source gave normals.
+    pub fn normals(&self) -> Option<&[[f32; 3]]> {
+        (self.header.sections & SECTION_NORMALS != 0).then(|| {
+            let start = HEADER_LEN + self.header.count as usize * RECORD_LEN;
+            bytemuck::cast_slice(&self.map[start..])
+        })
     }
 
     /// World position of a record.
@@ -218,9 +267,16 @@ mod tests {
             })
             .collect();
         let key = TileKey { i: -3, j: 9 };
-        let h = chunk_header(key, [100.0, 200.0, 0.0], recs.len() as u64);
-        write_chunk(&p, &h, &recs).unwrap();
-        let digest = chunk_digest(&h, &recs);
+        let normals: Vec<[f32; 3]> = (0..1000).map(|i| [0.0, (i % 2) as f32, 1.0]).collect();
+        let plain = dir.path().join("plain.pts");
+        let h0 = chunk_header(key, [100.0, 200.0, 0.0], recs.len() as u64, false);
+        write_chunk(&plain, &h0, &recs, None).unwrap();
+        let c0 = ChunkFile::open(&plain).unwrap();
+        assert_eq!(c0.records(), &recs[..]);
+        assert!(c0.normals().is_none());
+        let h = chunk_header(key, [100.0, 200.0, 0.0], recs.len() as u64, true);
+        write_chunk(&p, &h, &recs, Some(&normals)).unwrap();
+        let digest = chunk_digest(&h, &recs, Some(&normals));
         assert_eq!(
             digest,
             blake3::hash(&std::fs::read(&p).unwrap())
@@ -230,6 +286,7 @@ mod tests {
         let c = ChunkFile::open(&p).unwrap();
         assert_eq!(c.key(), key);
         assert_eq!(c.records(), &recs[..]);
+        assert_eq!(c.normals().unwrap(), &normals[..]);
         assert_eq!(c.world(&c.records()[4]), [101.0, 201.0, 2.0]);
 
         let bytes = std::fs::read(&p).unwrap();
