@@ -20,7 +20,7 @@ use tiling::{Crs, CrsTransform, Manifest, SourceEntry, TileEntry};
 
 /// Points per work unit of a LAS/LAZ file (rounded to whole LAZ chunks): large enough that
 /// opening a reader is negligible, small enough to keep both cores busy on one big file.
-const UNIT_POINTS: u64 = 1_000_000;
+pub const UNIT_POINTS: u64 = 500_000;
 
 /// How to ingest.
 #[derive(Debug, Clone)]

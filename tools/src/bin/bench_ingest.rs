@@ -1,6 +1,6 @@
 //! Ingest benchmark (issue: foundation). In one run, on the Montpellier fixture scaled to ~2M
 //! and ~20M points as LAS and LAZ:
-//! - raw decode rate: every point read with the `las` crate and discarded, over the same 1M-point
+//! - raw decode rate: every point read with the `las` crate and discarded, over the same
 //!   ranges and the same thread pool as the ingest (the reference);
 //! - `citytile ingest` (a child process, all cores): points/s and peak RSS;
 //!
@@ -12,6 +12,9 @@ use anyhow::Context;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
+
+/// The ingest's work-unit size, so both sides decode the same ranges.
+const UNIT: u64 = citytile::ingest::run::UNIT_POINTS;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -65,13 +68,13 @@ fn measure(copies: usize, compressed: bool) -> anyhow::Result<Row> {
     let dir = dataset(copies, compressed)?;
     let data = dir.join("data");
     // Warm the page cache so neither side pays for the disk.
-    citytile_tools::raw_decode(&data, 1_000_000)?;
+    citytile_tools::raw_decode(&data, UNIT)?;
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let t = Instant::now();
-    let n = one.install(|| citytile_tools::raw_decode(&data, 1_000_000))?;
+    let n = one.install(|| citytile_tools::raw_decode(&data, UNIT))?;
     let raw_1t = n as f64 / t.elapsed().as_secs_f64();
     let t = Instant::now();
-    let n2 = citytile_tools::raw_decode(&data, 1_000_000)?;
+    let n2 = citytile_tools::raw_decode(&data, UNIT)?;
     let raw = n2 as f64 / t.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(dir.join("build"));
     let out = Command::new(citytile())
