@@ -326,3 +326,37 @@ fn a_failed_reingest_keeps_the_store_already_built() {
     let (m, tiles) = read_store(&dir.path().join("build"));
     assert_eq!(tiles.len(), m.tiles.len());
 }
+
+#[test]
+fn empty_sources() {
+    let dir = tempfile::tempdir().unwrap();
+    write_las(&dir.path().join("e.las"), &[], 0.01);
+    std::fs::write(dir.path().join("e.xyz"), "").unwrap();
+    std::fs::write(
+        dir.path().join("e.ply"),
+        "ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+    )
+    .unwrap();
+    for f in ["e.las", "e.xyz", "e.ply"] {
+        let source = format!("[[sources]]\npath = \"{f}\"\ncrs = \"EPSG:2154\"\n");
+        write_region(dir.path(), &format!("{REGION}{source}"));
+        let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+        assert!(
+            e.contains("the sources hold no valid point") && e.contains("add `bbox`"),
+            "{f}: {e}"
+        );
+        write_region(
+            dir.path(),
+            &format!("{REGION}bbox = [0, 0, 100, 100]\n{source}"),
+        );
+        let v: serde_json::Value = serde_json::from_str(&ok(
+            dir.path(),
+            &["ingest", "region.toml", "--json", "--quiet"],
+        ))
+        .unwrap();
+        assert_eq!(v["ingest"]["points_read"], 0, "{f}");
+        assert_eq!(v["ingest"]["tiles"], 0, "{f}");
+        let (m, _) = read_store(&dir.path().join("build"));
+        assert!(m.tiles.is_empty());
+    }
+}
