@@ -141,63 +141,124 @@ fn geotiff_crs(h: &las::Header) -> Option<String> {
     })
 }
 
+/// Where the records come from.
+enum Records {
+    /// Uncompressed LAS, through the `las` reader.
+    Las(las::Reader),
+    /// LAZ, through LASzip directly, so only the fields citytile stores are decoded.
+    Laz(Box<laz::LasZipDecompressor<'static, BufReader<File>>>),
+}
+
 /// Streams points from a LAS/LAZ file.
 pub struct LasReader {
     path: PathBuf,
-    reader: las::Reader,
+    records: Records,
     data: las::PointData,
+    /// Next point to read, and the number of points the header announces.
     index: u64,
+    count: u64,
     has_rgb: bool,
+}
+
+/// The LAZ fields citytile stores. LASzip's layered formats (6–10) then skip the others (GPS
+/// time, NIR, user data, point source, flags) instead of decoding them; other formats decode
+/// everything regardless.
+fn stored_fields() -> laz::DecompressionSelection {
+    use laz::DecompressionSelection as S;
+    S(S::Z | S::CLASSIFICATION | S::INTENSITY | S::SCAN_ANGLE | S::RGB)
 }
 
 impl LasReader {
     /// Opens `path` and seeks to point `start`. Decompression runs on the calling thread; the
     /// ingest parallelises over ranges of points instead.
     pub fn open(path: &Path, start: u64) -> Result<LasReader> {
-        let f = File::open(path).map_err(|e| Error::io("open", path, e))?;
-        let mut reader = las::Reader::with_options(
-            BufReader::with_capacity(1 << 20, f),
-            las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
-        )
-        .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
-        if start > 0 {
-            reader.seek(start).map_err(|e| {
-                las_err(
-                    path,
-                    &format!("point {start}"),
-                    e,
-                    "the file is damaged or truncated",
-                )
-            })?;
-        }
-        let has_rgb = reader.header().point_format().has_color;
-        let data = las::PointDataBuilder::new()
-            .for_header(reader.header())
-            .build();
+        let damaged =
+            |e: las::Error| las_err(path, "header", e, "the header or its VLRs are damaged");
+        let mut f = BufReader::with_capacity(
+            1 << 20,
+            File::open(path).map_err(|e| Error::io("open", path, e))?,
+        );
+        let header = las::Header::new(&mut f).map_err(damaged)?;
+        let seek_err = |e: las::Error| {
+            las_err(
+                path,
+                &format!("point {start}"),
+                e,
+                "the file is damaged or truncated",
+            )
+        };
+        let records = if header.point_format().is_compressed {
+            let offset = {
+                f.seek(SeekFrom::Start(0))
+                    .map_err(|e| Error::io("read", path, e))?;
+                las::raw::Header::read_from(&mut f)
+                    .map_err(damaged)?
+                    .offset_to_point_data
+            };
+            let vlr = header
+                .vlrs()
+                .iter()
+                .find(|v| v.user_id == "laszip encoded" && v.record_id == 22204)
+                .ok_or_else(|| {
+                    Error::input_at(path, "header", "LAZ file without its LASzip VLR")
+                })?;
+            let laz_vlr = laz::LazVlr::from_buffer(&vlr.data).map_err(|e| damaged(e.into()))?;
+            f.seek(SeekFrom::Start(u64::from(offset)))
+                .map_err(|e| Error::io("read", path, e))?;
+            let mut d = laz::LasZipDecompressor::selective(f, laz_vlr, stored_fields())
+                .map_err(|e| damaged(e.into()))?;
+            if start > 0 {
+                d.seek(start).map_err(|e| seek_err(e.into()))?;
+            }
+            Records::Laz(Box::new(d))
+        } else {
+            f.seek(SeekFrom::Start(0))
+                .map_err(|e| Error::io("read", path, e))?;
+            let mut r = las::Reader::with_options(
+                f,
+                las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
+            )
+            .map_err(damaged)?;
+            if start > 0 {
+                r.seek(start).map_err(seek_err)?;
+            }
+            Records::Las(r)
+        };
         Ok(LasReader {
             path: path.to_path_buf(),
-            reader,
-            data,
+            records,
+            data: las::PointDataBuilder::new().for_header(&header).build(),
             index: start,
-            has_rgb,
+            count: header.number_of_points(),
+            has_rgb: header.point_format().has_color,
         })
+    }
+
+    /// Decodes up to `max` points into `self.data`; returns how many.
+    fn fill(&mut self, max: usize) -> std::result::Result<usize, las::Error> {
+        match &mut self.records {
+            Records::Las(r) => Ok(r.fill_points(max as u64, &mut self.data)? as usize),
+            Records::Laz(d) => {
+                let n = (self.count.saturating_sub(self.index)).min(max as u64) as usize;
+                let bytes = self.data.resize_for(n);
+                d.decompress_many(bytes)?;
+                Ok(n)
+            }
+        }
     }
 }
 
 impl PointReader for LasReader {
     fn read(&mut self, max: usize, out: &mut Batch) -> Result<usize> {
         out.clear();
-        let n = self
-            .reader
-            .fill_points(max as u64, &mut self.data)
-            .map_err(|e| {
+        let n = self.fill(max).map_err(|e| {
                 las_err(
                     &self.path,
                     &format!("point {}", self.index),
                     e,
                     "the file is damaged or truncated (or its header announces more points than it holds)",
                 )
-            })? as usize;
+        })?;
         if n == 0 {
             return Ok(0);
         }
