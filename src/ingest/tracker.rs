@@ -10,6 +10,7 @@ use super::bins::{OnSpill, SpillDir};
 use super::store::{finalise_tile, Budget, Finalised};
 use crate::error::Result;
 use crate::plan::Plan;
+use rayon::prelude::*;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::Mutex;
@@ -99,7 +100,10 @@ impl Tracker {
         Ok(())
     }
 
-    /// A unit is done: finalises the tiles no other unit is expected to touch.
+    /// A unit is done: finalises the tiles no other unit is expected to touch. Once no unit is
+    /// left to start (`last_units`), they are handed to the pool so a worker that has run out
+    /// of units helps instead of idling; before that they stay on this worker, so that a worker
+    /// waiting inside its own parallel sort cannot steal them and hold a third tile in memory.
     pub fn unit_done(
         &self,
         plan: &Plan,
@@ -107,13 +111,19 @@ impl Tracker {
         tiles_dir: &Path,
         u: &Unit,
         budget: &Budget,
+        last_units: bool,
     ) -> Result<()> {
-        for &t in &self.expected[u.source] {
-            if self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1 {
-                self.finalise(plan, spill, tiles_dir, t, budget)?;
-            }
+        let ready: Vec<u32> = self.expected[u.source]
+            .iter()
+            .copied()
+            .filter(|&t| self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1)
+            .collect();
+        let finalise = |&t: &u32| self.finalise(plan, spill, tiles_dir, t, budget);
+        if last_units {
+            ready.par_iter().try_for_each(finalise)
+        } else {
+            ready.iter().try_for_each(finalise)
         }
-        Ok(())
     }
 
     /// Tiles still to finalise once every unit is done: those no unit expected (points beyond

@@ -2,14 +2,24 @@
 
 use std::path::Path;
 
+/// How the copies are cut into files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layout {
+    /// `n` whole copies per output file (large files, like a merged delivery).
+    CopiesPerFile(usize),
+    /// The fixture's own six 50 m files for every copy (many small tile-shaped files, like a
+    /// LiDAR HD or AHN delivery).
+    LikeSource,
+}
+
 /// Writes `copies` copies of the Montpellier fixture (six LAZ files, 405,937 points, 150 m ×
-/// 100 m) side by side, `per_file` copies per output file, as LAS or LAZ 1.4 format 8 with the
-/// source's CRS. Copies are laid out in rows of `cols` blocks. Streams: one copy in memory.
+/// 100 m) side by side, as LAS or LAZ 1.4 format 8 with the source's CRS, cut into files by
+/// `layout`. Copies are laid out in rows of `cols` blocks. Streams: one copy in memory.
 pub fn scale_fixture(
     fixture_dir: &Path,
     out_dir: &Path,
     copies: usize,
-    per_file: usize,
+    layout: Layout,
     cols: usize,
     compressed: bool,
 ) -> anyhow::Result<u64> {
@@ -19,7 +29,8 @@ pub fn scale_fixture(
         .collect::<Result<_, _>>()?;
     files.retain(|p| p.extension().is_some_and(|e| e == "laz"));
     files.sort();
-    let mut block: Vec<las::Point> = Vec::new();
+    // One copy in memory, as (source file, points).
+    let mut block: Vec<Vec<las::Point>> = Vec::new();
     let mut header = None;
     for f in &files {
         let mut r = las::Reader::from_path(f)?;
@@ -29,29 +40,49 @@ pub fn scale_fixture(
         let pd = r.read_all()?;
         // las 0.11's `points()` leaves `nir` unset for formats 8 and 10; the column has it.
         let nir: Vec<u16> = pd.nir().map(|n| n.collect()).unwrap_or_default();
+        let mut pts = Vec::with_capacity(pd.len());
         for (k, p) in pd.points().enumerate() {
             let mut p = p?;
             if let Some(n) = nir.get(k) {
                 p.nir = Some(*n);
             }
-            block.push(p);
+            pts.push(p);
         }
+        block.push(pts);
     }
     let header =
         header.ok_or_else(|| anyhow::anyhow!("no LAZ files in {}", fixture_dir.display()))?;
     let (x0, y0) = (770_500.0, 6_277_500.0);
-    let mut written = 0u64;
     let ext = if compressed { "laz" } else { "las" };
-    for file in 0..copies.div_ceil(per_file) {
+    // Output files as lists of (copy, source file index).
+    let mut outputs: Vec<Vec<(usize, usize)>> = Vec::new();
+    match layout {
+        Layout::CopiesPerFile(n) => {
+            for first in (0..copies).step_by(n.max(1)) {
+                outputs.push(
+                    (first..(first + n.max(1)).min(copies))
+                        .flat_map(|c| (0..block.len()).map(move |s| (c, s)))
+                        .collect(),
+                );
+            }
+        }
+        Layout::LikeSource => {
+            for c in 0..copies {
+                for s in 0..block.len() {
+                    outputs.push(vec![(c, s)]);
+                }
+            }
+        }
+    }
+    let mut written = 0u64;
+    for (k, parts) in outputs.iter().enumerate() {
         let mut b = las::Builder::from(header.clone());
         b.point_format.is_compressed = compressed;
-        let mut w = las::Writer::from_path(
-            out_dir.join(format!("part_{file:03}.{ext}")),
-            b.into_header()?,
-        )?;
-        for c in file * per_file..((file + 1) * per_file).min(copies) {
+        let mut w =
+            las::Writer::from_path(out_dir.join(format!("part_{k:04}.{ext}")), b.into_header()?)?;
+        for &(c, s) in parts {
             let (dx, dy) = ((c % cols) as f64 * 150.0, (c / cols) as f64 * 100.0);
-            for p in &block {
+            for p in &block[s] {
                 let mut q = p.clone();
                 q.x = x0 + (p.x - x0) + dx;
                 q.y = y0 + (p.y - y0) + dy;

@@ -9,6 +9,7 @@
 //! Run: `cargo run --release -p citytile-tools --bin bench_ingest` (data go to tools/data/).
 
 use anyhow::Context;
+use citytile_tools::Layout;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
@@ -24,10 +25,15 @@ fn citytile() -> PathBuf {
     root().join("target/release/citytile")
 }
 
-fn dataset(copies: usize, compressed: bool) -> anyhow::Result<PathBuf> {
+fn dataset(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<PathBuf> {
     let name = format!(
-        "scaled_{copies}x_{}",
-        if compressed { "laz" } else { "las" }
+        "scaled_{copies}x_{}{}",
+        if compressed { "laz" } else { "las" },
+        if layout == Layout::LikeSource {
+            "_tiles"
+        } else {
+            ""
+        }
     );
     let dir = root().join("tools/data").join(&name);
     let marker = dir.join("COMPLETE");
@@ -38,7 +44,7 @@ fn dataset(copies: usize, compressed: bool) -> anyhow::Result<PathBuf> {
             &root().join("fixtures/montpellier/data"),
             &dir.join("data"),
             copies,
-            5,
+            layout,
             10,
             compressed,
         )?;
@@ -64,8 +70,8 @@ struct Row {
     rss: u64,
 }
 
-fn measure(copies: usize, compressed: bool) -> anyhow::Result<Row> {
-    let dir = dataset(copies, compressed)?;
+fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Row> {
+    let dir = dataset(copies, layout, compressed)?;
     let data = dir.join("data");
     // Warm the page cache so neither side pays for the disk.
     citytile_tools::raw_decode(&data, UNIT)?;
@@ -96,9 +102,14 @@ fn measure(copies: usize, compressed: bool) -> anyhow::Result<Row> {
     );
     Ok(Row {
         name: format!(
-            "{}M {}",
+            "{}M {}{}",
             (n as f64 / 1e6).round(),
-            if compressed { "LAZ" } else { "LAS" }
+            if compressed { "LAZ" } else { "LAS" },
+            if layout == Layout::LikeSource {
+                " tiles"
+            } else {
+                ""
+            }
         ),
         points: n,
         raw_1t,
@@ -112,15 +123,22 @@ fn main() -> anyhow::Result<()> {
     let threads = rayon::current_num_threads();
     println!("ingest benchmark, {threads} threads; rates in million points per second\n");
     println!(
-        "{:<10} {:>11} {:>12} {:>12} {:>12} {:>15} {:>13}",
+        "{:<16} {:>11} {:>12} {:>12} {:>12} {:>15} {:>13}",
         "dataset", "points", "raw 1 thr", "raw all", "ingest", "ingest/raw all", "peak RSS MiB"
     );
     let mut rows = Vec::new();
-    for compressed in [false, true] {
+    // Large files (5 copies, ~2M points each) and the delivery layout (the fixture's own 50 m
+    // files, ~68k points each) for LAZ; large files for LAS.
+    let cases = [
+        (Layout::CopiesPerFile(5), false),
+        (Layout::CopiesPerFile(5), true),
+        (Layout::LikeSource, true),
+    ];
+    for (layout, compressed) in cases {
         for copies in [5, 50] {
-            let r = measure(copies, compressed)?;
+            let r = measure(copies, layout, compressed)?;
             println!(
-                "{:<10} {:>11} {:>12.2} {:>12.2} {:>12.2} {:>15.2} {:>13.0}",
+                "{:<16} {:>11} {:>12.2} {:>12.2} {:>12.2} {:>15.2} {:>13.0}",
                 r.name,
                 r.points,
                 r.raw_1t / 1e6,
