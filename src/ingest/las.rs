@@ -51,7 +51,7 @@ pub fn read_header(path: &Path) -> Result<LasHeader> {
     f.seek(SeekFrom::Start(0))
         .map_err(|e| Error::io("read", path, e))?;
     let reader = las::Reader::with_options(
-        BufReader::new(f),
+        BufReader::with_capacity(64 << 10, f),
         las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
     )
     .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
@@ -174,11 +174,23 @@ impl LasReader {
     pub fn open(path: &Path, start: u64) -> Result<LasReader> {
         let damaged =
             |e: las::Error| las_err(path, "header", e, "the header or its VLRs are damaged");
-        let mut f = BufReader::with_capacity(
-            1 << 20,
-            File::open(path).map_err(|e| Error::io("open", path, e))?,
-        );
-        let header = las::Header::new(&mut f).map_err(damaged)?;
+        let file = File::open(path).map_err(|e| Error::io("open", path, e))?;
+        let len = file
+            .metadata()
+            .map_err(|e| Error::io("read", path, e))?
+            .len();
+        // Headers through a small buffer: each seek of a buffered reader refills it, and a large
+        // buffer would read a small file several times over.
+        let mut small = BufReader::with_capacity(64 << 10, &file);
+        let header = las::Header::new(&mut small).map_err(damaged)?;
+        small
+            .seek(SeekFrom::Start(0))
+            .map_err(|e| Error::io("read", path, e))?;
+        let offset = las::raw::Header::read_from(&mut small)
+            .map_err(damaged)?
+            .offset_to_point_data;
+        drop(small);
+        let mut f = BufReader::with_capacity((len / 4).clamp(64 << 10, 1 << 20) as usize, file);
         let seek_err = |e: las::Error| {
             las_err(
                 path,
@@ -188,13 +200,6 @@ impl LasReader {
             )
         };
         let records = if header.point_format().is_compressed {
-            let offset = {
-                f.seek(SeekFrom::Start(0))
-                    .map_err(|e| Error::io("read", path, e))?;
-                las::raw::Header::read_from(&mut f)
-                    .map_err(damaged)?
-                    .offset_to_point_data
-            };
             let vlr = header
                 .vlrs()
                 .iter()
