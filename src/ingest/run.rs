@@ -284,16 +284,8 @@ fn read_all(job: &Job, work: &[Unit]) -> Result<Vec<Counts>> {
         let i = next.fetch_add(1, Ordering::SeqCst);
         let Some(u) = work.get(i) else { break };
         let r = read_unit(job, u).and_then(|c| {
-            let last_units = next.load(Ordering::SeqCst) >= work.len();
             job.tracker
-                .unit_done(
-                    job.plan,
-                    &job.spill,
-                    &job.tiles_dir,
-                    u,
-                    &job.budget,
-                    last_units,
-                )
+                .unit_done(job.plan, &job.spill, &job.tiles_dir, u, &job.budget)
                 .map(|_| c)
         });
         if r.is_err() {

@@ -10,7 +10,6 @@ use super::bins::{OnSpill, SpillDir};
 use super::store::{finalise_tile, Budget, Finalised};
 use crate::error::Result;
 use crate::plan::Plan;
-use rayon::prelude::*;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::Mutex;
@@ -100,10 +99,9 @@ impl Tracker {
         Ok(())
     }
 
-    /// A unit is done: finalises the tiles no other unit is expected to touch. Once no unit is
-    /// left to start (`last_units`), they are handed to the pool so a worker that has run out
-    /// of units helps instead of idling; before that they stay on this worker, so that a worker
-    /// waiting inside its own parallel sort cannot steal them and hold a third tile in memory.
+    /// A unit is done: finalises, on this worker, the tiles no other unit is expected to touch.
+    /// (Handing them to the pool let two tile sorts run at once near the end, which raised peak
+    /// memory without a measurable gain in speed.)
     pub fn unit_done(
         &self,
         plan: &Plan,
@@ -111,19 +109,13 @@ impl Tracker {
         tiles_dir: &Path,
         u: &Unit,
         budget: &Budget,
-        last_units: bool,
     ) -> Result<()> {
-        let ready: Vec<u32> = self.expected[u.source]
-            .iter()
-            .copied()
-            .filter(|&t| self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1)
-            .collect();
-        let finalise = |&t: &u32| self.finalise(plan, spill, tiles_dir, t, budget);
-        if last_units {
-            ready.par_iter().try_for_each(finalise)
-        } else {
-            ready.iter().try_for_each(finalise)
+        for &t in &self.expected[u.source] {
+            if self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1 {
+                self.finalise(plan, spill, tiles_dir, t, budget)?;
+            }
         }
+        Ok(())
     }
 
     /// Tiles still to finalise once every unit is done: those no unit expected (points beyond
