@@ -104,7 +104,7 @@ fn progress(g: &Global) -> ProgressBar {
     let pb = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr());
     pb.set_style(
         ProgressStyle::with_template(
-            "{msg:>15} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} ({per_sec}, {eta})",
+            "{msg:>15} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} points ({per_sec:0}, {eta})",
         )
         .expect("valid template"),
     );
