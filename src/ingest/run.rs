@@ -9,7 +9,6 @@ use crate::config::Format;
 use crate::error::{Error, Result};
 use crate::plan::Plan;
 use indicatif::ProgressBar;
-use rayon::prelude::*;
 use serde::Serialize;
 use std::fs;
 use std::path::PathBuf;
@@ -203,7 +202,9 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     );
     progress.set_message("writing chunks");
     let late = job.tracker.late();
-    let late_result = late.par_iter().try_for_each(|&t| {
+    // One after another: each sort is parallel inside, and a budget-holding thread must not
+    // steal another tile's task (it could wait for the budget it holds itself).
+    let late_result = late.iter().try_for_each(|&t| {
         job.tracker
             .finalise(plan, &job.spill, &job.tiles_dir, t, &job.budget)
     });
