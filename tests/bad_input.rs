@@ -322,7 +322,7 @@ fn a_failed_reingest_keeps_the_store_already_built() {
         .into_iter()
         .filter(|(p, _)| !p.starts_with("chunks/spill"))
         .collect();
-    assert!(before == after, "the earlier store must be untouched");
+    assert_same(&after, &before);
     let (m, tiles) = read_store(&dir.path().join("build"));
     assert_eq!(tiles.len(), m.tiles.len());
 }

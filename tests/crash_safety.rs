@@ -51,15 +51,6 @@ fn assert_consistent(build: &Path) {
     }
 }
 
-/// Asserts two snapshots are equal, naming the files that differ.
-fn assert_same(got: &[(String, Vec<u8>)], want: &[(String, Vec<u8>)]) {
-    let names = |s: &[(String, Vec<u8>)]| s.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
-    assert_eq!(names(got), names(want), "files differ");
-    for (g, w) in got.iter().zip(want) {
-        assert!(g.1 == w.1, "{} differs", g.0);
-    }
-}
-
 fn ingest_cmd(dir: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_citytile"));
     c.args(["ingest", "region.toml", "--quiet", "--memory", "64MiB"])

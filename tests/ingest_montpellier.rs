@@ -112,10 +112,7 @@ fn output_is_byte_identical_for_any_threads_and_batch_size() {
         "manifest and six chunk files: {:?}",
         sa.iter().map(|s| &s.0).collect::<Vec<_>>()
     );
-    assert!(
-        sa == sb,
-        "stores differ between thread counts / batch sizes"
-    );
+    assert_same(&sb, &sa);
 }
 
 #[test]
@@ -127,7 +124,7 @@ fn a_second_ingest_rewrites_nothing() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["ingest"]["chunks_written"], 0);
     assert_eq!(v["ingest"]["chunks_reused"], 6);
-    assert!(before == snapshot(&dir.path().join("build")));
+    assert_same(&snapshot(&dir.path().join("build")), &before);
 }
 
 #[test]

@@ -169,3 +169,12 @@ pub fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
     out.sort();
     out
 }
+
+/// Asserts two snapshots are equal, naming the files that differ.
+pub fn assert_same(got: &[(String, Vec<u8>)], want: &[(String, Vec<u8>)]) {
+    let names = |s: &[(String, Vec<u8>)]| s.iter().map(|f| f.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(got), names(want), "files differ");
+    for (g, w) in got.iter().zip(want) {
+        assert!(g.1 == w.1, "{} differs", g.0);
+    }
+}
