@@ -2,6 +2,12 @@
 //! full-resolution tile meshes; each node above is its (up to) four children merged and
 //! simplified with meshoptimizer to the `[lod]` triangle budget.
 //!
+//! A leaf enters its parent through a *proxy*: the leaf simplified on its own to the budget,
+//! its tile border locked. So every node is made from at most four budget-sized meshes, and a
+//! changed tile costs one proxy plus one budget-sized simplification per ancestor, instead of
+//! re-simplifying its four-tile parent from full resolution (a changed source then costs about
+//! its share of the tiles, not a quarter of the pyramid).
+//!
 //! Crack-free at every level: the children meet with bit-identical vertices (see
 //! [`crate::seams`]), so merging welds them exactly, and the vertices on the node's outer
 //! border are locked during simplification. A border vertex is never moved or removed, and
@@ -30,7 +36,7 @@ use std::path::{Path, PathBuf};
 use tiling::{QuadKey, TileKey};
 
 /// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 1;
+pub const LOD_VERSION: u32 = 2;
 
 /// How node errors are measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -117,6 +123,36 @@ pub struct LodIndex {
     pub nodes: Vec<LodNode>,
     /// The top level's nodes (one unless `[lod] levels` stops earlier).
     pub roots: Vec<QuadKey>,
+    /// Each leaf's proxy (what its parent is made from), in leaf order.
+    pub proxies: Vec<Part>,
+}
+
+/// A mesh a node is made from: a child node, or a leaf's proxy (the leaf simplified alone to
+/// the budget with its tile border locked; the leaf itself when it is within the budget).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Part {
+    /// The child's key.
+    pub key: QuadKey,
+    /// Mesh file, relative to the build folder.
+    pub file: String,
+    /// Digest of what it was made from.
+    pub digest: String,
+    /// Deviation from the full-resolution surface (m).
+    pub error: f64,
+    /// Faces.
+    pub faces: usize,
+}
+
+impl Part {
+    fn of(n: &LodNode) -> Part {
+        Part {
+            key: n.key,
+            file: n.file.clone(),
+            digest: n.digest.clone(),
+            error: n.error,
+            faces: n.faces,
+        }
+    }
 }
 
 /// What the stage did.
@@ -128,6 +164,10 @@ pub struct LodSummary {
     pub built: usize,
     /// Nodes reused.
     pub reused: usize,
+    /// Leaf proxies made now.
+    pub proxies_built: usize,
+    /// Leaf proxies reused.
+    pub proxies_reused: usize,
     /// Triangles per node above the leaves: smallest, largest.
     pub triangles: [usize; 2],
     /// Root geometric error (m).
@@ -163,36 +203,74 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
     remove_stale_temporaries(&dir)?;
     let index_path = dir.join("index.json");
-    let old: HashMap<QuadKey, LodNode> = std::fs::read(&index_path)
+    let old_index = std::fs::read(&index_path)
         .ok()
         .and_then(|b| serde_json::from_slice::<LodIndex>(&b).ok())
-        .filter(|i| i.version == LOD_VERSION)
-        .map(|i| i.nodes.into_iter().map(|n| (n.key, n)).collect())
+        .filter(|i| i.version == LOD_VERSION);
+    let (old, old_proxies): (HashMap<QuadKey, LodNode>, HashMap<QuadKey, Part>) = old_index
+        .map(|i| {
+            (
+                i.nodes.into_iter().map(|n| (n.key, n)).collect(),
+                i.proxies.into_iter().map(|p| (p.key, p)).collect(),
+            )
+        })
         .unwrap_or_default();
 
-    let mut nodes: Vec<LodNode> = Vec::new();
-    for e in &meshes.tiles {
-        let key: TileKey = e.key.parse().map_err(Error::Internal)?;
-        let path = plan.out_dir.join("meshes").join(&e.file);
-        let m = read_mesh(&path)?;
-        let (min, max) = m.bounds();
-        nodes.push(LodNode {
-            key: QuadKey::leaf(key),
-            file: format!("meshes/{}", e.file),
-            digest: e.digest.clone(),
-            error: 0.0,
-            faces: m.faces.len(),
-            min,
-            max,
-            children: Vec::new(),
-        });
-    }
+    // Leaves: bounds from the mesh, or from the last build when the mesh has not changed.
+    let mut nodes: Vec<LodNode> = meshes
+        .tiles
+        .par_iter()
+        .map(|e| {
+            let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
+            let file = format!("meshes/{}", e.file);
+            if let Some(prev) = old.get(&key) {
+                if prev.digest == e.digest && prev.file == file {
+                    return Ok(prev.clone());
+                }
+            }
+            let m = read_mesh(&plan.out_dir.join(&file))?;
+            let (min, max) = m.bounds();
+            Ok(LodNode {
+                key,
+                file,
+                digest: e.digest.clone(),
+                error: 0.0,
+                faces: m.faces.len(),
+                min,
+                max,
+                children: Vec::new(),
+            })
+        })
+        .collect::<Result<_>>()?;
     nodes.sort_by_key(|n| (n.key.j, n.key.i));
     let mut summary = LodSummary {
         triangles: [usize::MAX, 0],
         ..LodSummary::default()
     };
     let settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
+    pb.set_length(nodes.len() as u64);
+    pb.set_position(0);
+    pb.set_message("LOD proxies");
+    let made: Vec<Result<(Part, bool)>> = nodes
+        .par_iter()
+        .map(|leaf| {
+            let r = make_proxy(plan, world, &dir, leaf, opts, &settings, &old_proxies);
+            pb.inc(1);
+            r
+        })
+        .collect();
+    let mut proxies: HashMap<QuadKey, Part> = HashMap::new();
+    let mut proxy_list = Vec::with_capacity(made.len());
+    for r in made {
+        let (p, reused) = r?;
+        if reused {
+            summary.proxies_reused += 1;
+        } else if p.file.starts_with("lod/") {
+            summary.proxies_built += 1;
+        }
+        proxies.insert(p.key, p.clone());
+        proxy_list.push(p);
+    }
     let mut level: Vec<LodNode> = nodes.clone();
     let mut depth = 0u32;
     while level.len() > 1 && opts.levels.is_none_or(|l| depth < l) {
@@ -228,7 +306,11 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
                 let r = if children.len() == 1 && children[0].faces <= opts.triangles {
                     Ok(((*children[0]).clone(), None))
                 } else {
-                    make_node(plan, world, &dir, *key, children, opts, &settings, &old)
+                    let parts: Vec<Part> = children
+                        .iter()
+                        .map(|c| proxies.get(&c.key).cloned().unwrap_or_else(|| Part::of(c)))
+                        .collect();
+                    make_node(plan, world, &dir, *key, &parts, opts, &settings, &old)
                         .map(|(n, r)| (n, Some(r)))
                 };
                 pb.inc(1);
@@ -263,6 +345,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         version: LOD_VERSION,
         roots: level.iter().map(|n| n.key).collect(),
         nodes,
+        proxies: proxy_list,
     };
     let bytes = serde_json::to_vec_pretty(&index).expect("json");
     tiling::atomic::write_if_changed(&index_path, &bytes)
@@ -271,8 +354,9 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     let keep: std::collections::HashSet<String> = index
         .nodes
         .iter()
-        .filter(|n| n.key.level > 0)
-        .map(|n| format!("{}.ply", stem(&n.key)))
+        .map(|n| &n.file)
+        .chain(index.proxies.iter().map(|p| &p.file))
+        .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
         .collect();
     crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
     summary.seconds = t.elapsed().as_secs_f64();
@@ -375,33 +459,125 @@ pub fn simplify(mesh: &Mesh, planes: [[f64; 2]; 2], target: usize) -> (Mesh, f64
     (m, f64::from(err))
 }
 
-/// The distance between `node` and `children` both ways under `metric`.
+/// The distance between `node` and `children` both ways under `metric`: from every child
+/// vertex to the node's triangles and from every node face centroid to the children's
+/// triangles. Exact, but most points are searched only until a triangle within a floor is
+/// found: the floor is a distance some points attain (from a sample), so it cannot change
+/// the largest distance, and it is lowered until enough points lie above it for the 99th
+/// percentile.
 pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
     if node.faces.is_empty() || children.faces.is_empty() {
         return 0.0;
     }
     let gn = TriangleGrid::new(node);
     let gc = TriangleGrid::new(children);
-    let mut d: Vec<f64> = children
-        .vertices
-        .par_iter()
-        .with_min_len(1024)
-        .map(|v| gn.distance(*v))
-        .collect();
-    d.par_extend(node.faces.par_iter().with_min_len(1024).map(|f| {
+    let nv = children.vertices.len();
+    let n = nv + node.faces.len();
+    let query = |i: usize, floor: f64| -> Option<f64> {
+        if i < nv {
+            return gn.distance_above(children.vertices[i], floor);
+        }
+        let f = node.faces[i - nv];
         let c: [f64; 3] = std::array::from_fn(|a| {
             f.iter().map(|&v| node.vertices[v as usize][a]).sum::<f64>() / 3.0
         });
-        gc.distance(c)
-    }));
+        gc.distance_above(c, floor)
+    };
+    let above = |floor: f64| -> Vec<f64> {
+        (0..n)
+            .into_par_iter()
+            .with_min_len(1024)
+            .filter_map(|i| query(i, floor))
+            .collect()
+    };
+    const STEP: usize = 64;
+    let mut sample: Vec<f64> = (0..n.div_ceil(STEP))
+        .into_par_iter()
+        .map(|s| query(s * STEP, -1.0).expect("no floor"))
+        .collect();
+    sample.sort_by(f64::total_cmp);
+    let quantile = |q: f64| sample[((sample.len() - 1) as f64 * q) as usize];
     match metric {
-        ErrorMetric::Max => d.iter().copied().fold(0.0, f64::max),
+        ErrorMetric::Max => {
+            let floor = quantile(1.0);
+            above(floor).into_iter().fold(floor, f64::max)
+        }
         ErrorMetric::P99 => {
-            let k = (d.len() - 1) * 99 / 100;
-            let (_, v, _) = d.select_nth_unstable_by(k, f64::total_cmp);
-            *v
+            // The k-th smallest of all n distances lies above the floor when at most k of
+            // them are at or below it.
+            let k = (n - 1) * 99 / 100;
+            for floor in [quantile(0.97), quantile(0.9), -1.0] {
+                let mut d = above(floor);
+                let below = n - d.len();
+                if below <= k {
+                    let (_, v, _) = d.select_nth_unstable_by(k - below, f64::total_cmp);
+                    return *v;
+                }
+            }
+            unreachable!("a negative floor keeps every distance")
         }
     }
+}
+
+/// A leaf's proxy: the leaf simplified alone to the budget with its tile border locked, its
+/// error the measured deviation from the leaf. Reused when the leaf has not changed.
+fn make_proxy(
+    plan: &Plan,
+    world: &WorldGrid,
+    dir: &Path,
+    leaf: &LodNode,
+    opts: &LodOptions,
+    settings: &str,
+    old: &HashMap<QuadKey, Part>,
+) -> Result<(Part, bool)> {
+    if leaf.faces <= opts.triangles {
+        return Ok((Part::of(leaf), false));
+    }
+    let digest = blake3::hash(format!("{settings} proxy {}", leaf.digest).as_bytes()).to_hex()
+        [..32]
+        .to_string();
+    let name = format!("{}.ply", stem(&leaf.key));
+    let path = dir.join(&name);
+    if let Some(prev) = old.get(&leaf.key) {
+        if prev.digest == digest && path.exists() {
+            return Ok((prev.clone(), true));
+        }
+    }
+    let full = read_mesh(&plan.out_dir.join(&leaf.file))?;
+    let t0 = std::time::Instant::now();
+    let (simple, _) = simplify(&full, border_planes(plan, world, leaf.key), opts.triangles);
+    let t1 = std::time::Instant::now();
+    let error = deviation(&simple, &full, opts.metric);
+    tracing::debug!(
+        tile = %stem(&leaf.key),
+        leaf = full.faces.len(),
+        faces = simple.faces.len(),
+        error,
+        simplify_s = (t1 - t0).as_secs_f64(),
+        measure_s = t1.elapsed().as_secs_f64(),
+        "LOD proxy"
+    );
+    write_mesh(
+        &path,
+        &simple,
+        &format!("citytile LOD proxy {}", stem(&leaf.key)),
+    )?;
+    Ok((
+        Part {
+            key: leaf.key,
+            file: format!("lod/{name}"),
+            digest,
+            error,
+            faces: simple.faces.len(),
+        },
+        false,
+    ))
+}
+
+fn write_mesh(path: &Path, mesh: &Mesh, comment: &str) -> Result<()> {
+    let mut bytes = Vec::new();
+    ply::write(&mut bytes, mesh, comment).expect("in-memory write");
+    tiling::atomic::write_atomic(path, &bytes).map_err(|e| Error::io("write", path, e))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -410,7 +586,7 @@ fn make_node(
     world: &WorldGrid,
     dir: &Path,
     key: QuadKey,
-    children: &[&LodNode],
+    children: &[Part],
     opts: &LodOptions,
     settings: &str,
     old: &HashMap<QuadKey, LodNode>,
@@ -456,14 +632,7 @@ fn make_node(
         "LOD node"
     );
     let (min, max) = simple.bounds();
-    let mut bytes = Vec::new();
-    ply::write(
-        &mut bytes,
-        &simple,
-        &format!("citytile LOD node {}", stem(&key)),
-    )
-    .expect("in-memory write");
-    tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
+    write_mesh(&path, &simple, &format!("citytile LOD node {}", stem(&key)))?;
     let mut kids: Vec<QuadKey> = children.iter().map(|c| c.key).collect();
     kids.sort_by_key(|k| (k.j, k.i));
     Ok((
@@ -484,6 +653,53 @@ fn make_node(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The early-stopping deviation equals the plain one (every distance searched to the end)
+    /// under both metrics.
+    #[test]
+    fn deviation_is_exact() {
+        let wavy = |n: u32, amp: f64| {
+            let mut m = Mesh::default();
+            for j in 0..n {
+                for i in 0..n {
+                    let (x, y) = (
+                        f64::from(i) / f64::from(n - 1),
+                        f64::from(j) / f64::from(n - 1),
+                    );
+                    let z = amp * ((7.0 * x).sin() * (5.0 * y).cos() + 0.3 * (31.0 * x * y).sin());
+                    m.vertices.push([100.0 * x, 100.0 * y, z]);
+                }
+            }
+            for j in 0..n - 1 {
+                for i in 0..n - 1 {
+                    let v = j * n + i;
+                    m.faces.push([v, v + 1, v + n]);
+                    m.faces.push([v + 1, v + n + 1, v + n]);
+                }
+            }
+            m
+        };
+        let fine = wavy(120, 3.0);
+        let coarse = wavy(17, 2.5);
+        let gn = TriangleGrid::new(&coarse);
+        let gc = TriangleGrid::new(&fine);
+        let mut d: Vec<f64> = fine.vertices.iter().map(|&v| gn.distance(v)).collect();
+        d.extend(coarse.faces.iter().map(|f| {
+            let c: [f64; 3] = std::array::from_fn(|a| {
+                f.iter()
+                    .map(|&v| coarse.vertices[v as usize][a])
+                    .sum::<f64>()
+                    / 3.0
+            });
+            gc.distance(c)
+        }));
+        d.sort_by(f64::total_cmp);
+        let max = *d.last().unwrap();
+        let p99 = d[(d.len() - 1) * 99 / 100];
+        assert!(p99 > 0.01 && max > p99, "{p99} {max}");
+        assert_eq!(deviation(&coarse, &fine, ErrorMetric::Max), max);
+        assert_eq!(deviation(&coarse, &fine, ErrorMetric::P99), p99);
+    }
 
     /// Merging welds exactly the vertices with equal bits: two triangles sharing an edge
     /// become one piece with one shared edge; a vertex one ulp away stays apart.

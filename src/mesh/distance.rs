@@ -78,8 +78,16 @@ impl<'a> TriangleGrid<'a> {
 
     /// Distance from `p` to the nearest triangle (infinite for an empty mesh).
     pub fn distance(&self, p: [f64; 3]) -> f64 {
+        self.distance_above(p, -1.0).unwrap_or(f64::INFINITY)
+    }
+
+    /// The exact distance from `p` to the nearest triangle if it is above `floor`, `None` if
+    /// some triangle is within `floor`. The search stops at the first such triangle, which
+    /// makes the largest distance over many points cheap (early-break Hausdorff: Taha and
+    /// Hanbury 2015): only points farther than the floor are searched to the end.
+    pub fn distance_above(&self, p: [f64; 3], floor: f64) -> Option<f64> {
         if self.mesh.faces.is_empty() {
-            return f64::INFINITY;
+            return Some(f64::INFINITY);
         }
         // Distance from p to the grid box: cells are at least this far.
         let outside = (0..3)
@@ -114,6 +122,9 @@ impl<'a> TriangleGrid<'a> {
                             let f = self.mesh.faces[t as usize];
                             let tri = f.map(|k| self.mesh.vertices[k as usize]);
                             best = best.min(point_triangle(p, tri));
+                            if best <= floor {
+                                return None;
+                            }
                         }
                     }
                 }
@@ -137,7 +148,7 @@ impl<'a> TriangleGrid<'a> {
                 break;
             }
         }
-        best
+        Some(best)
     }
 }
 
@@ -253,6 +264,12 @@ mod tests {
                 .map(|f| point_triangle(q, f.map(|k| m.vertices[k as usize])))
                 .fold(f64::INFINITY, f64::min);
             assert!((g.distance(q) - brute).abs() < 1e-12, "{q:?}");
+            assert_eq!(
+                g.distance_above(q, brute - 1e-9),
+                Some(g.distance(q)),
+                "{q:?}"
+            );
+            assert_eq!(g.distance_above(q, brute), None, "{q:?}");
         }
     }
 }

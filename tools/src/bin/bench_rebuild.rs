@@ -103,5 +103,18 @@ fn main() -> anyhow::Result<()> {
         100.0 * resolved / tiles.max(1.0),
         "-"
     );
+    let stage = |v: &serde_json::Value, s: &str, k: &str| v[s][k].as_f64().unwrap_or(0.0);
+    println!(
+        "changed run by stage (s): ingest {:.1}, solve {:.1} ({} tiles), stitch {:.1} ({} tiles), LOD {:.1} ({} nodes rebuilt, {} reused), GLB {:.1}",
+        stage(&c, "ingest", "seconds"),
+        stage(&c, "mesh", "solve_seconds"),
+        c["mesh"]["meshed"],
+        stage(&c, "mesh", "stitch_seconds"),
+        c["mesh"]["stitched"],
+        stage(&c, "lod", "seconds"),
+        c["lod"]["built"],
+        c["lod"]["reused"],
+        stage(&c, "tiles", "seconds"),
+    );
     Ok(())
 }
