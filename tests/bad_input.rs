@@ -360,3 +360,32 @@ fn empty_sources() {
         assert!(m.tiles.is_empty());
     }
 }
+
+/// A LAZ chunk whose layer size claims 4 GiB (LASzip allocates it before reading; found by
+/// fuzzing) is refused when the file is opened, naming the file and the byte, with bounded
+/// memory.
+#[test]
+fn laz_layer_size_past_the_end_of_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = fixtures().join("montpellier/data/test_data_77050_627755_LA93_IGN69.laz");
+    let mut bytes = std::fs::read(src).unwrap();
+    let u32_at = |b: &[u8], at: usize| u32::from_le_bytes(b[at..at + 4].try_into().unwrap());
+    let point_data = u32_at(&bytes, 96) as usize;
+    let record = u16::from_le_bytes([bytes[105], bytes[106]]) as usize;
+    assert!(
+        bytes[104] & 0x3f >= 6,
+        "the fixture uses a layered point format"
+    );
+    // First chunk: the chunk table offset (8 bytes), the first point raw, its count, then the
+    // first layer's size.
+    let first_layer = point_data + 8 + record + 4;
+    assert!(u32_at(&bytes, first_layer) > 0);
+    bytes[first_layer..first_layer + 4].copy_from_slice(&0xFFFF_0000u32.to_le_bytes());
+    std::fs::write(dir.path().join("layer.laz"), &bytes).unwrap();
+    region_with(dir.path(), "path = \"layer.laz\"");
+    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+    assert!(e.contains("layer.laz:"), "{e}");
+    assert!(e.contains(&format!("byte {}", point_data + 8)), "{e}");
+    assert!(e.contains("truncated or damaged"), "{e}");
+    no_store(dir.path());
+}

@@ -3,7 +3,7 @@
 use super::{Batch, PointReader};
 use crate::error::{Error, Result};
 use std::fs::File;
-use std::io::{BufReader, Seek, SeekFrom};
+use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use tiling::chunk::FLAG_HAS_RGB;
 use tiling::{Bounds3, PointRecord};
@@ -158,7 +158,14 @@ pub struct LasReader {
     index: u64,
     count: u64,
     has_rgb: bool,
+    /// Bytes per point record (the header's; extra bytes make it up to 65535).
+    record_len: usize,
 }
+
+/// At most this many bytes of point records are decoded at once, whatever the batch size asks:
+/// a header may declare records of up to 64 KiB (found by fuzzing: 65536-point batches of such
+/// records asked for 4 GiB).
+const MAX_BATCH_BYTES: usize = 16 << 20;
 
 /// The LAZ fields citytile stores. LASzip's layered formats (6–10) then skip the others (GPS
 /// time, NIR, user data, point source, flags) instead of decoding them; other formats decode
@@ -166,6 +173,74 @@ pub struct LasReader {
 fn stored_fields() -> laz::DecompressionSelection {
     use laz::DecompressionSelection as S;
     S(S::Z | S::CLASSIFICATION | S::INTENSITY | S::SCAN_ANGLE | S::RGB)
+}
+
+enum LayerCheck {
+    Io(std::io::Error),
+    /// Where the damage is.
+    Damaged(String),
+}
+
+/// LASzip's layered chunks (point formats 6–10) start with the byte count of each layer, and
+/// the decoder allocates that much before reading it, so one damaged count asks for up to 4 GiB
+/// per layer (found by fuzzing). Walks the chunk headers (a few bytes per chunk of 50,000
+/// points) and refuses counts that run past the end of the file. The layout (LASzip 1.4, v3
+/// items): each chunk holds its first point raw, its point count (u32), then one u32 size per
+/// layer — 9 for POINT14, 1 for RGB14, 2 for RGBNIR14, 1 for WAVEPACKET14, one per byte of
+/// BYTE14 — then the layers.
+fn check_layer_sizes(
+    f: &mut (impl Read + Seek),
+    vlr: &laz::LazVlr,
+    point_data: u64,
+    points: u64,
+    len: u64,
+) -> std::result::Result<(), LayerCheck> {
+    use laz::LazItemType as T;
+    let (mut raw, mut layers, mut layered) = (0u64, 0u64, false);
+    for item in vlr.items() {
+        raw += u64::from(item.size());
+        layers += match item.item_type() {
+            T::Point14 => {
+                layered = true;
+                9
+            }
+            T::RGB14 | T::WavePacket14 => 1,
+            T::RGBNIR14 => 2,
+            T::Byte14(n) => u64::from(n),
+            _ => 0,
+        };
+    }
+    if !layered {
+        return Ok(());
+    }
+    let io = LayerCheck::Io;
+    let mut at = point_data + 8;
+    let mut seen = 0u64;
+    let mut word = [0u8; 4];
+    while seen < points {
+        let head = raw + 4 + 4 * layers;
+        if at + head > len {
+            return Err(LayerCheck::Damaged(format!(
+                "byte {at} (chunk header after point {seen})"
+            )));
+        }
+        f.seek(SeekFrom::Start(at + raw)).map_err(io)?;
+        f.read_exact(&mut word).map_err(io)?;
+        let count = u64::from(u32::from_le_bytes(word));
+        let mut sum = 0u64;
+        for _ in 0..layers {
+            f.read_exact(&mut word).map_err(io)?;
+            sum += u64::from(u32::from_le_bytes(word));
+        }
+        if count == 0 || at + head + sum > len {
+            return Err(LayerCheck::Damaged(format!(
+                "byte {at} (chunk of point {seen}: {count} points, {sum} bytes of layers)"
+            )));
+        }
+        seen += count;
+        at += head + sum;
+    }
+    Ok(())
 }
 
 impl LasReader {
@@ -208,6 +283,22 @@ impl LasReader {
                     Error::input_at(path, "header", "LAZ file without its LASzip VLR")
                 })?;
             let laz_vlr = laz::LazVlr::from_buffer(&vlr.data).map_err(|e| damaged(e.into()))?;
+            check_layer_sizes(
+                &mut f,
+                &laz_vlr,
+                u64::from(offset),
+                header.number_of_points(),
+                len,
+            )
+            .map_err(|e| match e {
+                LayerCheck::Io(e) => Error::io("read", path, e),
+                LayerCheck::Damaged(m) => Error::input_at(
+                    path,
+                    m,
+                    "the LAZ file is truncated or damaged (a chunk runs past the end of the \
+                         file); re-export or re-download it",
+                ),
+            })?;
             f.seek(SeekFrom::Start(u64::from(offset)))
                 .map_err(|e| Error::io("read", path, e))?;
             let mut d = laz::LasZipDecompressor::selective(f, laz_vlr, stored_fields())
@@ -236,11 +327,13 @@ impl LasReader {
             index: start,
             count: header.number_of_points(),
             has_rgb: header.point_format().has_color,
+            record_len: usize::from(header.point_format().len()).max(1),
         })
     }
 
     /// Decodes up to `max` points into `self.data`; returns how many.
     fn fill(&mut self, max: usize) -> std::result::Result<usize, las::Error> {
+        let max = max.min((MAX_BATCH_BYTES / self.record_len).max(1));
         match &mut self.records {
             Records::Las(r) => Ok(r.fill_points(max as u64, &mut self.data)? as usize),
             Records::Laz(d) => {

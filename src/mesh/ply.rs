@@ -70,10 +70,13 @@ pub fn read(r: impl Read) -> io::Result<Mesh> {
             _ => {}
         }
     }
+    // The header's counts are not trusted for allocation (a damaged or hostile header may claim
+    // 10^19 elements): reserve at most a million, then grow as the data really arrives.
+    let (cv, cf) = (nv.min(1 << 20), nf.min(1 << 20));
     let mut mesh = Mesh {
-        vertices: Vec::with_capacity(nv),
-        faces: Vec::with_capacity(nf),
-        density: density.then(|| Vec::with_capacity(nv)),
+        vertices: Vec::with_capacity(cv),
+        faces: Vec::with_capacity(cf),
+        density: density.then(|| Vec::with_capacity(cv)),
     };
     let mut b8 = [0u8; 8];
     let mut b4 = [0u8; 4];
