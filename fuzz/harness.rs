@@ -60,10 +60,13 @@ pub fn region(data: &[u8]) {
     }
 }
 
-/// GLB writer round trip: a mesh made from the input is written, read back with the `gltf`
+/// GLB reader on the raw input; then the writer's round trip: a mesh made from the input is
+/// written, read back with the `gltf`
 /// crate, and must give back the same f32 positions (relative to the node's translation) and
 /// the same triangles; the quantized variant must parse with the same counts.
 pub fn glb(data: &[u8]) {
+    // The reader `eval` uses, on the raw input as a GLB.
+    let _ = citytile::mesh::glb_read::read_glb(&scratch("input.glb", data));
     let Some((&head, rest)) = data.split_first() else {
         return;
     };

@@ -53,7 +53,8 @@ enum Command {
     Reconstruct(ReconstructArgs),
     /// How well a mesh fits a cloud: distances both ways, holes, manifoldness.
     Eval {
-        /// The mesh (.ply).
+        /// The mesh: a PLY, a GLB, or a 3D Tiles `tileset.json` (its leaves, in the working CRS
+        /// for citytile's tilesets).
         #[arg(long, value_name = "MESH")]
         mesh: PathBuf,
         /// The cloud (.ply, .las, .laz, .xyz).
@@ -250,11 +251,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
         }
         Command::Reconstruct(a) => reconstruct(g, a)?,
         Command::Eval { mesh, cloud } => {
-            let m = citytile::mesh::ply::read_any(mesh)
-                .map_err(|e| Error::input(mesh, format!("{e}; give a triangle mesh PLY")))?;
-            if m.faces.is_empty() {
-                return Err(Error::input(mesh, "the mesh has no faces"));
-            }
+            let m = citytile::mesh::read_mesh_file(mesh)?;
             let c = citytile::ingest::read_cloud(cloud)?;
             if c.points.is_empty() {
                 return Err(Error::input(cloud, "the cloud has no points"));

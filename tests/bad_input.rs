@@ -389,3 +389,22 @@ fn laz_layer_size_past_the_end_of_the_file() {
     assert!(e.contains("truncated or damaged"), "{e}");
     no_store(dir.path());
 }
+
+/// `eval` on a damaged GLB or on a JSON file that is not a tileset: the file and what to give.
+#[test]
+fn eval_of_a_damaged_glb_or_a_non_tileset() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("x.glb"), b"glTF\x02\x00\x00\x00garbage").unwrap();
+    std::fs::write(dir.path().join("t.json"), b"{\"asset\": {}}").unwrap();
+    write_las(&dir.path().join("c.las"), &pts(10), 0.01);
+    let e = bad_input(dir.path(), &["eval", "--mesh", "x.glb", "--cloud", "c.las"]);
+    assert!(e.contains("x.glb") && e.contains("GLB"), "{e}");
+    let e = bad_input(
+        dir.path(),
+        &["eval", "--mesh", "t.json", "--cloud", "c.las"],
+    );
+    assert!(
+        e.contains("t.json") && e.contains("root") && e.contains("tileset"),
+        "{e}"
+    );
+}

@@ -530,3 +530,62 @@ fn cesium_streams_the_city() {
     );
     assert!(std::fs::metadata(&shot).unwrap().len() > 10_000);
 }
+
+/// `citytile eval --mesh tileset.json` reads the leaves' GLBs back into the working CRS and
+/// welds their borders: the same mesh as the stitched tiles (`meshes/*.ply`, welded where
+/// their bits are equal), so the same counts, topology and distances up to f32 rounding.
+#[test]
+fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
+    let dir = build();
+    let mut tiles = Vec::new();
+    for e in std::fs::read_dir(dir.join("build/meshes"))
+        .unwrap()
+        .flatten()
+    {
+        let p = e.path();
+        if p.extension().is_some_and(|x| x == "ply") {
+            let m = citytile::mesh::ply::read_any(&p).unwrap();
+            tiles.push((p.display().to_string(), m));
+        }
+    }
+    tiles.sort_by(|a, b| a.0.cmp(&b.0));
+    let stitched = union(&tiles);
+    let mut bytes = Vec::new();
+    citytile::mesh::ply::write(&mut bytes, &stitched, "stitched tiles").unwrap();
+    std::fs::write(dir.join("stitched.ply"), bytes).unwrap();
+    let cloud = "data/test_data_77055_627755_LA93_IGN69.laz";
+    let eval = |mesh: &str| -> Value {
+        serde_json::from_str(&ok(
+            dir,
+            &["--json", "eval", "--mesh", mesh, "--cloud", cloud],
+        ))
+        .unwrap()
+    };
+    let want = eval("stitched.ply");
+    let got = eval("build/tileset.json");
+    for k in [
+        "faces",
+        "vertices",
+        "boundary_edges",
+        "holes",
+        "non_manifold_edges",
+        "components",
+        "points",
+    ] {
+        assert_eq!(got[k], want[k], "{k}: {got} vs {want}");
+    }
+    assert!(want["faces"].as_u64().unwrap() > 1_000_000, "{want}");
+    for k in ["c2m_mean", "c2m_median", "c2m_p95", "c2m_max"] {
+        let (g, w) = (got[k].as_f64().unwrap(), want[k].as_f64().unwrap());
+        assert!((g - w).abs() < 1e-4, "{k}: {g} vs {w}");
+    }
+    // One GLB on its own, in the tileset's local frame: its own faces, read without error.
+    let leaf = std::fs::read_dir(dir.join("build/tiles"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("0_"))
+        .unwrap();
+    let m = citytile::mesh::read_mesh_file(&leaf).unwrap();
+    assert!(m.faces.len() > 100_000 && m.topology().non_manifold_edges == 0);
+}

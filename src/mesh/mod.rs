@@ -1,6 +1,8 @@
-//! Triangle meshes: the data type the meshing stages produce, topology checks, and PLY I/O.
+//! Triangle meshes: the data type the meshing stages produce, topology checks, PLY I/O, and
+//! GLB/tileset read-back for evaluation.
 
 pub mod distance;
+pub mod glb_read;
 pub mod ply;
 
 use std::collections::HashMap;
@@ -29,6 +31,35 @@ pub struct Topology {
     pub components: usize,
     /// Euler characteristic V − E + F over the referenced vertices.
     pub euler: i64,
+}
+
+/// Reads the mesh `citytile eval` compares: a triangle-mesh PLY, a GLB, or a 3D Tiles
+/// `tileset.json` (by extension; see [`glb_read`]). Errors name the file and what to give.
+pub fn read_mesh_file(path: &std::path::Path) -> crate::Result<Mesh> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let (m, what) = match ext.as_str() {
+        "glb" => (
+            glb_read::read_glb(path),
+            "give a binary glTF (GLB) with triangles",
+        ),
+        "json" => (
+            glb_read::read_tileset(path),
+            "give a 3D Tiles tileset.json whose leaves are GLB files",
+        ),
+        _ => (
+            ply::read_any(path),
+            "give a triangle mesh PLY, a .glb or a tileset.json",
+        ),
+    };
+    let m = m.map_err(|e| crate::Error::input(path, format!("{e}; {what}")))?;
+    if m.faces.is_empty() {
+        return Err(crate::Error::input(path, "the mesh has no faces"));
+    }
+    Ok(m)
 }
 
 impl Mesh {
