@@ -408,3 +408,25 @@ fn eval_of_a_damaged_glb_or_a_non_tileset() {
         "{e}"
     );
 }
+
+/// A LAZ chunk table claiming 4 billion chunks (LASzip reserves them before reading; found by
+/// fuzzing): refused at the header, naming the file and the table's byte.
+#[test]
+fn laz_chunk_table_claiming_four_billion_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = fixtures().join("montpellier/data/test_data_77050_627755_LA93_IGN69.laz");
+    let mut bytes = std::fs::read(src).unwrap();
+    let point_data = u32::from_le_bytes(bytes[96..100].try_into().unwrap()) as usize;
+    let table = i64::from_le_bytes(bytes[point_data..point_data + 8].try_into().unwrap()) as usize;
+    assert!(table > point_data && table + 8 <= bytes.len());
+    bytes[table + 4..table + 8].copy_from_slice(&u32::MAX.to_le_bytes());
+    std::fs::write(dir.path().join("chunks.laz"), &bytes).unwrap();
+    region_with(dir.path(), "path = \"chunks.laz\"");
+    let e = bad_input(dir.path(), &["plan", "region.toml"]);
+    assert!(e.contains("chunks.laz:"), "{e}");
+    assert!(
+        e.contains(&format!("byte {table} (LAZ chunk table)")),
+        "{e}"
+    );
+    assert!(e.contains("4294967295 chunks"), "{e}");
+}

@@ -42,12 +42,61 @@ fn las_err(path: &Path, place: &str, e: las::Error, what: &str) -> Error {
     }
 }
 
+/// A LAZ file's chunk table starts with its number of chunks, and LASzip reserves memory for
+/// that many entries before reading them, so a damaged count asks for up to 64 GiB (found by
+/// fuzzing). Each chunk holds at least its first point raw between the start of the point data
+/// and the table: more chunks than fit there is damage, refused before
+/// LASzip reads the table. The table's offset is found as LASzip finds it (after the point
+/// data's start, or in the file's last 8 bytes); a missing table is left to LASzip.
+fn check_chunk_count(path: &Path, f: &mut File, raw: &las::raw::Header, len: u64) -> Result<()> {
+    if raw.point_data_record_format & 0xC0 == 0 {
+        return Ok(());
+    }
+    let start = u64::from(raw.offset_to_point_data);
+    let io = |e| Error::io("read", path, e);
+    let mut b8 = [0u8; 8];
+    let mut i64_at = |f: &mut File, at: u64| -> Result<i64> {
+        f.seek(SeekFrom::Start(at)).map_err(io)?;
+        f.read_exact(&mut b8).map_err(io)?;
+        Ok(i64::from_le_bytes(b8))
+    };
+    if start + 8 > len {
+        return Ok(());
+    }
+    let mut table = i64_at(f, start)?;
+    if table <= start as i64 && len >= 8 {
+        table = i64_at(f, len - 8)?;
+    }
+    if table <= start as i64 || table as u64 + 8 > len {
+        return Ok(());
+    }
+    let table = table as u64;
+    let mut b4 = [0u8; 4];
+    f.seek(SeekFrom::Start(table + 4)).map_err(io)?;
+    f.read_exact(&mut b4).map_err(io)?;
+    let chunks = u64::from(u32::from_le_bytes(b4));
+    let room = (table - start - 8) / u64::from(raw.point_data_record_length).max(1);
+    if chunks > room.max(1) {
+        return Err(Error::input_at(
+            path,
+            format!("byte {table} (LAZ chunk table)"),
+            format!(
+                "the chunk table lists {chunks} chunks where the point data has room for {room}; \
+                 the file is damaged, re-export or re-download it"
+            ),
+        ));
+    }
+    f.seek(SeekFrom::Start(0)).map_err(io)?;
+    Ok(())
+}
+
 /// Reads and checks the header of a LAS/LAZ file.
 pub fn read_header(path: &Path) -> Result<LasHeader> {
     let mut f = File::open(path).map_err(|e| Error::io("open", path, e))?;
     let file_len = f.metadata().map_err(|e| Error::io("read", path, e))?.len();
     let raw = las::raw::Header::read_from(&mut f)
         .map_err(|e| las_err(path, "header", e, "the file is not a valid LAS/LAZ file"))?;
+    check_chunk_count(path, &mut f, &raw, file_len)?;
     f.seek(SeekFrom::Start(0))
         .map_err(|e| Error::io("read", path, e))?;
     let reader = las::Reader::with_options(
@@ -261,10 +310,11 @@ impl LasReader {
         small
             .seek(SeekFrom::Start(0))
             .map_err(|e| Error::io("read", path, e))?;
-        let offset = las::raw::Header::read_from(&mut small)
-            .map_err(damaged)?
-            .offset_to_point_data;
+        let raw = las::raw::Header::read_from(&mut small).map_err(damaged)?;
+        let offset = raw.offset_to_point_data;
         drop(small);
+        let mut probe = file.try_clone().map_err(|e| Error::io("open", path, e))?;
+        check_chunk_count(path, &mut probe, &raw, len)?;
         let mut f = BufReader::with_capacity((len / 4).clamp(64 << 10, 1 << 20) as usize, file);
         let seek_err = |e: las::Error| {
             las_err(
