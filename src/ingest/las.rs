@@ -90,6 +90,26 @@ fn check_chunk_count(path: &Path, f: &mut File, raw: &las::raw::Header, len: u64
     Ok(())
 }
 
+/// The LASzip VLR of a LAZ file, checked: present, readable, and naming at least one item
+/// (LASzip panics on an empty item list; found by fuzzing).
+fn laszip_vlr(path: &Path, h: &las::Header) -> Result<laz::LazVlr> {
+    let vlr = h
+        .vlrs()
+        .iter()
+        .find(|v| v.user_id == "laszip encoded" && v.record_id == 22204)
+        .ok_or_else(|| Error::input_at(path, "header", "LAZ file without its LASzip VLR"))?;
+    let laz = laz::LazVlr::from_buffer(&vlr.data)
+        .map_err(|e| Error::input_at(path, "LASzip VLR", format!("{e}; the file is damaged")))?;
+    if laz.items().is_empty() {
+        return Err(Error::input_at(
+            path,
+            "LASzip VLR",
+            "it lists no compressed items; the file is damaged",
+        ));
+    }
+    Ok(laz)
+}
+
 /// Reads and checks the header of a LAS/LAZ file.
 pub fn read_header(path: &Path) -> Result<LasHeader> {
     let mut f = File::open(path).map_err(|e| Error::io("open", path, e))?;
@@ -99,12 +119,10 @@ pub fn read_header(path: &Path) -> Result<LasHeader> {
     check_chunk_count(path, &mut f, &raw, file_len)?;
     f.seek(SeekFrom::Start(0))
         .map_err(|e| Error::io("read", path, e))?;
-    let reader = las::Reader::with_options(
-        BufReader::with_capacity(64 << 10, f),
-        las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),
-    )
-    .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
-    let h = reader.header();
+    // The header and VLRs only: no decompressor is made (and so no chunk table read) here.
+    let header = las::Header::new(&mut BufReader::with_capacity(64 << 10, f))
+        .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
+    let h = &header;
     let t = h.transforms();
     for (axis, tr) in [("x", t.x), ("y", t.y), ("z", t.z)] {
         if !(tr.scale.is_finite() && tr.scale != 0.0 && tr.offset.is_finite()) {
@@ -151,15 +169,7 @@ pub fn read_header(path: &Path) -> Result<LasHeader> {
         None => geotiff_crs(h).map(|c| (c, "the file's GeoTIFF keys")),
     };
     let laz_chunk = if compressed {
-        let vlr = h
-            .vlrs()
-            .iter()
-            .find(|v| v.user_id == "laszip encoded" && v.record_id == 22204)
-            .ok_or_else(|| Error::input_at(path, "header", "LAZ file without its LASzip VLR"))?;
-        let laz = laz::LazVlr::from_buffer(&vlr.data).map_err(|e| {
-            Error::input_at(path, "LASzip VLR", format!("{e}; the file is damaged"))
-        })?;
-        let c = laz.chunk_size();
+        let c = laszip_vlr(path, h)?.chunk_size();
         (c != u32::MAX && c > 0).then_some(u64::from(c))
     } else {
         None
@@ -325,14 +335,7 @@ impl LasReader {
             )
         };
         let records = if header.point_format().is_compressed {
-            let vlr = header
-                .vlrs()
-                .iter()
-                .find(|v| v.user_id == "laszip encoded" && v.record_id == 22204)
-                .ok_or_else(|| {
-                    Error::input_at(path, "header", "LAZ file without its LASzip VLR")
-                })?;
-            let laz_vlr = laz::LazVlr::from_buffer(&vlr.data).map_err(|e| damaged(e.into()))?;
+            let laz_vlr = laszip_vlr(path, &header)?;
             check_layer_sizes(
                 &mut f,
                 &laz_vlr,
