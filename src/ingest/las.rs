@@ -107,6 +107,42 @@ fn laszip_vlr(path: &Path, h: &las::Header) -> Result<laz::LazVlr> {
             "it lists no compressed items; the file is damaged",
         ));
     }
+    // LASzip slices each record by the items' own sizes and panics when they disagree with
+    // their types or with the record (found by fuzzing): check both first.
+    use laz::LazItemType as T;
+    for item in laz.items() {
+        let want = match item.item_type() {
+            T::Point10 => 20,
+            T::GpsTime => 8,
+            T::RGB12 | T::RGB14 => 6,
+            T::RGBNIR14 => 8,
+            T::WavePacket13 | T::WavePacket14 => 29,
+            T::Point14 => 30,
+            T::Byte(n) | T::Byte14(n) => n,
+        };
+        if item.size() != want {
+            return Err(Error::input_at(
+                path,
+                "LASzip VLR",
+                format!(
+                    "item {:?} is {} bytes where LASzip's is {want}; the file is damaged",
+                    item.item_type(),
+                    item.size()
+                ),
+            ));
+        }
+    }
+    let record = h.point_format().len();
+    if laz.items_size() != u64::from(record) {
+        return Err(Error::input_at(
+            path,
+            "LASzip VLR",
+            format!(
+                "its items make {}-byte points where the header says {record}; the file is damaged",
+                laz.items_size()
+            ),
+        ));
+    }
     Ok(laz)
 }
 
