@@ -390,6 +390,30 @@ impl LasReader {
             })?;
             f.seek(SeekFrom::Start(u64::from(offset)))
                 .map_err(|e| Error::io("read", path, e))?;
+            // LASzip indexes its chunk table without bounds checks (a table shorter than the
+            // points panicked; found by fuzzing): the table must cover every point. A table
+            // that cannot be read is LASzip's to report.
+            if let Ok(table) = laz::laszip::ChunkTable::read_from(&mut f, &laz_vlr) {
+                let covered: u64 = if laz_vlr.uses_variable_size_chunks() {
+                    table.as_ref().iter().map(|e| e.point_count).sum()
+                } else {
+                    table.len() as u64 * u64::from(laz_vlr.chunk_size())
+                };
+                let count = header.number_of_points();
+                if covered < count {
+                    return Err(Error::input_at(
+                        path,
+                        "LAZ chunk table",
+                        format!(
+                            "its {} chunks hold {covered} points where the header announces \
+                             {count}; the file is truncated or damaged, re-export or re-download it",
+                            table.len()
+                        ),
+                    ));
+                }
+            }
+            f.seek(SeekFrom::Start(u64::from(offset)))
+                .map_err(|e| Error::io("read", path, e))?;
             let mut d = laz::LasZipDecompressor::selective(f, laz_vlr, stored_fields())
                 .map_err(|e| damaged(e.into()))?;
             if start > 0 {
