@@ -210,15 +210,17 @@ fn progress(g: &Global) -> ProgressBar {
 
 fn run(cli: &Cli) -> Result<(), Error> {
     let g = &cli.global;
-    if let Some(n) = g.threads {
-        if n == 0 {
-            return Err(Error::Input("--threads must be at least 1".into()));
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
+    if g.threads == Some(0) {
+        return Err(Error::Input("--threads must be at least 1".into()));
     }
+    // Worker stacks of 64 MiB (address space; pages are committed as used): LASzip decodes
+    // GPS times recursively, one frame per sequence switch, and fuzzed files went deeper than
+    // the default 2 MiB.
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(g.threads.unwrap_or(0))
+        .stack_size(citytile::ingest::las::DECODER_STACK)
+        .build_global()
+        .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
     match &cli.command {
         Command::Plan { region } => {
             let region = citytile::config::load(region)?;

@@ -284,6 +284,7 @@ pub fn mesh_tiles(
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads.unwrap_or_else(rayon::current_num_threads))
+        .stack_size(crate::ingest::las::DECODER_STACK)
         .build()
         .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
 

@@ -19,7 +19,12 @@ fn replay(target: &str, run: fn(&[u8])) {
         files.sort();
         for f in files {
             let data = std::fs::read(&f).unwrap();
-            let r = std::panic::catch_unwind(|| run(&data));
+            // On a thread with citytile's decoder stack, as the build runs it.
+            let r = std::thread::Builder::new()
+                .stack_size(citytile::ingest::las::DECODER_STACK)
+                .spawn(move || run(&data))
+                .unwrap()
+                .join();
             assert!(r.is_ok(), "{target}: {} panics", f.display());
             n += 1;
         }

@@ -257,6 +257,12 @@ pub struct LasReader {
     record_len: usize,
 }
 
+/// Stack size for threads that decode LAZ: LASzip decodes GPS times recursively (one frame
+/// per switch between its four time sequences), and fuzzed files recursed deeper than a default
+/// 2 MiB thread stack. A stream that switches forever still overflows any stack (an upstream
+/// `laz` bug, kept in `fuzz/upstream/`).
+pub const DECODER_STACK: usize = 64 << 20;
+
 /// At most this many bytes of point records are decoded at once, whatever the batch size asks:
 /// a header may declare records of up to 64 KiB (found by fuzzing: 65536-point batches of such
 /// records asked for 4 GiB).
