@@ -55,18 +55,13 @@ fn distances_agree_with_open3d() {
         ],
     ))
     .unwrap();
-    let out = std::process::Command::new(&py)
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/eval_crosscheck.py"))
-        .arg(&mesh)
-        .arg(&cloud)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = common::succeed(
+        std::process::Command::new(&py)
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/eval_crosscheck.py"))
+            .arg(&mesh)
+            .arg(&cloud),
     );
-    let theirs: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let theirs: serde_json::Value = serde_json::from_slice(&out).unwrap();
     eprintln!("citytile {ours}\nOpen3D {theirs}");
     assert_eq!(ours["points"], theirs["points"]);
     assert_eq!(ours["faces"], theirs["faces"]);

@@ -6,7 +6,7 @@
 
 mod common;
 
-use common::{fixtures, montpellier_copy, ok};
+use common::{fixtures, montpellier_copy, ok, succeed};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 
@@ -58,35 +58,23 @@ fn s3py(moto: &Moto, code: &str) -> String {
         "import boto3, hashlib, json, os, sys\ns3 = boto3.client('s3', endpoint_url='{}', aws_access_key_id='k', aws_secret_access_key='s', region_name='us-east-1')\n",
         moto.url
     );
-    let out = Command::new(venv().join("python"))
-        .args(["-c", &format!("{prelude}{code}")])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
+    let out =
+        succeed(Command::new(venv().join("python")).args(["-c", &format!("{prelude}{code}")]));
+    String::from_utf8(out).unwrap()
 }
 
 fn citytile_s3(moto: &Moto, dir: &Path) -> serde_json::Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_citytile"))
-        .args(["--json", "-q", "build", "region.toml"])
-        .env("AWS_ENDPOINT", &moto.url)
-        .env("AWS_ALLOW_HTTP", "true")
-        .env("AWS_ACCESS_KEY_ID", "k")
-        .env("AWS_SECRET_ACCESS_KEY", "s")
-        .env("AWS_REGION", "us-east-1")
-        .current_dir(dir)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeed(
+        Command::new(env!("CARGO_BIN_EXE_citytile"))
+            .args(["--json", "-q", "build", "region.toml"])
+            .env("AWS_ENDPOINT", &moto.url)
+            .env("AWS_ALLOW_HTTP", "true")
+            .env("AWS_ACCESS_KEY_ID", "k")
+            .env("AWS_SECRET_ACCESS_KEY", "s")
+            .env("AWS_REGION", "us-east-1")
+            .current_dir(dir),
     );
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_slice(&out).unwrap()
 }
 
 /// `{key: blake3 hex}` of every object under `out/` in the bucket, and of the local files.

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{bad_input, citytile, montpellier_copy, ok, snapshot, spawn};
+use common::{bad_input, citytile, montpellier_copy, ok, snapshot, spawn, succeed};
 use std::process::{Child, Command};
 
 fn json(path: std::path::PathBuf) -> serde_json::Value {
@@ -100,19 +100,14 @@ fn busy_folders_and_shard_arguments() {
         assert!(err.contains("another citytile"), "{err}");
     }
     // Another shard may run beside it (shards write disjoint files).
-    let out = Command::new(env!("CARGO_BIN_EXE_citytile"))
-        .args(["-q", "--json", "build", "region.toml", "--shard", "3"])
-        .env("SLURM_ARRAY_TASK_ID", "3")
-        .env("SLURM_ARRAY_TASK_MIN", "1")
-        .current_dir(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let out = succeed(
+        Command::new(env!("CARGO_BIN_EXE_citytile"))
+            .args(["-q", "--json", "build", "region.toml", "--shard", "3"])
+            .env("SLURM_ARRAY_TASK_ID", "3")
+            .env("SLURM_ARRAY_TASK_MIN", "1")
+            .current_dir(dir.path()),
     );
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert_eq!(r["command"], "build --shard 2/3");
     drop(lock);
     assert_eq!(

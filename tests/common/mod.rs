@@ -42,6 +42,18 @@ pub fn spawn(dir: &Path, args: &[&str]) -> std::process::Child {
         .expect("citytile starts")
 }
 
+/// Runs `cmd` and expects success (showing its stderr if not); returns stdout.
+pub fn succeed(cmd: &mut Command) -> Vec<u8> {
+    let out = cmd.output().expect("command runs");
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed ({:?}):\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
+}
+
 /// Runs citytile and expects success; returns stdout.
 pub fn ok(dir: &Path, args: &[&str]) -> String {
     let out = citytile(dir, args);
