@@ -11,6 +11,13 @@ use std::io::{BufRead, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+/// The tests of this file run one at a time: the CesiumJS test renders in software, and with
+/// the others measuring and validating millions of faces beside it on two cores it timed out.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// One build of the Montpellier example shared by the tests of this file.
 fn build() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
@@ -105,6 +112,7 @@ fn geodetic(p: [f64; 3]) -> (f64, f64) {
 /// placing the city at Montpellier, and a re-run giving the same bytes.
 #[test]
 fn tileset_follows_the_3d_tiles_rules() {
+    let _serial = serial();
     let dir = build().join("build");
     let ts = json(&dir.join("tileset.json"));
     assert_eq!(ts["asset"]["version"], "1.1");
@@ -237,6 +245,7 @@ fn tileset_follows_the_3d_tiles_rules() {
 /// the leaves) is one crack-free surface: edge-manifold, boundary only on the region's edge.
 #[test]
 fn every_lod_level_is_crack_free() {
+    let _serial = serial();
     let dir = build().join("build");
     let index = json(&dir.join("lod/index.json"));
     let nodes: std::collections::HashMap<String, &Value> = index["nodes"]
@@ -325,6 +334,7 @@ fn every_lod_level_is_crack_free() {
 /// The Khronos glTF validator reports no error and no warning for any GLB.
 #[test]
 fn glbs_pass_the_khronos_validator() {
+    let _serial = serial();
     let web = web_tools();
     let dir = build().join("build/tiles");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
@@ -407,6 +417,7 @@ fn get(url_host: &str, path: &str, extra: &str) -> (u16, String, Vec<u8>) {
 /// `serve`: content types, CORS, revalidation of tileset.json, 304s, and no way out of DIR.
 #[test]
 fn serve_speaks_http_for_3d_tiles_clients() {
+    let _serial = serial();
     let dir = build().join("build");
     let running = citytile::serve::start(&citytile::serve::ServeOptions {
         dir: dir.clone(),
@@ -480,6 +491,7 @@ fn serve_speaks_http_for_3d_tiles_clients() {
 /// The screenshot is kept in `target/test-artifacts/`.
 #[test]
 fn cesium_streams_the_city() {
+    let _serial = serial();
     let web = web_tools();
     assert!(
         Path::new("/usr/bin/chromium").is_file() || std::env::var_os("CHROMIUM").is_some(),
@@ -536,6 +548,7 @@ fn cesium_streams_the_city() {
 /// their bits are equal), so the same counts, topology and distances up to f32 rounding.
 #[test]
 fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
+    let _serial = serial();
     let dir = build();
     let mut tiles = Vec::new();
     for e in std::fs::read_dir(dir.join("build/meshes"))
