@@ -6,12 +6,22 @@
 use citytile::mesh::Mesh;
 use std::path::{Path, PathBuf};
 
-/// Writes `data` to `name` in a scratch folder of this process.
-fn scratch(name: &str, data: &[u8]) -> PathBuf {
+/// This thread's scratch folder.
+fn scratch_dir() -> PathBuf {
     let thread = format!("{:?}", std::thread::current().id())
         .replace(|c: char| !c.is_ascii_alphanumeric(), "");
-    let dir = std::env::temp_dir().join(format!("citytile-fuzz-{}-{thread}", std::process::id()));
-    let path = dir.join(name);
+    std::env::temp_dir().join(format!("citytile-fuzz-{}-{thread}", std::process::id()))
+}
+
+/// Removes this thread's scratch folder (the replay test runs each input on its own thread).
+#[allow(dead_code)]
+pub fn remove_scratch() {
+    let _ = std::fs::remove_dir_all(scratch_dir());
+}
+
+/// Writes `data` to `name` in a scratch folder of this thread.
+fn scratch(name: &str, data: &[u8]) -> PathBuf {
+    let path = scratch_dir().join(name);
     std::fs::create_dir_all(path.parent().expect("folder")).expect("scratch folder");
     std::fs::write(&path, data).expect("scratch file");
     path

@@ -22,7 +22,10 @@ fn replay(target: &str, run: fn(&[u8])) {
             // On a thread with citytile's decoder stack, as the build runs it.
             let r = std::thread::Builder::new()
                 .stack_size(citytile::ingest::las::DECODER_STACK)
-                .spawn(move || run(&data))
+                .spawn(move || {
+                    run(&data);
+                    harness::remove_scratch();
+                })
                 .unwrap()
                 .join();
             assert!(r.is_ok(), "{target}: {} panics", f.display());
