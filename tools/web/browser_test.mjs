@@ -3,7 +3,7 @@
 // saves a screenshot and prints a JSON summary.
 //   node tools/web/browser_test.mjs http://127.0.0.1:PORT/ screenshot.png
 import { chromium } from "playwright-core";
-import { mkdtempSync } from "node:fs";
+import { mkdtempSync, rmSync } from "node:fs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 
@@ -54,5 +54,6 @@ try {
   out.error = out.error ?? String(e);
 } finally {
   await browser.close();
+  rmSync(profile, { recursive: true, force: true });
 }
 console.log(JSON.stringify(out));
