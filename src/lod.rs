@@ -25,7 +25,7 @@ use crate::config::Region;
 use crate::error::{Error, Result};
 use crate::ingest::store::remove_stale_temporaries;
 use crate::mesh::distance::TriangleGrid;
-use crate::mesh::{ply, Mesh};
+use crate::mesh::{ply, Mesh, INTERMEDIATE_EXT};
 use crate::meshing::{MeshIndex, WorldGrid};
 use crate::plan::Plan;
 use indicatif::ProgressBar;
@@ -36,7 +36,7 @@ use std::path::{Path, PathBuf};
 use tiling::{QuadKey, TileKey};
 
 /// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 2;
+pub const LOD_VERSION: u32 = 3;
 
 /// How node errors are measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -358,6 +358,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         .chain(index.proxies.iter().map(|p| &p.file))
         .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
         .collect();
+    crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
     crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
     summary.seconds = t.elapsed().as_secs_f64();
     Ok(summary)
@@ -536,7 +537,7 @@ fn make_proxy(
     let digest = blake3::hash(format!("{settings} proxy {}", leaf.digest).as_bytes()).to_hex()
         [..32]
         .to_string();
-    let name = format!("{}.ply", stem(&leaf.key));
+    let name = format!("{}.{INTERMEDIATE_EXT}", stem(&leaf.key));
     let path = dir.join(&name);
     if let Some(prev) = old.get(&leaf.key) {
         if prev.digest == digest && path.exists() {
@@ -575,9 +576,7 @@ fn make_proxy(
 }
 
 fn write_mesh(path: &Path, mesh: &Mesh, comment: &str) -> Result<()> {
-    let mut bytes = Vec::new();
-    ply::write(&mut bytes, mesh, comment).expect("in-memory write");
-    tiling::atomic::write_atomic(path, &bytes).map_err(|e| Error::io("write", path, e))
+    crate::mesh::write_intermediate(path, mesh, comment)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -596,8 +595,8 @@ fn make_node(
         text.push_str(&format!(" {}:{}", stem(&c.key), c.digest));
     }
     let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
-    let file = format!("lod/{}.ply", stem(&key));
-    let path: PathBuf = dir.join(format!("{}.ply", stem(&key)));
+    let file = format!("lod/{}.{INTERMEDIATE_EXT}", stem(&key));
+    let path: PathBuf = dir.join(format!("{}.{INTERMEDIATE_EXT}", stem(&key)));
     if let Some(prev) = old.get(&key) {
         if prev.digest == digest && path.exists() {
             return Ok((prev.clone(), true));

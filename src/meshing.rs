@@ -13,7 +13,7 @@
 use crate::config::{MeshSection, Region};
 use crate::error::{Error, Result};
 use crate::ingest::store::remove_stale_temporaries;
-use crate::mesh::ply;
+use crate::mesh::{ply, write_intermediate, INTERMEDIATE_EXT};
 use crate::plan::Plan;
 use crate::reconstruct::{self, Resolution, Settings};
 use crate::seams::{self, Border, Core};
@@ -25,7 +25,7 @@ use tiling::manifest::{Manifest, TileEntry};
 use tiling::{ChunkFile, Shard, TileKey};
 
 /// Bumped when the mesh output changes for the same input and settings.
-pub const MESH_VERSION: u32 = 2;
+pub const MESH_VERSION: u32 = 3;
 
 /// Validated `[mesh]` settings.
 #[derive(Clone, Debug)]
@@ -191,6 +191,44 @@ pub struct MeshSummary {
     pub solve_seconds: f64,
     /// Wall time of the stitch pass (s).
     pub stitch_seconds: f64,
+    /// Where the solve pass's time went, summed over the tiles solved now.
+    pub steps: SolveSteps,
+    /// Cold chunk files compressed after their tiles were solved, and the bytes that saved.
+    pub chunks_compressed: usize,
+    /// See `chunks_compressed`.
+    pub chunk_bytes_saved: u64,
+}
+
+/// Seconds per step of the solve pass, summed over the tiles solved now (tiles solved side by
+/// side add up, so the sum may exceed the pass's wall time).
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct SolveSteps {
+    /// Opening the chunk and moving its points into the grid frame.
+    pub read: f64,
+    /// kNN PCA normals and outlier removal.
+    pub normals: f64,
+    /// Octree and FEM system set-up.
+    pub octree: f64,
+    /// The multigrid solve.
+    pub solve: f64,
+    /// Marching cubes and the seam layer's samples.
+    pub extract: f64,
+    /// Density trimming.
+    pub trim: f64,
+    /// Compressing and writing the interior mesh and border.
+    pub write: f64,
+}
+
+impl SolveSteps {
+    fn add(&mut self, o: &SolveSteps) {
+        self.read += o.read;
+        self.normals += o.normals;
+        self.octree += o.octree;
+        self.solve += o.solve;
+        self.extract += o.extract;
+        self.trim += o.trim;
+        self.write += o.write;
+    }
 }
 
 /// The region's world grid: cell, anchor and z range shared by every tile.
@@ -298,7 +336,8 @@ pub fn mesh_tiles(
     pb.set_length(mine.len() as u64);
     pb.set_position(0);
     pb.set_message("solving tiles");
-    let solve_entry = |entry: &&TileEntry| -> Result<Option<(String, bool)>> {
+    type Solved = Option<(String, bool, SolveSteps)>;
+    let solve_entry = |entry: &&TileEntry| -> Result<Solved> {
         // The points, not the chunk file: source indices shift when unrelated files come or go.
         let points = if entry.points.is_empty() {
             &entry.digest
@@ -318,9 +357,11 @@ pub fn mesh_tiles(
             .ok()
             .filter(|b| b.digest == digest)
             .is_some()
-            && parts.join(format!("{}.ply", entry.key)).exists();
+            && parts
+                .join(format!("{}.{INTERMEDIATE_EXT}", entry.key))
+                .exists();
         let r = if reused {
-            Some((digest, true))
+            Some((digest, true, SolveSteps::default()))
         } else {
             let solved = solve_one(
                 plan,
@@ -337,13 +378,13 @@ pub fn mesh_tiles(
                 std::fs::remove_file(&empty_path)
                     .map_err(|e| Error::io("remove", &empty_path, e))?;
             }
-            solved.map(|()| (digest, false))
+            solved.map(|steps| (digest, false, steps))
         };
         pb.inc(1);
         Ok(r)
     };
     // `parallel_tiles` tiles at a time, each using the whole pool inside.
-    let solved: Vec<Result<Option<(String, bool)>>> = pool.install(|| {
+    let solved: Vec<Result<Solved>> = pool.install(|| {
         mine.chunks(opts.parallel_tiles)
             .flat_map(|group| group.par_iter().map(solve_entry).collect::<Vec<_>>())
             .collect()
@@ -357,12 +398,13 @@ pub fn mesh_tiles(
     let mut failed: Vec<(TileKey, Error)> = Vec::new();
     for (entry, r) in mine.iter().zip(solved) {
         match r {
-            Ok(Some((digest, reused))) => {
+            Ok(Some((digest, reused, steps))) => {
                 if reused {
                     summary.reused += 1;
                 } else {
                     summary.meshed += 1;
                 }
+                summary.steps.add(&steps);
                 solves.push((entry, digest));
             }
             Ok(None) => summary.empty += 1,
@@ -370,6 +412,19 @@ pub fn mesh_tiles(
             Err(e) => failed.push((entry.key, e)),
         }
     }
+    // Solved tiles' chunks are cold until their points or the settings change.
+    let tiles_dir = store.join("tiles");
+    let saved: Vec<u64> = pool.install(|| {
+        solves
+            .par_iter()
+            .map(|(e, _)| {
+                let p = tiles_dir.join(&e.file);
+                tiling::chunk::compress_cold(&p).map_err(|err| Error::io("compress", &p, err))
+            })
+            .collect::<Result<_>>()
+    })?;
+    summary.chunks_compressed = saved.iter().filter(|&&b| b > 0).count();
+    summary.chunk_bytes_saved = saved.iter().sum();
     summary.solve_seconds = t1.elapsed().as_secs_f64();
     summary.failed = failed.iter().map(|(k, _)| k.to_string()).collect();
     if let Some((key, e)) = failed.into_iter().next() {
@@ -413,7 +468,7 @@ pub fn mesh_tiles(
             text.push_str(&format!(" {k}:{}", by_key[k]));
         }
         let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
-        let file = format!("{}.ply", entry.key);
+        let file = format!("{}.{INTERMEDIATE_EXT}", entry.key);
         let path = dir.join(&file);
         if let Some(prev) = old
             .as_ref()
@@ -471,6 +526,12 @@ pub fn mesh_tiles(
     tiling::atomic::write_if_changed(&index_path, &bytes)
         .map_err(|e| Error::io("write", &index_path, e))
         .map(|_| ())?;
+    // Meshes of tiles no longer in the index, and plain `.ply` files of older versions.
+    let keep: std::collections::HashSet<String> =
+        index.tiles.iter().map(|e| e.file.clone()).collect();
+    crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
+    crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
+    crate::tiles3d::remove_stale(&parts, "ply", &keep)?;
     if summary.empty > 0 {
         tracing::warn!(
             tiles = summary.empty,
@@ -604,7 +665,7 @@ fn read_border(path: &Path) -> std::io::Result<Border> {
     Ok(b)
 }
 
-/// Solves one chunk file into `parts/<key>.ply` (interior, frame coordinates) and
+/// Solves one chunk file into `parts/<key>.ply.zst` (interior, frame coordinates) and
 /// `parts/<key>.border`; `None` when the tile has no usable points.
 fn solve_one(
     plan: &Plan,
@@ -613,7 +674,8 @@ fn solve_one(
     world: &WorldGrid,
     parts: &Path,
     digest: &str,
-) -> Result<Option<()>> {
+) -> Result<Option<SolveSteps>> {
+    let t0 = std::time::Instant::now();
     let chunk = ChunkFile::open(chunk_path).map_err(|e| Error::io("open", chunk_path, e))?;
     let key = chunk.key();
     let a = world.anchor;
@@ -633,6 +695,7 @@ fn solve_one(
         [sb.max[0] - a[0], sb.max[1] - a[1], world.z[1] - a[2]],
     ));
     let core = world.core(plan, key);
+    let read = t0.elapsed().as_secs_f64();
     let Some((mut solved, report)) =
         reconstruct::reconstruct_tile(&points, normals.as_deref(), &s, &core)
             .map_err(|e| Error::input(chunk_path, e))?
@@ -640,23 +703,29 @@ fn solve_one(
         return Ok(None);
     };
     tracing::debug!(tile = %key, faces = report.faces, seconds = ?report.seconds, "solved");
+    let t3 = std::time::Instant::now();
     solved.border.digest = digest.to_string();
-    let mut bytes = Vec::new();
-    ply::write(
-        &mut bytes,
+    let mesh_path = parts.join(format!("{key}.{INTERMEDIATE_EXT}"));
+    write_intermediate(
+        &mesh_path,
         &solved.interior,
         "citytile interior (grid frame)",
-    )
-    .expect("in-memory write");
-    let mesh_path = parts.join(format!("{key}.ply"));
-    tiling::atomic::write_atomic(&mesh_path, &bytes)
-        .map_err(|e| Error::io("write", &mesh_path, e))?;
+    )?;
     let bytes = bincode::serde::encode_to_vec(&solved.border, bincode::config::standard())
         .map_err(|e| Error::Internal(format!("border encoding: {e}")))?;
     let border_path = parts.join(format!("{key}.border"));
     tiling::atomic::write_atomic(&border_path, &bytes)
         .map_err(|e| Error::io("write", &border_path, e))?;
-    Ok(Some(()))
+    let sv = report.solver.seconds;
+    Ok(Some(SolveSteps {
+        read,
+        normals: report.seconds[0],
+        octree: sv[0],
+        solve: sv[1],
+        extract: (report.seconds[1] - sv[0] - sv[1]).max(0.0),
+        trim: report.seconds[2],
+        write: t3.elapsed().as_secs_f64(),
+    }))
 }
 
 /// Stitches one tile with its neighbours' borders into `out` (world coordinates); returns
@@ -681,7 +750,7 @@ fn stitch_one(
     };
     let own = load(key)?;
     let nb: Vec<Border> = neighbours.iter().map(|&k| load(k)).collect::<Result<_>>()?;
-    let mesh_path = parts.join(format!("{key}.ply"));
+    let mesh_path = parts.join(format!("{key}.{INTERMEDIATE_EXT}"));
     let interior = std::fs::File::open(&mesh_path)
         .and_then(ply::read)
         .map_err(|e| {
@@ -698,8 +767,6 @@ fn stitch_one(
         env!("CARGO_PKG_VERSION"),
         plan.name
     );
-    let mut bytes = Vec::new();
-    ply::write(&mut bytes, &mesh, &comment).expect("in-memory write");
-    tiling::atomic::write_atomic(out, &bytes).map_err(|e| Error::io("write", out, e))?;
+    write_intermediate(out, &mesh, &comment)?;
     Ok((mesh.faces.len(), mesh.vertices.len()))
 }

@@ -272,6 +272,25 @@ fn a_changed_tile_rebuilds_only_its_neighbourhood() {
         .to_string();
     let glbs1 = glb_files(&build.join("tileset.json"));
     let mtimes1 = modified(&build.join("tiles"));
+    // Once solved, every chunk is cold: compressed in place of the plain file.
+    let chunk_names = || -> Vec<String> {
+        let mut v: Vec<String> = std::fs::read_dir(build.join("chunks/tiles"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        first["mesh"]["chunks_compressed"].as_u64(),
+        Some(6),
+        "{first}"
+    );
+    let cold = chunk_names();
+    assert!(
+        cold.len() == 6 && cold.iter().all(|n| n.ends_with(".pts.zst")),
+        "{cold:?}"
+    );
     // 200 points around the middle of tile 15410_125550 (core 770500–770550, 6277500–6277550),
     // further than the 4 m skirt from every border.
     let pts: Vec<common::P> = (0..200)
@@ -327,6 +346,22 @@ fn a_changed_tile_rebuilds_only_its_neighbourhood() {
         ),
         (Some(1), Some(5), Some(4)),
         "{m}"
+    );
+    // The five cold chunks count as present (not rewritten); the changed tile's new chunk
+    // replaced its old one and went cold in turn.
+    let i = &v["ingest"];
+    assert_eq!(
+        (i["chunks_written"].as_u64(), i["chunks_reused"].as_u64()),
+        (Some(1), Some(5)),
+        "{i}"
+    );
+    assert_eq!(m["chunks_compressed"].as_u64(), Some(1), "{m}");
+    let now = chunk_names();
+    assert_eq!(now.len(), 6, "{now:?}");
+    assert_eq!(
+        now.iter().filter(|n| cold.contains(n)).count(),
+        5,
+        "{now:?}"
     );
     let l = &v["lod"];
     assert!(

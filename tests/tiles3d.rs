@@ -544,7 +544,7 @@ fn cesium_streams_the_city() {
 }
 
 /// `citytile eval --mesh tileset.json` reads the leaves' GLBs back into the working CRS and
-/// welds their borders: the same mesh as the stitched tiles (`meshes/*.ply`, welded where
+/// welds their borders: the same mesh as the stitched tiles (`meshes/*.ply.zst`, welded where
 /// their bits are equal), so the same counts, topology and distances up to f32 rounding.
 #[test]
 fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
@@ -556,7 +556,7 @@ fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
         .flatten()
     {
         let p = e.path();
-        if p.extension().is_some_and(|x| x == "ply") {
+        if p.to_string_lossy().ends_with(".ply.zst") {
             let m = citytile::mesh::ply::read_any(&p).unwrap();
             tiles.push((p.display().to_string(), m));
         }

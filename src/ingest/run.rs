@@ -216,7 +216,12 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     let inputs = plan.inputs_digest(&digests);
     let manifest_path = store.join("manifest.json");
     if let Ok(old) = Manifest::load(&manifest_path) {
-        if old.inputs == inputs && old.tiles.iter().all(|t| tiles_dir.join(&t.file).is_file()) {
+        if old.inputs == inputs
+            && old
+                .tiles
+                .iter()
+                .all(|t| tiling::chunk::chunk_exists(&tiles_dir.join(&t.file)))
+        {
             tracing::info!(
                 "sources unchanged since the last ingest: the chunk store is up to date"
             );

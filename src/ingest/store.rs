@@ -173,7 +173,8 @@ fn write_tile(
             * (std::mem::size_of::<PointRecord>() + normals.map_or(0, |_| 12)) as u64;
     // Files under their final name are complete (renamed only after fsync), and the name
     // carries the content digest: an equal file needs no rewrite.
-    let exists = fs::metadata(&path).is_ok_and(|m| m.len() == expected_len);
+    let exists = fs::metadata(&path).is_ok_and(|m| m.len() == expected_len)
+        || tiling::chunk::compressed_path(&path).is_file();
     let pending = if exists {
         None
     } else {
@@ -205,12 +206,16 @@ pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
 
 /// Removes chunk files the manifest does not name, and stray temporary files.
 pub fn collect_garbage(tiles_dir: &Path, keep: &[TileEntry]) -> Result<usize> {
-    let keep: std::collections::HashSet<&str> = keep.iter().map(|t| t.file.as_str()).collect();
+    // A chunk may be cold: `name.pts.zst` in place of `name.pts`.
+    let keep: std::collections::HashSet<String> = keep
+        .iter()
+        .flat_map(|t| [t.file.clone(), format!("{}.zst", t.file)])
+        .collect();
     let mut removed = 0;
     let entries = fs::read_dir(tiles_dir).map_err(|e| Error::io("list", tiles_dir, e))?;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        if !keep.contains(name.as_str()) {
+        if !keep.contains(&name) {
             fs::remove_file(e.path()).map_err(|err| Error::io("remove", &e.path(), err))?;
             removed += 1;
         }

@@ -33,6 +33,16 @@ pub struct Topology {
     pub euler: i64,
 }
 
+/// Extension of the build's intermediate meshes (tiles before and after stitching, LOD nodes):
+/// zstd-compressed binary PLY (`zstd -d` gives plain PLY; citytile's readers take either).
+pub const INTERMEDIATE_EXT: &str = "ply.zst";
+
+/// Writes an intermediate mesh atomically (temporary file + rename), zstd-compressed.
+pub fn write_intermediate(path: &std::path::Path, mesh: &Mesh, comment: &str) -> crate::Result<()> {
+    let bytes = ply::write_zst(mesh, comment).map_err(|e| crate::Error::io("compress", path, e))?;
+    tiling::atomic::write_atomic(path, &bytes).map_err(|e| crate::Error::io("write", path, e))
+}
+
 /// Reads the mesh `citytile eval` compares: a triangle-mesh PLY, a GLB, or a 3D Tiles
 /// `tileset.json` (by extension; see [`glb_read`]). Errors name the file and what to give.
 pub fn read_mesh_file(path: &std::path::Path) -> crate::Result<Mesh> {

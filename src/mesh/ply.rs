@@ -51,10 +51,32 @@ pub fn write(mut w: impl Write, mesh: &Mesh, comment: &str) -> io::Result<()> {
     w.write_all(&buf)
 }
 
-/// Reads a mesh written by [`write`].
+/// zstd's frame magic (RFC 8878 §3.1.1), little-endian.
+const ZSTD_MAGIC: [u8; 4] = [0x28, 0xB5, 0x2F, 0xFD];
+
+/// zstd level of intermediate meshes: about 2.8× smaller than plain PLY at several hundred
+/// MB/s (measured on the synthetic city; higher levels gain under 5% for several times the time).
+const ZSTD_LEVEL: i32 = 3;
+
+/// [`write`] into a zstd stream: the build's intermediate meshes (`*.ply.zst`), which
+/// [`read`] reads back transparently.
+pub fn write_zst(mesh: &Mesh, comment: &str) -> io::Result<Vec<u8>> {
+    let mut e = zstd::Encoder::new(Vec::new(), ZSTD_LEVEL)?;
+    write(&mut e, mesh, comment)?;
+    e.finish()
+}
+
+/// Reads a mesh written by [`write`], plain or zstd-compressed ([`write_zst`]).
 pub fn read(r: impl Read) -> io::Result<Mesh> {
-    let bad = |m: &str| io::Error::new(io::ErrorKind::InvalidData, m.to_string());
     let mut r = io::BufReader::new(r);
+    if r.fill_buf()?.starts_with(&ZSTD_MAGIC) {
+        return read_plain(io::BufReader::new(zstd::Decoder::with_buffer(r)?));
+    }
+    read_plain(r)
+}
+
+fn read_plain(mut r: impl BufRead) -> io::Result<Mesh> {
+    let bad = |m: &str| io::Error::new(io::ErrorKind::InvalidData, m.to_string());
     let (mut nv, mut nf, mut density) = (0usize, 0usize, false);
     loop {
         let mut line = String::new();

@@ -6,6 +6,10 @@
 //! field in every record would make chunks 40% larger for nothing. Computed normals are derived
 //! data and belong to the stage that computes them.
 //!
+//! A chunk whose tile has been meshed is *cold*: [`compress_cold`] replaces `name.pts` by a
+//! zstd-compressed `name.pts.zst` when that saves at least a tenth, and [`ChunkFile::open`]
+//! reads either (the compressed one into memory). Manifests name the `.pts` file either way.
+//!
 //! Positions are f32 metres relative to the tile origin (the lower corner of the tile core, z = 0),
 //! which keeps sub-millimetre precision for tiles up to a few kilometres while halving the size of
 //! f64 world coordinates. The world position is `origin + pos`.
@@ -13,8 +17,8 @@
 use bytemuck::{Pod, Zeroable};
 use memmap2::Mmap;
 use std::fs::File;
-use std::io::{self, Write};
-use std::path::Path;
+use std::io::{self, Read, Write};
+use std::path::{Path, PathBuf};
 
 use crate::atomic::{AtomicFile, PendingFile};
 use crate::grid::TileKey;
@@ -175,15 +179,63 @@ pub fn write_chunk_pending(
     f.into_pending()
 }
 
-/// A chunk file opened read-only through a memory map.
+/// The compressed form of chunk file `path` (`name.pts.zst`).
+pub fn compressed_path(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_os_string();
+    name.push(".zst");
+    PathBuf::from(name)
+}
+
+/// Whether chunk file `path` is present, plain or compressed.
+pub fn chunk_exists(path: &Path) -> bool {
+    path.is_file() || compressed_path(path).is_file()
+}
+
+/// zstd level of cold chunks: 2.8× smaller on aerial LiDAR at a few hundred MB/s.
+const ZSTD_LEVEL: i32 = 3;
+
+/// Compresses a cold chunk file (see the module notes): writes `name.pts.zst` atomically, then
+/// removes `name.pts`, unless compression saves less than a tenth. Returns the bytes saved.
+pub fn compress_cold(path: &Path) -> io::Result<u64> {
+    let Ok(plain) = std::fs::read(path) else {
+        return Ok(0); // already compressed (or gone: the store's garbage collector's business)
+    };
+    let packed = zstd::bulk::compress(&plain, ZSTD_LEVEL)?;
+    if packed.len() as u64 * 10 > plain.len() as u64 * 9 {
+        return Ok(0);
+    }
+    crate::atomic::write_atomic(&compressed_path(path), &packed)?;
+    std::fs::remove_file(path)?;
+    Ok((plain.len() - packed.len()) as u64)
+}
+
+/// Bytes of a chunk file: mapped, or decompressed into 8-byte-aligned memory.
+#[derive(Debug)]
+enum Bytes {
+    Mapped(Mmap),
+    Owned(Vec<u64>, usize),
+}
+
+impl std::ops::Deref for Bytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            Bytes::Mapped(m) => m,
+            Bytes::Owned(v, len) => &bytemuck::cast_slice(v)[..*len],
+        }
+    }
+}
+
+/// A chunk file opened read-only: memory-mapped, or decompressed when cold.
 #[derive(Debug)]
 pub struct ChunkFile {
-    map: Mmap,
+    map: Bytes,
     header: ChunkHeader,
 }
 
 impl ChunkFile {
-    /// Maps and checks a chunk file: magic, version, record size and length must all agree.
+    /// Opens and checks a chunk file (plain, or its `.zst` when the plain one is gone): magic,
+    /// version, record size and length must all agree.
     pub fn open(path: &Path) -> io::Result<ChunkFile> {
         let bad = |msg: String| {
             io::Error::new(
@@ -191,10 +243,42 @@ impl ChunkFile {
                 format!("{}: {msg}", path.display()),
             )
         };
-        let file = File::open(path)?;
-        // SAFETY: chunk files are written once (atomically) and never modified in place; a
-        // concurrent writer would replace the file by rename, leaving this mapping intact.
-        let map = unsafe { Mmap::map(&file)? };
+        let map = match File::open(path) {
+            // SAFETY: chunk files are written once (atomically) and never modified in place; a
+            // concurrent writer would replace the file by rename, leaving this mapping intact.
+            Ok(file) => Bytes::Mapped(unsafe { Mmap::map(&file)? }),
+            Err(e) if e.kind() == io::ErrorKind::NotFound => {
+                let zpath = compressed_path(path);
+                let file = File::open(&zpath).map_err(|_| e)?;
+                let mut dec = zstd::Decoder::new(file)?;
+                let mut head = [0u8; HEADER_LEN];
+                dec.read_exact(&mut head)
+                    .map_err(|e| bad(format!("compressed chunk: {e}")))?;
+                let h: ChunkHeader = bytemuck::pod_read_unaligned(&head);
+                // The header's count sizes the buffer only once the magic and version agree
+                // and the size is what the compressed file could hold (zstd's ratio is
+                // below 2^12 for this data); the length is checked again below.
+                let zlen = std::fs::metadata(&zpath)?.len() as u128;
+                let per_point = (RECORD_LEN + NORMAL_LEN) as u128;
+                let want = h.count as u128 * per_point + HEADER_LEN as u128;
+                if h.magic != MAGIC || h.version != CHUNK_FORMAT_VERSION || want > zlen << 12 {
+                    return Err(bad("damaged compressed chunk header".into()));
+                }
+                let mut rest = Vec::new();
+                // One byte more than the largest valid size, so the length check sees excess.
+                (&mut dec)
+                    .take((want - HEADER_LEN as u128 + 1) as u64)
+                    .read_to_end(&mut rest)
+                    .map_err(|e| bad(format!("compressed chunk: {e}")))?;
+                let len = HEADER_LEN + rest.len();
+                let mut v = vec![0u64; len.div_ceil(8)];
+                let b: &mut [u8] = bytemuck::cast_slice_mut(&mut v);
+                b[..HEADER_LEN].copy_from_slice(&head);
+                b[HEADER_LEN..len].copy_from_slice(&rest);
+                Bytes::Owned(v, len)
+            }
+            Err(e) => return Err(e),
+        };
         if map.len() < HEADER_LEN {
             return Err(bad("too short for a chunk header".into()));
         }
@@ -301,6 +385,58 @@ mod tests {
             points_digest(&h, &recs, None),
             points_digest(&h, &moved, None)
         );
+    }
+
+    #[test]
+    fn cold_chunks_compress_and_read_back_equal() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("t.pts");
+        let recs: Vec<PointRecord> = (0..5000)
+            .map(|i| PointRecord {
+                pos: [(i % 100) as f32 * 0.5, (i / 100) as f32 * 0.5, 2.0],
+                class: 2,
+                ..Default::default()
+            })
+            .collect();
+        let normals: Vec<[f32; 3]> = vec![[0.0, 0.0, 1.0]; 5000];
+        let h = chunk_header(TileKey { i: 1, j: 2 }, [10.0, 20.0, 0.0], 5000, true);
+        write_chunk(&p, &h, &recs, Some(&normals)).unwrap();
+        let plain_len = std::fs::metadata(&p).unwrap().len();
+        let saved = compress_cold(&p).unwrap();
+        assert!(saved > plain_len / 2, "saved {saved} of {plain_len}");
+        assert!(!p.exists() && compressed_path(&p).is_file() && chunk_exists(&p));
+        let c = ChunkFile::open(&p).unwrap();
+        assert_eq!(c.records(), &recs[..]);
+        assert_eq!(c.normals().unwrap(), &normals[..]);
+        assert_eq!(c.world(&c.records()[101]), [10.5, 20.5, 2.0]);
+        // Compressing again is a no-op; a damaged compressed file is an error, not a panic.
+        assert_eq!(compress_cold(&p).unwrap(), 0);
+        let z = compressed_path(&p);
+        let mut bytes = std::fs::read(&z).unwrap();
+        bytes.truncate(bytes.len() / 2);
+        std::fs::write(&z, &bytes).unwrap();
+        assert!(ChunkFile::open(&p).is_err());
+        // A count claiming far more points than the file could hold is refused before reading.
+        let mut head = h;
+        head.count = 1 << 40;
+        let packed = zstd::bulk::compress(bytemuck::bytes_of(&head), 3).unwrap();
+        std::fs::write(&z, packed).unwrap();
+        let e = ChunkFile::open(&p).unwrap_err().to_string();
+        assert!(e.contains("damaged compressed chunk header"), "{e}");
+        // Incompressible data stays plain.
+        let q = dir.path().join("noise.pts");
+        let mut noisy = vec![PointRecord::default(); 5000];
+        let mut rng = 1u64;
+        for b in bytemuck::cast_slice_mut::<PointRecord, u8>(&mut noisy) {
+            rng = rng
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            *b = (rng >> 56) as u8;
+        }
+        let hq = chunk_header(TileKey { i: 0, j: 0 }, [0.0; 3], 5000, false);
+        write_chunk(&q, &hq, &noisy, None).unwrap();
+        assert_eq!(compress_cold(&q).unwrap(), 0);
+        assert!(q.is_file() && !compressed_path(&q).exists());
     }
 
     #[test]

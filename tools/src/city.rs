@@ -41,7 +41,14 @@ pub struct City {
     pub size: f64,
     /// Buildings (an L-shaped block is two overlapping boxes).
     pub buildings: Vec<Building>,
+    /// Lots per side; lot (i, j) holds buildings `lot_first[i*lots+j]..lot_first[i*lots+j+1]`,
+    /// all inside the lot, so a point looks only at its own lot's buildings.
+    lots: usize,
+    lot_first: Vec<usize>,
 }
+
+/// Side of a lot (m).
+pub const LOT: f64 = 30.0;
 
 /// Ground height: a few metres of relief.
 pub fn ground(x: f64, y: f64) -> f64 {
@@ -62,10 +69,12 @@ impl City {
     pub fn new(seed: u64, size: f64) -> City {
         let mut rng = Rng(seed);
         let mut buildings = Vec::new();
-        let lot = 30.0;
+        let lot = LOT;
         let n = (size / lot) as usize;
+        let mut lot_first = Vec::with_capacity(n * n + 1);
         for i in 0..n {
             for j in 0..n {
+                lot_first.push(buildings.len());
                 let (x0, y0) = (i as f64 * lot + 6.0, j as f64 * lot + 6.0);
                 let w = 10.0 + 8.0 * rng.uniform();
                 let d = 10.0 + 8.0 * rng.uniform();
@@ -114,7 +123,26 @@ impl City {
                 }
             }
         }
-        City { size, buildings }
+        lot_first.push(buildings.len());
+        City {
+            size,
+            buildings,
+            lots: n,
+            lot_first,
+        }
+    }
+
+    /// The buildings (with their indices) of the lot holding (x, y).
+    fn lot_buildings(&self, x: f64, y: f64) -> impl Iterator<Item = (usize, &Building)> {
+        let (i, j) = ((x / LOT).floor(), (y / LOT).floor());
+        let n = self.lots;
+        let range = if i >= 0.0 && j >= 0.0 && (i as usize) < n && (j as usize) < n {
+            let l = i as usize * n + j as usize;
+            self.lot_first[l]..self.lot_first[l + 1]
+        } else {
+            0..0
+        };
+        range.map(|k| (k, &self.buildings[k]))
     }
 
     fn roof(b: &Building, _x: f64, y: f64) -> (f64, [f64; 3]) {
@@ -135,7 +163,7 @@ impl City {
     /// The visible surface seen from straight above at (x, y), with its normal.
     pub fn top(&self, x: f64, y: f64) -> ([f64; 3], [f64; 3]) {
         let mut best: Option<(f64, [f64; 3])> = None;
-        for b in &self.buildings {
+        for (_, b) in self.lot_buildings(x, y) {
             if x >= b.rect[0] && x <= b.rect[2] && y >= b.rect[1] && y <= b.rect[3] {
                 let (z, n) = City::roof(b, x, y);
                 if best.is_none_or(|(bz, _)| z > bz) {
@@ -154,7 +182,7 @@ impl City {
     }
 
     fn inside_any(&self, x: f64, y: f64, z: f64, skip: usize) -> bool {
-        self.buildings.iter().enumerate().any(|(i, b)| {
+        self.lot_buildings(x, y).any(|(i, b)| {
             i != skip
                 && x > b.rect[0]
                 && x < b.rect[2]
@@ -191,57 +219,113 @@ impl City {
         }
         // Walls: each building's four sides, only where not inside another building.
         for (bi, b) in self.buildings.iter().enumerate() {
-            let [x0, y0, x1, y1] = b.rect;
-            let sides = [
-                ([x0, y0], [x1, y0], [0.0, -1.0]),
-                ([x1, y0], [x1, y1], [1.0, 0.0]),
-                ([x1, y1], [x0, y1], [0.0, 1.0]),
-                ([x0, y1], [x0, y0], [-1.0, 0.0]),
-            ];
-            for (a, c, nrm) in sides {
-                let len = ((c[0] - a[0]).powi(2) + (c[1] - a[1]).powi(2)).sqrt();
-                let m =
-                    (density * wall_ratio * len * (b.eave - ground(a[0], a[1]))).max(0.0) as usize;
-                for _ in 0..m {
-                    let t = rng.uniform();
-                    let (x, y) = (a[0] + t * (c[0] - a[0]), a[1] + t * (c[1] - a[1]));
-                    let g = ground(x, y);
-                    let top = City::roof(b, x, y).0;
-                    let z = g + rng.uniform() * (top - g);
-                    if self.inside_any(x + 0.01 * nrm[0], y + 0.01 * nrm[1], z, bi) {
-                        continue;
-                    }
-                    let p = [x, y, z];
-                    let mut q = p;
-                    q[0] += sigma * rng.normal() * nrm[0];
-                    q[1] += sigma * rng.normal() * nrm[1];
-                    out.push((q, p, [nrm[0] as f32, nrm[1] as f32, 0.0]));
-                }
-            }
+            self.wall_samples(bi, b, density * wall_ratio, sigma, &mut rng, |q, p, n| {
+                out.push((q, p, n))
+            });
         }
         out
+    }
+
+    /// Whether the surface seen from above at (x, y) is the ground (no building there).
+    pub fn is_ground(&self, x: f64, y: f64) -> bool {
+        !self
+            .lot_buildings(x, y)
+            .any(|(_, b)| x >= b.rect[0] && x <= b.rect[2] && y >= b.rect[1] && y <= b.rect[3])
+    }
+
+    /// Buildings (with indices) whose footprint's lower-left corner lies in `[x0, x1) × [y0, y1)`.
+    pub fn buildings_starting_in(
+        &self,
+        x0: f64,
+        y0: f64,
+        x1: f64,
+        y1: f64,
+    ) -> impl Iterator<Item = (usize, &Building)> {
+        let n = self.lots;
+        let lot = |v: f64| ((v / LOT).floor().max(0.0) as usize).min(n);
+        let (i0, i1, j0, j1) = (lot(x0), lot(x1 + LOT), lot(y0), lot(y1 + LOT));
+        (i0..i1)
+            .flat_map(move |i| (j0..j1).map(move |j| i * n + j))
+            .flat_map(move |l| self.lot_first[l]..self.lot_first[l + 1])
+            .map(|k| (k, &self.buildings[k]))
+            .filter(move |(_, b)| {
+                b.rect[0] >= x0 && b.rect[0] < x1 && b.rect[1] >= y0 && b.rect[1] < y1
+            })
+    }
+
+    /// Wall samples of building `bi` at `density` points/m² of wall, only where not inside
+    /// another building, with noise `sigma` across the wall: calls `emit(noisy, exact, normal)`.
+    pub fn wall_samples(
+        &self,
+        bi: usize,
+        b: &Building,
+        density: f64,
+        sigma: f64,
+        rng: &mut Rng,
+        mut emit: impl FnMut([f64; 3], [f64; 3], [f32; 3]),
+    ) {
+        let [x0, y0, x1, y1] = b.rect;
+        let sides = [
+            ([x0, y0], [x1, y0], [0.0, -1.0]),
+            ([x1, y0], [x1, y1], [1.0, 0.0]),
+            ([x1, y1], [x0, y1], [0.0, 1.0]),
+            ([x0, y1], [x0, y0], [-1.0, 0.0]),
+        ];
+        for (a, c, nrm) in sides {
+            let len = ((c[0] - a[0]).powi(2) + (c[1] - a[1]).powi(2)).sqrt();
+            let m = (density * len * (b.eave - ground(a[0], a[1]))).max(0.0) as usize;
+            for _ in 0..m {
+                let t = rng.uniform();
+                let (x, y) = (a[0] + t * (c[0] - a[0]), a[1] + t * (c[1] - a[1]));
+                let g = ground(x, y);
+                let top = City::roof(b, x, y).0;
+                let z = g + rng.uniform() * (top - g);
+                if self.inside_any(x + 0.01 * nrm[0], y + 0.01 * nrm[1], z, bi) {
+                    continue;
+                }
+                let p = [x, y, z];
+                let mut q = p;
+                q[0] += sigma * rng.normal() * nrm[0];
+                q[1] += sigma * rng.normal() * nrm[1];
+                emit(q, p, [nrm[0] as f32, nrm[1] as f32, 0.0]);
+            }
+        }
     }
 
     /// The exact surface as triangles: ground grid at `step` m (continued under buildings) and
     /// every building's roof and walls down to 2 m below the ground.
     pub fn truth(&self, step: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+        self.truth_window([0.0, 0.0, self.size, self.size], step)
+    }
+
+    /// The exact surface over `[x0, y0, x1, y1]` (ends rounded to the `step` grid): the
+    /// ground there and every building that overlaps it, whole.
+    pub fn truth_window(&self, win: [f64; 4], step: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
         let mut v = Vec::new();
         let mut f = Vec::new();
-        let n = (self.size / step).round() as u32;
-        for j in 0..=n {
-            for i in 0..=n {
-                let (x, y) = (f64::from(i) * step, f64::from(j) * step);
+        let (i0, j0) = (
+            (win[0] / step).round() as i64,
+            (win[1] / step).round() as i64,
+        );
+        let nx = ((win[2] / step).round() as i64 - i0).max(0) as u32;
+        let ny = ((win[3] / step).round() as i64 - j0).max(0) as u32;
+        for j in 0..=ny {
+            for i in 0..=nx {
+                let x = (i0 + i64::from(i)) as f64 * step;
+                let y = (j0 + i64::from(j)) as f64 * step;
                 v.push([x, y, ground(x, y)]);
             }
         }
-        for j in 0..n {
-            for i in 0..n {
-                let a = j * (n + 1) + i;
-                f.push([a, a + 1, a + n + 2]);
-                f.push([a, a + n + 2, a + n + 1]);
+        for j in 0..ny {
+            for i in 0..nx {
+                let a = j * (nx + 1) + i;
+                f.push([a, a + 1, a + nx + 2]);
+                f.push([a, a + nx + 2, a + nx + 1]);
             }
         }
-        for b in &self.buildings {
+        let overlaps =
+            |r: &[f64; 4]| r[0] < win[2] && r[2] > win[0] && r[1] < win[3] && r[3] > win[1];
+        for b in self.buildings.iter().filter(|b| overlaps(&b.rect)) {
             let [x0, y0, x1, y1] = b.rect;
             let base = ground(x0, y0)
                 .min(ground(x1, y0))
