@@ -28,10 +28,11 @@
 
 use crate::mesh::Mesh;
 use crate::poisson::extract::{edge_t, CellBox};
-use crate::poisson::keys::unpack;
+use crate::poisson::keys::{pack, unpack};
 use crate::poisson::mc::{table, CENTRE, EDGES};
 use crate::poisson::octree::CORNERS;
 use crate::poisson::Solution;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use tiling::TileKey;
@@ -158,7 +159,14 @@ impl Solved {
             .iter()
             .flat_map(|c| (0..nz).map(move |z| [(c[0] - o[0]) as u32, (c[1] - o[1]) as u32, z]))
             .collect();
-        let values = sol.values(&nodes);
+        // The layer's nodes are the corners of the rim cells the extraction evaluated.
+        let known: Option<Vec<f32>> = sol.levels.last().and_then(|fine| {
+            nodes
+                .par_iter()
+                .map(|n| ext.known_value(fine, pack(n[0], n[1], n[2])))
+                .collect()
+        });
+        let values = known.unwrap_or_else(|| sol.values(&nodes));
         Ok(Solved {
             interior: ext.mesh,
             border: Border {

@@ -16,8 +16,13 @@ use super::octree::{cell_corners, CORNERS};
 use super::solve::{Level, NodeMap};
 use crate::mesh::Mesh;
 use rayon::prelude::*;
-use std::collections::{HashMap, HashSet, VecDeque};
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU8, Ordering::Relaxed};
+
+/// Hash map and set of packed keys with the solver's key hash (std's SipHash is several
+/// times slower here).
+type KeyMap<V> = HashMap<u64, V, std::hash::BuildHasherDefault<super::solve::KeyHasher>>;
+type KeySet = HashSet<u64, std::hash::BuildHasherDefault<super::solve::KeyHasher>>;
 
 /// Marks a face corner that stands for its cell's centre vertex (the low bits are the cell).
 const CENTRE_REF: u32 = 1 << 31;
@@ -55,46 +60,47 @@ pub fn extract(dom: &Domain, levels: &[Level], iso: f32, keep: Option<&CellBox>)
     drop(mask);
     let band_corners = cell_corners(&band_keys, &fine.nodes, dims);
 
-    // Flood fill out of the band.
+    // Flood fill out of the band, in waves: each wave's candidate cells (across the crossed
+    // faces of the last wave's cells, outside the band, not seen before) are found, their new
+    // corner values computed, and their crossing tested, all in parallel. A cell's values are
+    // a function of its key alone, so the cells found are those of a serial fill, in any order
+    // (they are sorted below).
     let composite = Composite::new(levels);
     let fine_index = |k: u64| fine.nodes.binary_search(&k).ok().map(|i| i as u32);
-    let mut extra_vals: HashMap<u64, f32> = HashMap::new();
-    let value = |k: u64, extra: &mut HashMap<u64, f32>| -> f32 {
-        if let Some(i) = fine_index(k) {
-            return fine.x[i as usize];
-        }
-        *extra.entry(k).or_insert_with(|| composite.coarse_value(k))
+    let in_band = |k: u64| fine.cells.binary_search(&k).is_ok();
+    let mut extra_vals: KeyMap<f32> = KeyMap::default();
+    let corner_keys = |k: u64| {
+        let c = unpack(k);
+        CORNERS.map(|d| pack(c[0] + d[0] as u32, c[1] + d[1] as u32, c[2] + d[2] as u32))
     };
-    let mut seen: HashSet<u64> = HashSet::new();
-    // A kept box's rim (the tile's seam layer, triangulated later by `crate::seams`) seeds the
-    // fill too, so every kept cell that meets the rim across a crossed face is found.
-    let mut rim_seeds = Vec::new();
-    for k in keep.map(CellBox::rim).unwrap_or_default() {
-        if fine.cells.binary_search(&k).is_ok() || !seen.insert(k) {
-            continue;
-        }
+    // Computes (in parallel) and records the values of the cells' corners that are neither
+    // band nodes nor already known.
+    let prefetch = |cells: &[u64], extra: &mut KeyMap<f32>| {
+        let mut need: Vec<u64> = cells
+            .par_iter()
+            .flat_map_iter(|&k| corner_keys(k))
+            .filter(|&n| fine_index(n).is_none() && !extra.contains_key(&n))
+            .collect();
+        need.par_sort_unstable();
+        need.dedup();
+        let vals: Vec<f32> = need
+            .par_iter()
+            .map(|&n| composite.coarse_value(n))
+            .collect();
+        extra.extend(need.into_iter().zip(vals));
+    };
+    let cell_values = |k: u64, extra: &KeyMap<f32>| -> [f32; 8] {
+        corner_keys(k).map(|n| match fine_index(n) {
+            Some(i) => fine.x[i as usize],
+            None => extra[&n],
+        })
+    };
+    // Neighbours of `(k, vals)` across its crossed faces, inside the grid and outside the band.
+    let across = |k: u64, vals: &[f32; 8]| {
         let c = unpack(k);
-        let vals: [f32; 8] = std::array::from_fn(|i| {
-            let d = CORNERS[i];
-            value(
-                pack(c[0] + d[0] as u32, c[1] + d[1] as u32, c[2] + d[2] as u32),
-                &mut extra_vals,
-            )
-        });
-        if crossing(&vals) {
-            rim_seeds.push((k, vals));
-        }
-    }
-    let mut extra_cells: Vec<u64> = Vec::new();
-    let mut queue: VecDeque<(u64, [f32; 8])> = VecDeque::new();
-    // Cells across the crossed faces of `(k, vals)` that are outside the band and crossed.
-    let mut spread = |k: u64,
-                      vals: &[f32; 8],
-                      queue: &mut VecDeque<(u64, [f32; 8])>,
-                      extra: &mut HashMap<u64, f32>| {
-        let c = unpack(k);
+        let mut out = [None; 6];
         for axis in 0..3 {
-            for dir in [-1i32, 1] {
+            for (s, dir) in [-1i32, 1].into_iter().enumerate() {
                 // The face's corners: those with this axis bit equal to the side.
                 let side = u8::from(dir > 0);
                 let n_in = (0..8u8)
@@ -105,48 +111,59 @@ pub fn extract(dom: &Domain, levels: &[Level], iso: f32, keep: Option<&CellBox>)
                 }
                 let mut d = [0i32; 3];
                 d[axis] = dir;
-                if !keys::step_in(c, d, lim) {
-                    continue;
-                }
-                let nk = k.wrapping_add(keys::offset(d));
-                if fine.cells.binary_search(&nk).is_ok() || !seen.insert(nk) {
-                    continue;
-                }
-                let nc = unpack(nk);
-                let nv: [f32; 8] = std::array::from_fn(|i| {
-                    let dd = CORNERS[i];
-                    value(
-                        pack(
-                            nc[0] + dd[0] as u32,
-                            nc[1] + dd[1] as u32,
-                            nc[2] + dd[2] as u32,
-                        ),
-                        extra,
-                    )
-                });
-                if crossing(&nv) {
-                    extra_cells.push(nk);
-                    queue.push_back((nk, nv));
+                if keys::step_in(c, d, lim) {
+                    let nk = k.wrapping_add(keys::offset(d));
+                    if !in_band(nk) {
+                        out[2 * axis + s] = Some(nk);
+                    }
                 }
             }
         }
+        out.into_iter().flatten()
     };
-    for (k, vals) in rim_seeds {
-        spread(k, &vals, &mut queue, &mut extra_vals);
-        while let Some((k, vals)) = queue.pop_front() {
-            spread(k, &vals, &mut queue, &mut extra_vals);
+    let mut seen: KeySet = KeySet::default();
+    // A kept box's rim (the tile's seam layer, triangulated later by `crate::seams`) seeds the
+    // fill too, so every kept cell that meets the rim across a crossed face is found.
+    let mut rim: Vec<u64> = keep.map(CellBox::rim).unwrap_or_default();
+    rim.retain(|&k| !in_band(k) && seen.insert(k));
+    prefetch(&rim, &mut extra_vals);
+    let mut candidates: Vec<u64> = rim
+        .par_iter()
+        .filter_map(|&k| {
+            let v = cell_values(k, &extra_vals);
+            crossing(&v).then_some(k)
+        })
+        .flat_map_iter(|k| {
+            let v = cell_values(k, &extra_vals);
+            across(k, &v).collect::<Vec<_>>()
+        })
+        .collect();
+    drop(rim);
+    candidates.par_extend(
+        band_keys
+            .par_iter()
+            .zip(&band_corners)
+            .flat_map_iter(|(&k, cn)| across(k, &cn.map(|n| fine.x[n as usize]))),
+    );
+    let mut extra_cells: Vec<u64> = Vec::new();
+    loop {
+        candidates.par_sort_unstable();
+        candidates.dedup();
+        candidates.retain(|&k| seen.insert(k));
+        if candidates.is_empty() {
+            break;
         }
-    }
-    for (k, cn) in band_keys.iter().zip(&band_corners) {
-        spread(
-            *k,
-            &cn.map(|n| fine.x[n as usize]),
-            &mut queue,
-            &mut extra_vals,
-        );
-        while let Some((k, vals)) = queue.pop_front() {
-            spread(k, &vals, &mut queue, &mut extra_vals);
-        }
+        prefetch(&candidates, &mut extra_vals);
+        let wave: Vec<(u64, [f32; 8])> = candidates
+            .par_iter()
+            .map(|&k| (k, cell_values(k, &extra_vals)))
+            .filter(|(_, v)| crossing(v))
+            .collect();
+        extra_cells.extend(wave.iter().map(|w| w.0));
+        candidates = wave
+            .par_iter()
+            .flat_map_iter(|(k, v)| across(*k, v))
+            .collect();
     }
     drop(seen);
     extra_cells.sort_unstable();
@@ -334,10 +351,13 @@ pub fn extract(dom: &Domain, levels: &[Level], iso: f32, keep: Option<&CellBox>)
         faces,
         density: None,
     };
+    let extra_values = values[n_band..].to_vec();
     Extracted {
         mesh,
         cells: [n_band_cells, extra_cells.len()],
         edges,
+        extra_nodes,
+        extra_values,
     }
 }
 
@@ -350,6 +370,26 @@ pub struct Extracted {
     /// Per edge vertex (the first vertices of the mesh, before any centre vertex): its grid
     /// edge as (lower node key, axis).
     pub edges: Vec<(u64, u8)>,
+    /// Nodes outside the finest band whose values the extraction computed (the corners of
+    /// every cell it looked at), sorted, and their values.
+    pub extra_nodes: Vec<u64>,
+    /// See `extra_nodes`.
+    pub extra_values: Vec<f32>,
+}
+
+impl Extracted {
+    /// The composite value at node `k` where the extraction knows it: a node of the finest
+    /// band (`fine`) or one of `extra_nodes`.
+    pub fn known_value(&self, fine: &Level, k: u64) -> Option<f32> {
+        match fine.nodes.binary_search(&k) {
+            Ok(i) => Some(fine.x[i]),
+            Err(_) => self
+                .extra_nodes
+                .binary_search(&k)
+                .ok()
+                .map(|i| self.extra_values[i]),
+        }
+    }
 }
 
 /// The crossing of an edge whose ends have values `va` (lower node) and `vb`, as a fraction

@@ -100,6 +100,8 @@ impl Solution {
                 mesh: Mesh::default(),
                 cells: [0, 0],
                 edges: Vec::new(),
+                extra_nodes: Vec::new(),
+                extra_values: Vec::new(),
             };
         }
         let t = std::time::Instant::now();
