@@ -107,15 +107,31 @@ const MAX_SAMPLES: usize = 4_000_000;
 
 /// Evaluates `mesh` against `cloud` (same frame).
 pub fn evaluate(mesh: &Mesh, cloud: &[[f64; 3]]) -> Report {
+    detailed(mesh, cloud, cloud).report
+}
+
+/// An evaluation with its distances.
+pub struct Detailed {
+    /// The figures.
+    pub report: Report,
+    /// Cloud → mesh distance of every point, in the order given.
+    pub c2m: Vec<f64>,
+    /// Mesh → cloud distance of every sample.
+    pub m2c: Vec<f64>,
+}
+
+/// Evaluates `mesh`: cloud → mesh from `points`, mesh → cloud (as many samples as `points`)
+/// against `cloud` (which may hold more points than `points`, e.g. a tile's skirt).
+pub fn detailed(mesh: &Mesh, points: &[[f64; 3]], cloud: &[[f64; 3]]) -> Detailed {
     let t = std::time::Instant::now();
     let grid = TriangleGrid::new(mesh);
-    let mut c2m: Vec<f64> = cloud
+    let c2m: Vec<f64> = points
         .par_iter()
         .with_min_len(1024)
         .map(|p| grid.distance(*p))
         .collect();
-    let samples = area_samples(mesh, cloud.len().min(MAX_SAMPLES), 0x5eed);
-    let mut m2c: Vec<f64> = if cloud.is_empty() {
+    let samples = area_samples(mesh, points.len().min(MAX_SAMPLES), 0x5eed);
+    let m2c: Vec<f64> = if cloud.is_empty() {
         Vec::new()
     } else {
         let (lo, _) = crate::mesh::bounds_of(cloud);
@@ -142,10 +158,10 @@ pub fn evaluate(mesh: &Mesh, cloud: &[[f64; 3]]) -> Report {
             .collect()
     };
     let topo = mesh.topology();
-    Report {
-        c2m: Stats::of(&mut c2m),
-        m2c: Stats::of(&mut m2c),
-        points: cloud.len(),
+    let report = Report {
+        c2m: Stats::of(&mut c2m.clone()),
+        m2c: Stats::of(&mut m2c.clone()),
+        points: points.len(),
         samples: samples.len(),
         faces: mesh.faces.len(),
         vertices: mesh.vertices.len(),
@@ -154,7 +170,8 @@ pub fn evaluate(mesh: &Mesh, cloud: &[[f64; 3]]) -> Report {
         non_manifold_edges: topo.non_manifold_edges,
         components: topo.components,
         seconds: t.elapsed().as_secs_f64(),
-    }
+    };
+    Detailed { report, c2m, m2c }
 }
 
 /// `n` points uniform by area on `mesh` (deterministic for a seed).

@@ -21,6 +21,7 @@ pub mod plan;
 pub mod poisson;
 pub mod publish;
 pub mod reconstruct;
+pub mod region_eval;
 pub mod remote;
 pub mod seams;
 pub mod serve;

@@ -51,15 +51,24 @@ enum Command {
     },
     /// Mesh one point cloud with screened Poisson, like PoissonRecon's command line.
     Reconstruct(ReconstructArgs),
-    /// How well a mesh fits a cloud: distances both ways, holes, manifoldness.
+    /// How well a mesh fits a cloud: distances both ways, holes, manifoldness. Either
+    /// `--mesh M --cloud C`, or a region file: its last build, every tile and the whole city,
+    /// against the points the build was made from (also written to `<build>/eval.json`).
     Eval {
+        /// A region file whose last build to evaluate.
+        #[arg(
+            value_name = "REGION",
+            conflicts_with_all = ["mesh", "cloud"],
+            required_unless_present_all = ["mesh", "cloud"]
+        )]
+        region: Option<PathBuf>,
         /// The mesh: a PLY, a GLB, or a 3D Tiles `tileset.json` (its leaves, in the working CRS
         /// for citytile's tilesets).
-        #[arg(long, value_name = "MESH")]
-        mesh: PathBuf,
+        #[arg(long, value_name = "MESH", requires = "cloud")]
+        mesh: Option<PathBuf>,
         /// The cloud (.ply, .las, .laz, .xyz).
-        #[arg(long, value_name = "CLOUD")]
-        cloud: PathBuf,
+        #[arg(long, value_name = "CLOUD", requires = "mesh")]
+        cloud: Option<PathBuf>,
     },
     /// Serve a build over HTTP for 3D Tiles clients, with a CesiumJS viewer at `/`.
     Serve {
@@ -252,7 +261,15 @@ fn run(cli: &Cli) -> Result<(), Error> {
             }
         }
         Command::Reconstruct(a) => reconstruct(g, a)?,
-        Command::Eval { mesh, cloud } => {
+        Command::Eval {
+            region: Some(region),
+            ..
+        } => eval_region(g, region)?,
+        Command::Eval {
+            mesh: Some(mesh),
+            cloud: Some(cloud),
+            ..
+        } => {
             let m = citytile::mesh::read_mesh_file(mesh)?;
             let c = citytile::ingest::read_cloud(cloud)?;
             if c.points.is_empty() {
@@ -273,6 +290,11 @@ fn run(cli: &Cli) -> Result<(), Error> {
                     r.boundary_edges, r.holes, r.non_manifold_edges, r.components, r.seconds
                 );
             }
+        }
+        Command::Eval { .. } => {
+            return Err(Error::Input(
+                "eval needs a region file, or both --mesh and --cloud".into(),
+            ))
         }
         Command::Serve {
             dir,
@@ -380,8 +402,107 @@ fn build(g: &Global, region: &std::path::Path, mode: Mode, opts: &IngestArgs) ->
                 t.publish.pruned_glbs
             );
         }
+        print_stage_times(&report);
     }
     result
+}
+
+/// `eval region.toml`: every tile and the whole city; a table, or the JSON with `--json`.
+fn eval_region(g: &Global, region: &std::path::Path) -> Result<(), Error> {
+    let region = citytile::config::load(region)?;
+    let plan = Plan::prepare(&region)?;
+    let pb = progress(g);
+    let r = citytile::region_eval::evaluate_region(&plan, &pb)?;
+    pb.finish_and_clear();
+    if g.json {
+        println!("{}", serde_json::to_string_pretty(&r).expect("json"));
+        return Ok(());
+    }
+    if g.quiet {
+        return Ok(());
+    }
+    println!(
+        "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
+        "tile", "points", "faces", "c2m μ", "c2m σ", "c2m p95", "m2c μ", "holes", "n-m"
+    );
+    for t in &r.tiles {
+        let x = &t.report;
+        println!(
+            "{:<16} {:>9} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>6} {:>5}",
+            t.key,
+            x.points,
+            x.faces,
+            x.c2m.mean,
+            x.c2m.std,
+            x.c2m.p95,
+            x.m2c.mean,
+            x.holes,
+            x.non_manifold_edges
+        );
+    }
+    let c = &r.city;
+    println!(
+        "{:<16} {:>9} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>6} {:>5}",
+        "city",
+        c.points,
+        c.faces,
+        c.c2m.mean,
+        c.c2m.std,
+        c.c2m.p95,
+        c.m2c.mean,
+        c.holes,
+        c.non_manifold_edges
+    );
+    for role in &c.roles {
+        println!(
+            "  role {:<10} {:>9} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
+            role.role, role.points, role.c2m.mean, role.c2m.std, role.c2m.median, role.c2m.p95
+        );
+    }
+    println!(
+        "{} tile(s) in {:.1} s → {}",
+        r.tiles.len(),
+        r.seconds,
+        plan.out_dir.join("eval.json").display()
+    );
+    Ok(())
+}
+
+/// One line: wall time per stage, the solve pass by step, and the slowest stage.
+fn print_stage_times(r: &citytile::build::BuildReport) {
+    let mut stages: Vec<(&str, f64)> = Vec::new();
+    if let Some(s) = &r.ingest {
+        stages.push(("ingest", s.seconds));
+    }
+    if let Some(m) = &r.mesh {
+        stages.push(("solve", m.solve_seconds));
+        stages.push(("stitch", m.stitch_seconds));
+    }
+    if let Some(l) = &r.lod {
+        stages.push(("LOD", l.seconds));
+    }
+    if let Some(t) = &r.tiles {
+        stages.push(("3D Tiles", t.seconds));
+    }
+    let Some(&(slowest, _)) = stages.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
+        return;
+    };
+    let list: Vec<String> = stages
+        .iter()
+        .map(|(n, s)| format!("{n} {s:.1} s"))
+        .collect();
+    println!(
+        "time: {}; total {:.1} s; slowest: {slowest}",
+        list.join(" · "),
+        r.seconds
+    );
+    if let Some(m) = r.mesh.as_ref().filter(|m| m.meshed > 0) {
+        let s = &m.steps;
+        println!(
+            "solve pass, CPU-s over {} tile(s): read {:.1}, normals {:.1}, octree {:.1}, solve {:.1}, extract {:.1}, trim {:.1}, write {:.1}",
+            m.meshed, s.read, s.normals, s.octree, s.solve, s.extract, s.trim, s.write
+        );
+    }
 }
 
 fn print_ingest(summary: &citytile::ingest::IngestSummary) {

@@ -42,22 +42,39 @@ impl MeshOptions {
     /// Checks `[mesh]` and turns it into settings; errors point at the offending key.
     pub fn from_region(region: &Region) -> Result<MeshOptions> {
         let m: &MeshSection = &region.file.mesh;
-        if m.algorithm.get_ref() != "screened-poisson" {
-            return Err(region.error_at(
-                &m.algorithm,
-                format!(
-                    "[mesh] algorithm `{}` is not available; this release has `screened-poisson`",
-                    m.algorithm.get_ref()
-                ),
-            ));
-        }
+        let explicit_weight = !m.point_weight.span().is_empty();
+        let unscreened = match m.algorithm.get_ref().as_str() {
+            "screened-poisson" => false,
+            // Kazhdan, Bolitho, Hoppe 2006: the same solver without the screening term.
+            "poisson" => {
+                if explicit_weight && *m.point_weight.get_ref() != 0.0 {
+                    return Err(region.error_at(
+                        &m.point_weight,
+                        "[mesh] algorithm `poisson` is unscreened (point_weight 0); remove                          point_weight, or use algorithm = \"screened-poisson\"",
+                    ));
+                }
+                true
+            }
+            other => {
+                return Err(region.error_at(
+                    &m.algorithm,
+                    format!(
+                        "[mesh] algorithm `{other}` is not available for tiled builds; use                          `screened-poisson` (default) or `poisson`"
+                    ),
+                ))
+            }
+        };
         if *m.degree.get_ref() != 1 {
             return Err(region.error_at(
                 &m.degree,
                 "[mesh] degree: only 1 is available (the measured best default); remove the key or set 1",
             ));
         }
-        let pw = *m.point_weight.get_ref();
+        let pw = if unscreened {
+            0.0
+        } else {
+            *m.point_weight.get_ref()
+        };
         if !(pw.is_finite() && pw >= 0.0) {
             return Err(
                 region.error_at(&m.point_weight, "[mesh] point_weight must be a number ≥ 0")

@@ -78,3 +78,60 @@ fn distances_agree_with_open3d() {
     let m = ours["c2m_mean"].as_f64().unwrap();
     assert!((0.05..0.3).contains(&m), "{m}");
 }
+
+/// `eval region.toml` on the Montpellier build: every stored point is scored once, in the one
+/// tile whose core holds it; the city's figures follow from the tiles'; one role, `lidar`.
+#[test]
+fn eval_region_scores_every_tile_and_the_city() {
+    let dir = common::montpellier_copy();
+    // Before a build there is nothing to evaluate: a clear error, not a panic.
+    let out = common::citytile(dir.path(), &["eval", "region.toml"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.code() == Some(3) && err.contains("run `citytile build` first"),
+        "{:?} {err}",
+        out.status.code()
+    );
+    common::ok(dir.path(), &["--quiet", "build", "region.toml"]);
+    let text = common::ok(dir.path(), &["--json", "eval", "region.toml"]);
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let tiles = v["tiles"].as_array().unwrap();
+    assert_eq!(tiles.len(), 6, "{v}");
+    let n: u64 = tiles.iter().map(|t| t["points"].as_u64().unwrap()).sum();
+    // The fixture's 405,937 points, each in exactly one core (cores are half-open).
+    assert_eq!(n, 405_937);
+    let city = &v["city"];
+    assert_eq!(city["points"].as_u64(), Some(n), "{city}");
+    let weighted = |k: &str| {
+        tiles
+            .iter()
+            .map(|t| t[k].as_f64().unwrap() * t["points"].as_f64().unwrap())
+            .sum::<f64>()
+            / n as f64
+    };
+    let mean = city["c2m"]["mean"].as_f64().unwrap();
+    assert!((weighted("c2m_mean") - mean).abs() < 1e-9, "{city}");
+    let max = tiles
+        .iter()
+        .map(|t| t["c2m_max"].as_f64().unwrap())
+        .fold(0.0, f64::max);
+    assert_eq!(city["c2m"]["max"].as_f64(), Some(max));
+    // Real LiDAR with trees and façades: a few centimetres on average (the single-tile
+    // reference run measured 0.025 m), never metres; the stitched tiles are manifold.
+    assert!(mean > 0.005 && mean < 0.1, "{city}");
+    let med = city["c2m"]["median"].as_f64().unwrap();
+    assert!(med > 0.0 && med <= city["c2m"]["p95"].as_f64().unwrap());
+    assert_eq!(city["non_manifold_edges"].as_u64(), Some(0), "{city}");
+    let faces: u64 = tiles.iter().map(|t| t["faces"].as_u64().unwrap()).sum();
+    assert_eq!(city["faces"].as_u64(), Some(faces));
+    let roles = city["roles"].as_array().unwrap();
+    assert_eq!(roles.len(), 1, "{city}");
+    assert_eq!(roles[0]["role"], "lidar");
+    assert_eq!(roles[0]["points"].as_u64(), Some(n));
+    assert!((roles[0]["c2m"]["mean"].as_f64().unwrap() - mean).abs() < 1e-9);
+    // The same figures are kept in the build folder.
+    let saved: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("build/eval.json")).unwrap())
+            .unwrap();
+    assert_eq!(saved["city"], v["city"]);
+}

@@ -97,9 +97,14 @@ fn assert_crack_free(
 /// A 120 m synthetic city (offset to Lambert-93-sized coordinates) in 3×3 tiles of 40 m with
 /// 8 m skirts: the union is crack-free, and away from the region's edges it lies within a
 /// cell of one reconstruction of the whole city on the same grid.
-#[test]
-fn synthetic_city_in_nine_tiles_is_crack_free() {
-    let (ox, oy) = (770_000.0, 6_280_000.0);
+/// Where the synthetic city of the 3×3 tests lies (EPSG:2154).
+const CITY_ORIGIN: (f64, f64) = (770_000.0, 6_280_000.0);
+
+/// The 120 m synthetic city (10 pts/m², 5 cm noise) as one LAS file, built in 40 m tiles with
+/// 8 m skirts at 0.3125 m cells, with `extra_mesh` added to `[mesh]`; returns the folder, the
+/// points and the stitched union (after checking it is crack-free).
+fn build_synthetic_city(extra_mesh: &str) -> (tempfile::TempDir, Vec<P>, Mesh) {
+    let (ox, oy) = CITY_ORIGIN;
     let c = city::City::new(5, 120.0);
     let samples = c.sample(10.0, 0.05, 0.0, 0.15, 3);
     let dir = tempfile::tempdir().unwrap();
@@ -119,7 +124,7 @@ fn synthetic_city_in_nine_tiles_is_crack_free() {
         &format!(
             "[region]\nname = \"city\"\ncrs = \"EPSG:2154\"\nbbox = [{ox}, {oy}, {}, {}]\n\n\
              [[sources]]\npath = \"data/city.las\"\ncrs = \"EPSG:2154\"\n\n[tiling]\ntile_size = 40.0\nskirt = 8.0\n\n\
-             [mesh]\ncell_size = 0.3125\n",
+             [mesh]\ncell_size = 0.3125\n{extra_mesh}",
             ox + 120.0,
             oy + 120.0
         ),
@@ -131,6 +136,62 @@ fn synthetic_city_in_nine_tiles_is_crack_free() {
     let tiles = tile_meshes(&dir.path().join("build/meshes"));
     assert_eq!(tiles.len(), 9);
     let u = assert_crack_free(&tiles, [ox, oy, ox + 120.0, oy + 120.0], 40.0, [0.0, 0.0]);
+    (dir, pts, u)
+}
+
+/// Mean distance (m) from the union's vertices 10 m or more inside the city to its exact surface.
+fn mean_to_truth(u: &Mesh) -> f64 {
+    let (ox, oy) = CITY_ORIGIN;
+    let (tv, tf) = city::City::new(5, 120.0).truth(0.25);
+    let truth = Mesh {
+        vertices: tv,
+        faces: tf,
+        density: None,
+    };
+    let g = TriangleGrid::new(&truth);
+    let d: Vec<f64> = u
+        .vertices
+        .iter()
+        .map(|p| [p[0] - ox, p[1] - oy, p[2]])
+        .filter(|p| (10.0..110.0).contains(&p[0]) && (10.0..110.0).contains(&p[1]))
+        .map(|p| g.distance(p))
+        .collect();
+    d.iter().sum::<f64>() / d.len() as f64
+}
+
+/// `[mesh] algorithm = "poisson"` (unscreened, Kazhdan et al. 2006) goes through the same seam
+/// mechanism: crack-free too, and further from the exact surface than screened Poisson, whose
+/// screening term pulls the surface onto the points (Kazhdan & Hoppe 2013, §4).
+#[test]
+fn unscreened_poisson_tiles_are_crack_free_and_less_accurate() {
+    let (_d1, _, screened) = build_synthetic_city("");
+    let (dir, _, plain) = build_synthetic_city("algorithm = \"poisson\"\n");
+    let (es, ep) = (mean_to_truth(&screened), mean_to_truth(&plain));
+    eprintln!("mesh→truth mean: screened {es:.4} m, unscreened {ep:.4} m");
+    // Measured: screened 0.067 m, unscreened 0.226 m.
+    assert!(2.0 * es < ep && ep < 0.5, "screened {es}, unscreened {ep}");
+    // Asking for a screening weight with the unscreened algorithm, or for an algorithm tiled
+    // builds do not have, is an error at the key.
+    let region = dir.path().join("region.toml");
+    let text = std::fs::read_to_string(&region).unwrap();
+    std::fs::write(&region, format!("{text}point_weight = 4.0\n")).unwrap();
+    let e = common::bad_input(dir.path(), &["build", "region.toml"]);
+    assert!(
+        e.contains("unscreened") && e.contains("region.toml:"),
+        "{e}"
+    );
+    std::fs::write(&region, text.replace("\"poisson\"", "\"ball-pivoting\"")).unwrap();
+    let e = common::bad_input(dir.path(), &["build", "region.toml"]);
+    assert!(
+        e.contains("`ball-pivoting` is not available") && e.contains("`poisson`"),
+        "{e}"
+    );
+}
+
+#[test]
+fn synthetic_city_in_nine_tiles_is_crack_free() {
+    let (ox, oy) = CITY_ORIGIN;
+    let (_dir, pts, u) = build_synthetic_city("");
 
     // The same points, one solve over the whole city at the same cell.
     let all: Vec<[f64; 3]> = pts.iter().map(|p| [p.x - ox, p.y - oy, p.z]).collect();

@@ -74,7 +74,8 @@ fn default_lod_metric() -> Spanned<String> {
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct MeshSection {
-    /// `"screened-poisson"` (the only one in this release). Default `screened-poisson`.
+    /// `"screened-poisson"` or `"poisson"` (unscreened: point weight 0). Default
+    /// `screened-poisson`.
     #[serde(default = "default_algorithm")]
     pub algorithm: Spanned<String>,
     /// Finest cell size, metres; must divide `tile_size`. Default: chosen from the point

@@ -3,7 +3,8 @@
 //! `gen_city_las` and `bench_scale`.
 //!
 //! The city ([`crate::city`]: rolling ground, flat, gabled and L-shaped buildings on 30 m lots)
-//! is cut into 480 m blocks, one file per block, like a LiDAR delivery. Each block is scanned in
+//! is a square of whole lots, its side chosen so that the density is the same at every size,
+//! cut into 480 m blocks (cut at the far edges), one file per block, like a LiDAR delivery. Each block is scanned in
 //! 1 m strips, alternating direction, so points come in flight-line order with increasing GPS
 //! time. Roof and ground points at the given density, walls at 15% of it, 0.1 m noise, 0.2%
 //! outliers; classes 2 (ground), 6 (building) and 1 (outliers). Points are in EPSG:2154 at
@@ -13,7 +14,7 @@
 //! size and origin: `City::new(seed, size)` rebuilds the exact surface
 //! (`City::truth_window`) for accuracy checks. `COMPLETE` is written last.
 
-use crate::city::{ground, City, Rng};
+use crate::city::{ground, City, Rng, LOT};
 use anyhow::Result;
 use rayon::prelude::*;
 use std::path::PathBuf;
@@ -33,7 +34,7 @@ pub struct Options {
     pub out: PathBuf,
     /// Points wanted (the count written is within a few percent).
     pub points: u64,
-    /// Points/m² from above, before the block count is rounded (10: aerial LiDAR).
+    /// Points/m² from above (10: aerial LiDAR).
     pub density: f64,
     /// LAZ instead of LAS.
     pub laz: bool,
@@ -66,10 +67,13 @@ pub fn write_city(o: &Options) -> Result<Written> {
     }
     let _ = std::fs::remove_dir_all(o.out.join("data"));
     std::fs::create_dir_all(o.out.join("data"))?;
-    // Blocks per side from the point count at this density (walls add about 10%).
-    let per_block = o.density * BLOCK * BLOCK * 1.1;
-    let side = ((o.points as f64 / per_block).sqrt().round() as usize).max(1);
-    let size = side as f64 * BLOCK;
+    // The side from the point count at this density (walls add about 11%), in whole lots, so
+    // the density (and with it the cell size a build picks) is the same at every size.
+    let lots = ((o.points as f64 / (o.density * 1.11)).sqrt() / LOT)
+        .round()
+        .max(1.0);
+    let size = lots * LOT;
+    let side = (size / BLOCK).ceil() as usize;
     let city = City::new(o.seed, size);
     // The top-down density that makes roofs + ground + walls come to POINTS.
     let wall_area: f64 = city
@@ -119,6 +123,8 @@ fn write_block(o: &Options, city: &City, density: f64, i: usize, j: usize) -> Re
     b.point_format = las::point::Format::new(1)?;
     b.point_format.is_compressed = o.laz;
     let (bx, by) = (i as f64 * BLOCK, j as f64 * BLOCK);
+    // Blocks on the city's far edges are cut at its side.
+    let (bw, bh) = ((city.size - bx).min(BLOCK), (city.size - by).min(BLOCK));
     let t = |offset: f64| las::Transform {
         scale: 0.001,
         offset,
@@ -137,14 +143,14 @@ fn write_block(o: &Options, city: &City, density: f64, i: usize, j: usize) -> Re
     let mut n = 0u64;
     let mut time = (i * 1000 + j) as f64 * 1e4;
     let mut strip = Vec::new();
-    let per_strip = density * BLOCK;
-    for s in 0..BLOCK as usize {
+    let per_strip = density * bw;
+    for s in 0..bh.round() as usize {
         let y0 = by + s as f64;
         strip.clear();
         // Roofs and ground: a Poisson-free count per strip, the fraction carried by the draw.
         let m = (per_strip + rng.uniform()).floor() as usize;
         for _ in 0..m {
-            let (x, y) = (bx + rng.uniform() * BLOCK, y0 + rng.uniform());
+            let (x, y) = (bx + rng.uniform() * bw, y0 + rng.uniform());
             let (p, _) = city.top(x, y);
             let class = if city.is_ground(x, y) { 2 } else { 6 };
             let mut q = p;
@@ -161,7 +167,7 @@ fn write_block(o: &Options, city: &City, density: f64, i: usize, j: usize) -> Re
             strip.reverse();
         }
         // Walls of the buildings whose footprint starts in this strip.
-        for (bi, bl) in city.buildings_starting_in(bx, y0, bx + BLOCK, y0 + 1.0) {
+        for (bi, bl) in city.buildings_starting_in(bx, y0, bx + bw, y0 + 1.0) {
             city.wall_samples(bi, bl, density * WALL_RATIO, SIGMA, &mut rng, |q, _, _| {
                 strip.push((q, 6))
             });

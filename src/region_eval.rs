@@ -1,0 +1,307 @@
+//! `citytile eval region.toml`: every tile of the last build against the points it was made
+//! from, and the whole city from all tiles (the paper's Table I measure, per tile and city-wide,
+//! split by source role so that e.g. an MVS-derived surface is scored against LiDAR points).
+//!
+//! Per tile, cloud → mesh uses the chunk store's points in the tile's core (half-open; a point on
+//! the region's outer edge, or in a tile without a surface, goes to the first meshed tile whose
+//! skirt holds it, so each stored point counts once city-wide) against the tile's stitched mesh; mesh → cloud uses area-uniform
+//! samples of that mesh against all the tile's points, skirt included (so samples near the
+//! border find the points across it). A point within its distance of the tile border could be
+//! nearer to the neighbour's mesh; its distance is then slightly overstated.
+//!
+//! City-wide figures are accumulated tile by tile in bounded memory: mean, σ, RMSE and max are
+//! exact; median and p95 come from 1 mm bins ([`Accum`]).
+
+use crate::error::{Error, Result};
+use crate::eval::{self, Stats};
+use crate::meshing::MeshIndex;
+use crate::plan::Plan;
+use indicatif::ProgressBar;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashSet};
+use tiling::manifest::Manifest;
+use tiling::{ChunkFile, TileKey};
+
+/// Width of a histogram bin (m) for city-wide medians and percentiles.
+const BIN: f64 = 0.001;
+/// Bins: distances up to 1 km are binned exactly; larger ones fall in the last bin.
+const BINS: usize = 1_000_000;
+
+/// Streaming distance statistics (see the module notes).
+#[derive(Clone, Debug)]
+pub struct Accum {
+    n: u64,
+    sum: f64,
+    sum2: f64,
+    max: f64,
+    bins: Vec<u64>,
+}
+
+impl Default for Accum {
+    fn default() -> Accum {
+        Accum {
+            n: 0,
+            sum: 0.0,
+            sum2: 0.0,
+            max: 0.0,
+            bins: vec![0; BINS],
+        }
+    }
+}
+
+impl Accum {
+    /// Adds distances.
+    pub fn add(&mut self, d: &[f64]) {
+        for &x in d {
+            self.n += 1;
+            self.sum += x;
+            self.sum2 += x * x;
+            self.max = self.max.max(x);
+            self.bins[((x / BIN) as usize).min(BINS - 1)] += 1;
+        }
+    }
+
+    /// Points added.
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+
+    /// The statistics; median and p95 are the centres of their 1 mm bins, ranked as
+    /// [`Stats::of`] ranks them.
+    pub fn stats(&self) -> Stats {
+        if self.n == 0 {
+            return Stats::default();
+        }
+        let n = self.n as f64;
+        let mean = self.sum / n;
+        let ms = self.sum2 / n;
+        let at = |rank: u64| {
+            let mut seen = 0;
+            for (i, &c) in self.bins.iter().enumerate() {
+                seen += c;
+                if seen > rank {
+                    return ((i as f64 + 0.5) * BIN).min(self.max);
+                }
+            }
+            self.max
+        };
+        Stats {
+            mean,
+            std: (ms - mean * mean).max(0.0).sqrt(),
+            median: at(self.n / 2),
+            p95: at(((self.n - 1) as f64 * 0.95) as u64),
+            max: self.max,
+            rmse: ms.sqrt(),
+        }
+    }
+}
+
+/// Cloud → mesh for the points of one source role.
+#[derive(Clone, Debug, Serialize)]
+pub struct RoleStats {
+    /// The role (`[[sources]] role`).
+    pub role: String,
+    /// Its points.
+    pub points: u64,
+    /// Their distances to the mesh.
+    pub c2m: Stats,
+}
+
+/// One tile.
+#[derive(Clone, Debug, Serialize)]
+pub struct TileEval {
+    /// Tile key.
+    pub key: String,
+    /// The tile's measures (points: those in its core).
+    #[serde(flatten)]
+    pub report: eval::Report,
+    /// Cloud → mesh by source role.
+    pub roles: Vec<RoleStats>,
+}
+
+/// The whole city.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct CityEval {
+    /// Points (every tile's core points).
+    pub points: u64,
+    /// Faces of all tiles.
+    pub faces: usize,
+    /// Cloud → mesh over all points.
+    pub c2m: Stats,
+    /// Mesh → cloud over all tiles' samples.
+    pub m2c: Stats,
+    /// Holes in the tiles (boundary loops off each tile's border).
+    pub holes: usize,
+    /// Non-manifold edges in the tiles.
+    pub non_manifold_edges: usize,
+    /// Cloud → mesh by source role.
+    pub roles: Vec<RoleStats>,
+}
+
+/// What `eval region.toml` reports (also written to `<build>/eval.json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct RegionEval {
+    /// Region name.
+    pub region: String,
+    /// City-wide figures.
+    pub city: CityEval,
+    /// Per tile, in key order.
+    pub tiles: Vec<TileEval>,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+/// Evaluates every tile of the last build of `plan` (see the module notes).
+pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
+    let t = std::time::Instant::now();
+    let store = plan.store_dir();
+    let manifest = Manifest::load(&store.join("manifest.json"))
+        .map_err(|e| Error::Resumable(format!("{e}; run `citytile build` first")))?;
+    let index_path = plan.out_dir.join("meshes/index.json");
+    let index: MeshIndex = std::fs::read(&index_path)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .ok_or_else(|| {
+            Error::Resumable(format!(
+                "{}: no meshes to evaluate; run `citytile build` first",
+                index_path.display()
+            ))
+        })?;
+    let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
+    let meshed: HashSet<TileKey> = index
+        .tiles
+        .iter()
+        .filter_map(|e| e.key.parse().ok())
+        .collect();
+    let (mut c2m, mut m2c) = (Accum::default(), Accum::default());
+    let mut by_role: BTreeMap<String, Accum> = BTreeMap::new();
+    let mut city = CityEval::default();
+    let mut tiles = Vec::new();
+    pb.set_length(index.tiles.len() as u64);
+    pb.set_position(0);
+    pb.set_message("evaluating tiles");
+    for e in &index.tiles {
+        let entry = manifest
+            .tiles
+            .iter()
+            .find(|t| t.key.to_string() == e.key)
+            .ok_or_else(|| {
+                Error::Resumable(format!(
+                    "tile {} is in {} but not in the chunk store; run `citytile build` again",
+                    e.key,
+                    index_path.display()
+                ))
+            })?;
+        let mesh_path = plan.out_dir.join("meshes").join(&e.file);
+        let mesh = crate::mesh::read_mesh_file(&mesh_path)?;
+        let chunk_path = store.join("tiles").join(&entry.file);
+        let chunk =
+            ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
+        let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
+        let (own, source): (Vec<[f64; 3]>, Vec<u16>) = all
+            .iter()
+            .zip(chunk.records())
+            .filter(|(p, _)| owner(plan, &meshed, p) == Some(entry.key))
+            .map(|(p, r)| (*p, r.source))
+            .unzip();
+        let d = eval::detailed(&mesh, &own, &all);
+        c2m.add(&d.c2m);
+        m2c.add(&d.m2c);
+        let mut tile_roles: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+        for (x, s) in d.c2m.iter().zip(&source) {
+            let role = roles.get(*s as usize).map_or("unknown", String::as_str);
+            tile_roles.entry(role).or_default().push(*x);
+        }
+        let roles_out: Vec<RoleStats> = tile_roles
+            .into_iter()
+            .map(|(role, mut v)| {
+                by_role.entry(role.to_string()).or_default().add(&v);
+                RoleStats {
+                    role: role.to_string(),
+                    points: v.len() as u64,
+                    c2m: Stats::of(&mut v),
+                }
+            })
+            .collect();
+        city.faces += d.report.faces;
+        city.holes += d.report.holes;
+        city.non_manifold_edges += d.report.non_manifold_edges;
+        tracing::debug!(tile = %e.key, c2m_mean = d.report.c2m.mean, "evaluated");
+        tiles.push(TileEval {
+            key: e.key.clone(),
+            report: d.report,
+            roles: roles_out,
+        });
+        pb.inc(1);
+    }
+    city.points = c2m.count();
+    city.c2m = c2m.stats();
+    city.m2c = m2c.stats();
+    city.roles = by_role
+        .into_iter()
+        .map(|(role, a)| RoleStats {
+            role,
+            points: a.count(),
+            c2m: a.stats(),
+        })
+        .collect();
+    let out = RegionEval {
+        region: plan.name.clone(),
+        city,
+        tiles,
+        seconds: t.elapsed().as_secs_f64(),
+    };
+    let path = plan.out_dir.join("eval.json");
+    let bytes = serde_json::to_vec_pretty(&out).expect("json");
+    tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
+    Ok(out)
+}
+
+/// The tile a stored point is scored in: the one whose core holds it, or, when that tile has
+/// no mesh (a point on the region's outer edge, or in a tile without a surface), the smallest
+/// key among the meshed tiles whose skirt holds it; `None` if there is none.
+fn owner(plan: &Plan, meshed: &HashSet<TileKey>, p: &[f64; 3]) -> Option<TileKey> {
+    let k = plan.grid.key_of(p[0], p[1]);
+    if meshed.contains(&k) {
+        return Some(k);
+    }
+    (-1..=1)
+        .flat_map(|di| {
+            (-1..=1).map(move |dj| TileKey {
+                i: k.i + di,
+                j: k.j + dj,
+            })
+        })
+        .filter(|n| meshed.contains(n))
+        .filter(|&n| {
+            let b = plan.grid.skirt_bounds(n);
+            (0..2).all(|a| p[a] >= b.min[a] && p[a] <= b.max[a])
+        })
+        .min()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accum_matches_exact_stats_to_a_bin() {
+        let mut d: Vec<f64> = (0..100_000u64)
+            .map(|k| ((k.wrapping_mul(2_654_435_761) % 10_007) as f64 / 10_007.0).powi(3) * 2.0)
+            .collect();
+        let mut a = Accum::default();
+        a.add(&d[..50_000]);
+        a.add(&d[50_000..]);
+        let s = a.stats();
+        let e = Stats::of(&mut d);
+        assert_eq!(a.count(), 100_000);
+        assert!((s.mean - e.mean).abs() < 1e-9 && (s.std - e.std).abs() < 1e-9);
+        assert!((s.rmse - e.rmse).abs() < 1e-9 && s.max == e.max);
+        assert!(
+            (s.median - e.median).abs() <= BIN / 2.0 + 1e-12,
+            "{s:?} {e:?}"
+        );
+        assert!((s.p95 - e.p95).abs() <= BIN / 2.0 + 1e-12, "{s:?} {e:?}");
+        assert_eq!(Accum::default().stats().mean, 0.0);
+    }
+}
