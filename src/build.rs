@@ -341,10 +341,7 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
         }
     };
     // Settings: the solve digest recorded by the last build.
-    let index: Option<crate::meshing::MeshIndex> =
-        std::fs::read(plan.out_dir.join("meshes/index.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok());
+    let index = crate::meshing::MeshIndex::read(plan);
     match (&manifest, &index) {
         (Some(m), Some(i)) => {
             let opts = MeshOptions::from_region(region)?;

@@ -184,16 +184,7 @@ pub fn stem(k: &QuadKey) -> String {
 /// Builds the pyramid over the stitched tiles of `meshes/index.json`.
 pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<LodSummary> {
     let t = std::time::Instant::now();
-    let mi = plan.out_dir.join("meshes/index.json");
-    let meshes: MeshIndex = std::fs::read(&mi)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .ok_or_else(|| {
-            Error::Resumable(format!(
-                "{}: missing or unreadable; run the build again",
-                mi.display()
-            ))
-        })?;
+    let meshes = MeshIndex::load(plan, "run the build again")?;
     let world = &WorldGrid {
         cell: meshes.cell_size,
         anchor: meshes.anchor,

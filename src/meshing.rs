@@ -180,6 +180,25 @@ pub struct MeshIndex {
     pub tiles: Vec<MeshEntry>,
 }
 
+impl MeshIndex {
+    /// The last build's `meshes/index.json`; `None` if it is missing or unreadable.
+    pub fn read(plan: &Plan) -> Option<MeshIndex> {
+        std::fs::read(plan.out_dir.join("meshes/index.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok())
+    }
+
+    /// [`MeshIndex::read`], or a resumable error naming the file and `what_to_do`.
+    pub fn load(plan: &Plan, what_to_do: &str) -> Result<MeshIndex> {
+        MeshIndex::read(plan).ok_or_else(|| {
+            Error::Resumable(format!(
+                "{}: missing or unreadable; {what_to_do}",
+                plan.out_dir.join("meshes/index.json").display()
+            ))
+        })
+    }
+}
+
 /// What the stage did.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct MeshSummary {

@@ -158,15 +158,7 @@ pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
     let manifest = Manifest::load(&store.join("manifest.json"))
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile build` first")))?;
     let index_path = plan.out_dir.join("meshes/index.json");
-    let index: MeshIndex = std::fs::read(&index_path)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .ok_or_else(|| {
-            Error::Resumable(format!(
-                "{}: no meshes to evaluate; run `citytile build` first",
-                index_path.display()
-            ))
-        })?;
+    let index = MeshIndex::load(plan, "no meshes to evaluate; run `citytile build` first")?;
     let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
     let meshed: HashSet<TileKey> = index
         .tiles

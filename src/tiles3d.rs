@@ -145,13 +145,7 @@ pub fn write_tiles(plan: &Plan, opts: &TilesOptions, pb: &ProgressBar) -> Result
         .ok_or_else(|| {
             Error::Resumable(format!("{}: missing; run the build again", li.display()))
         })?;
-    let mi = plan.out_dir.join("meshes/index.json");
-    let meshes: crate::meshing::MeshIndex = std::fs::read(&mi)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .ok_or_else(|| {
-            Error::Resumable(format!("{}: missing; run the build again", mi.display()))
-        })?;
+    let meshes = crate::meshing::MeshIndex::load(plan, "run the build again")?;
     // The frame and the height ramp come from the region and its world grid, not from the
     // content, so a changed tile does not move the frame and rewrite every GLB.
     let z_range = meshes.z_range;

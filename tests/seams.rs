@@ -139,23 +139,28 @@ fn build_synthetic_city(extra_mesh: &str) -> (tempfile::TempDir, Vec<P>, Mesh) {
     (dir, pts, u)
 }
 
+/// Distances from the union's vertices 10 m or more inside the city to `reference` (city
+/// coordinates).
+fn inner_distances(u: &Mesh, reference: &Mesh) -> Vec<f64> {
+    let (ox, oy) = CITY_ORIGIN;
+    let g = TriangleGrid::new(reference);
+    u.vertices
+        .iter()
+        .map(|p| [p[0] - ox, p[1] - oy, p[2]])
+        .filter(|p| (10.0..110.0).contains(&p[0]) && (10.0..110.0).contains(&p[1]))
+        .map(|p| g.distance(p))
+        .collect()
+}
+
 /// Mean distance (m) from the union's vertices 10 m or more inside the city to its exact surface.
 fn mean_to_truth(u: &Mesh) -> f64 {
-    let (ox, oy) = CITY_ORIGIN;
     let (tv, tf) = city::City::new(5, 120.0).truth(0.25);
     let truth = Mesh {
         vertices: tv,
         faces: tf,
         density: None,
     };
-    let g = TriangleGrid::new(&truth);
-    let d: Vec<f64> = u
-        .vertices
-        .iter()
-        .map(|p| [p[0] - ox, p[1] - oy, p[2]])
-        .filter(|p| (10.0..110.0).contains(&p[0]) && (10.0..110.0).contains(&p[1]))
-        .map(|p| g.distance(p))
-        .collect();
+    let d = inner_distances(u, &truth);
     d.iter().sum::<f64>() / d.len() as f64
 }
 
@@ -202,13 +207,7 @@ fn synthetic_city_in_nine_tiles_is_crack_free() {
     };
     let (whole, _) = citytile::reconstruct::reconstruct(&all, None, &s).unwrap();
     let g = TriangleGrid::new(&whole);
-    let mut d: Vec<f64> = u
-        .vertices
-        .iter()
-        .map(|p| [p[0] - ox, p[1] - oy, p[2]])
-        .filter(|p| (10.0..110.0).contains(&p[0]) && (10.0..110.0).contains(&p[1]))
-        .map(|p| g.distance(p))
-        .collect();
+    let mut d = inner_distances(&u, &whole);
     d.sort_by(f64::total_cmp);
     let mean = d.iter().sum::<f64>() / d.len() as f64;
     let p99 = d[d.len() * 99 / 100];
