@@ -689,16 +689,7 @@ fn region_cell(manifest: &Manifest, plan: &Plan, spn: f32) -> f64 {
 
 fn read_border(path: &Path) -> std::io::Result<Border> {
     let bytes = std::fs::read(path)?;
-    let (b, _): (Border, usize) =
-        bincode::serde::decode_from_slice(&bytes, bincode::config::standard())
-            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e.to_string()))?;
-    if b.version != seams::BORDER_VERSION {
-        return Err(std::io::Error::new(
-            std::io::ErrorKind::InvalidData,
-            "old border file version",
-        ));
-    }
-    Ok(b)
+    Border::decode(&bytes).map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidData, e))
 }
 
 /// Solves one chunk file into `parts/<key>.ply.zst` (interior, frame coordinates) and
@@ -747,8 +738,7 @@ fn solve_one(
         &solved.interior,
         "citytile interior (grid frame)",
     )?;
-    let bytes = bincode::serde::encode_to_vec(&solved.border, bincode::config::standard())
-        .map_err(|e| Error::Internal(format!("border encoding: {e}")))?;
+    let bytes = solved.border.encode().map_err(Error::Internal)?;
     let border_path = parts.join(format!("{key}.border"));
     tiling::atomic::write_atomic(&border_path, &bytes)
         .map_err(|e| Error::io("write", &border_path, e))?;

@@ -38,7 +38,7 @@ use std::collections::HashMap;
 use tiling::TileKey;
 
 /// Bumped when the border file layout changes.
-pub const BORDER_VERSION: u32 = 1;
+pub const BORDER_VERSION: u32 = 2;
 
 /// A tile core on the world grid: node indices of its corners (x, y).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -83,10 +83,87 @@ pub struct Border {
     pub z0: i64,
     /// See `z0`.
     pub nz: u32,
-    /// Solution values: `nz` per column, columns in [`layer_columns`] order.
+    /// Solution values: `nz` per column, columns in [`layer_columns`] order. Packed in files
+    /// (see [`packed_f32`]).
+    #[serde(with = "packed_f32")]
     pub values: Vec<f32>,
     /// Interior vertices on the layer's inner side.
     pub rim: Vec<RimVertex>,
+}
+
+impl Border {
+    /// The border file's bytes: the border in bincode, values packed, then zstd.
+    pub fn encode(&self) -> Result<Vec<u8>, String> {
+        let plain = bincode::serde::encode_to_vec(self, bincode::config::standard())
+            .map_err(|e| format!("border encoding: {e}"))?;
+        zstd::bulk::compress(&plain, 3).map_err(|e| format!("border compression: {e}"))
+    }
+
+    /// Reads [`Border::encode`]'s bytes; an error for a damaged file or another version.
+    pub fn decode(bytes: &[u8]) -> Result<Border, String> {
+        let plain = zstd::decode_all(bytes).map_err(|e| format!("not a border file: {e}"))?;
+        let (b, _): (Border, usize) = bincode::serde::decode_from_slice(
+            &plain,
+            bincode::config::standard().with_limit::<{ 1 << 31 }>(),
+        )
+        .map_err(|e| format!("damaged border file: {e}"))?;
+        if b.version != BORDER_VERSION {
+            return Err(format!(
+                "border file version {} (this citytile writes {BORDER_VERSION})",
+                b.version
+            ));
+        }
+        Ok(b)
+    }
+}
+
+/// Border values as bytes that compress: each value's bits minus the previous value's bits
+/// (the values along a column change slowly, so the differences are small integers), split
+/// into four byte planes (low bytes first). Lossless; zstd then takes a border file to about
+/// a third of the plain f32 values (measured on the synthetic city: 1.25 MB to 0.40 MB, where
+/// zstd on plain f32 gave 1.08 MB).
+mod packed_f32 {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f32], s: S) -> Result<S::Ok, S::Error> {
+        pack(v).serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f32>, D::Error> {
+        let bytes = Vec::<u8>::deserialize(d)?;
+        unpack(&bytes).ok_or_else(|| serde::de::Error::custom("packed values not a multiple of 4"))
+    }
+
+    pub fn pack(v: &[f32]) -> Vec<u8> {
+        let n = v.len();
+        let mut out = vec![0u8; 4 * n];
+        let mut prev = 0u32;
+        for (i, x) in v.iter().enumerate() {
+            let d = x.to_bits().wrapping_sub(prev);
+            prev = x.to_bits();
+            for (p, b) in d.to_le_bytes().into_iter().enumerate() {
+                out[p * n + i] = b;
+            }
+        }
+        out
+    }
+
+    pub fn unpack(bytes: &[u8]) -> Option<Vec<f32>> {
+        if bytes.len() % 4 != 0 {
+            return None;
+        }
+        let n = bytes.len() / 4;
+        let mut prev = 0u32;
+        Some(
+            (0..n)
+                .map(|i| {
+                    let d = u32::from_le_bytes(std::array::from_fn(|p| bytes[p * n + i]));
+                    prev = prev.wrapping_add(d);
+                    f32::from_bits(prev)
+                })
+                .collect(),
+        )
+    }
 }
 
 /// The solve pass's result for one tile.
@@ -408,6 +485,55 @@ fn drop_unanchored_pieces(mesh: &mut Mesh, seam_vertex: &[bool], min_faces: usiz
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Packing is lossless for every bit pattern (NaN payloads, signed zeros, infinities,
+    /// subnormals), and a border file round-trips; a damaged or foreign file is an error.
+    #[test]
+    fn border_file_round_trips() {
+        let mut values: Vec<f32> = (0..5000).map(|i| (i as f32 * 0.013).sin() * 0.3).collect();
+        values.extend([
+            f32::NAN,
+            f32::from_bits(0x7fc0_1234),
+            -0.0,
+            0.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MIN_POSITIVE / 3.0,
+            f32::MAX,
+        ]);
+        let packed = packed_f32::pack(&values);
+        let back = packed_f32::unpack(&packed).unwrap();
+        assert_eq!(
+            back.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            values.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        assert!(packed_f32::unpack(&packed[1..]).is_none());
+        let b = Border {
+            version: BORDER_VERSION,
+            digest: "d".into(),
+            key: TileKey { i: 3, j: -2 },
+            cell: 0.5,
+            iso: 0.25,
+            lo: [0, 0],
+            hi: [5, 5],
+            z0: -4,
+            nz: 9,
+            values: values[..5000].to_vec(),
+            rim: vec![RimVertex {
+                node: [1, 2, 3],
+                axis: 2,
+                vertex: 7,
+            }],
+        };
+        let bytes = b.encode().unwrap();
+        assert!(bytes.len() < 4 * 5000 / 2, "{} bytes", bytes.len());
+        assert_eq!(Border::decode(&bytes).unwrap(), b);
+        assert!(Border::decode(&bytes[..bytes.len() / 2]).is_err());
+        assert!(Border::decode(b"not a border").is_err());
+        let old = Border { version: 1, ..b };
+        let e = Border::decode(&old.encode().unwrap()).unwrap_err();
+        assert!(e.contains("version 1"), "{e}");
+    }
 
     #[test]
     fn layer_columns_are_the_two_outer_rings() {
