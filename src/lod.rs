@@ -2,11 +2,12 @@
 //! full-resolution tile meshes; each node above is its (up to) four children merged and
 //! simplified with meshoptimizer to the `[lod]` triangle budget.
 //!
-//! A leaf enters its parent through a *proxy*: the leaf simplified on its own to the budget,
-//! its tile border locked. So every node is made from at most four budget-sized meshes, and a
-//! changed tile costs one proxy plus one budget-sized simplification per ancestor, instead of
-//! re-simplifying its four-tile parent from full resolution (a changed source then costs about
-//! its share of the tiles, not a quarter of the pyramid).
+//! A leaf much larger than the budget enters its parent through a *proxy*: the leaf
+//! simplified on its own to the budget, its tile border locked (see [`PROXY_ABOVE`]). So every
+//! node is made from at most four meshes of at most twice the budget, and a changed tile costs
+//! one proxy plus one budget-sized simplification per ancestor, instead of re-simplifying its
+//! four-tile parent from full resolution (a changed source then costs about its share of the
+//! tiles, not a quarter of the pyramid).
 //!
 //! Crack-free at every level: the children meet with bit-identical vertices (see
 //! [`crate::seams`]), so merging welds them exactly, and the vertices on the node's outer
@@ -36,7 +37,16 @@ use std::path::{Path, PathBuf};
 use tiling::{QuadKey, TileKey};
 
 /// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 3;
+pub const LOD_VERSION: u32 = 4;
+
+/// A leaf gets a proxy only above this many times the budget; below, it enters its parent
+/// itself. Simplifying costs about its input size, so with a proxy a clean build pays for the
+/// leaf *and* for four budget-sized meshes, and a stored proxy pays off only for a rebuild
+/// that changes one leaf of four (leaf + 4·budget instead of 4·leaf: break-even at 4/3 of the
+/// budget). At twice the budget a one-leaf change costs at most 1.33× what the proxy would,
+/// the clean build is cheaper, and no proxy is stored: on the synthetic 10M city (leaves of
+/// 190k faces against a 131k budget) proxies were a third of the input's size on disk.
+pub const PROXY_ABOVE: usize = 2;
 
 /// How node errors are measured.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -512,7 +522,8 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
 }
 
 /// A leaf's proxy: the leaf simplified alone to the budget with its tile border locked, its
-/// error the measured deviation from the leaf. Reused when the leaf has not changed.
+/// error the measured deviation from the leaf (the leaf itself up to [`PROXY_ABOVE`] times the
+/// budget). Reused when the leaf has not changed.
 fn make_proxy(
     plan: &Plan,
     world: &WorldGrid,
@@ -522,7 +533,7 @@ fn make_proxy(
     settings: &str,
     old: &HashMap<QuadKey, Part>,
 ) -> Result<(Part, bool)> {
-    if leaf.faces <= opts.triangles {
+    if leaf.faces <= PROXY_ABOVE * opts.triangles {
         return Ok((Part::of(leaf), false));
     }
     let digest = blake3::hash(format!("{settings} proxy {}", leaf.digest).as_bytes()).to_hex()
