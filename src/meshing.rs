@@ -50,16 +50,35 @@ impl MeshOptions {
                 if explicit_weight && *m.point_weight.get_ref() != 0.0 {
                     return Err(region.error_at(
                         &m.point_weight,
-                        "[mesh] algorithm `poisson` is unscreened (point_weight 0); remove                          point_weight, or use algorithm = \"screened-poisson\"",
+                        "[mesh] algorithm `poisson` is unscreened (point_weight 0); remove \
+                         point_weight, or use algorithm = \"screened-poisson\"",
                     ));
                 }
                 true
+            }
+            // They interpolate the points, so there is no solution to share across a seam:
+            // their tiles would not meet (see `citytile compare` for them).
+            "ball-pivoting" | "greedy" => {
+                return Err(region.error_at(
+                    &m.algorithm,
+                    format!(
+                        "[mesh] algorithm `{}` cannot make a crack-free tiled city (it has no \
+                         implicit surface to share across tile seams); builds use \
+                         `screened-poisson` (default) or `poisson`. Compare it with `citytile \
+                         compare region.toml --algorithms {}` or mesh one cloud with `citytile \
+                         reconstruct --algorithm {}`",
+                        m.algorithm.get_ref(),
+                        m.algorithm.get_ref(),
+                        m.algorithm.get_ref()
+                    ),
+                ))
             }
             other => {
                 return Err(region.error_at(
                     &m.algorithm,
                     format!(
-                        "[mesh] algorithm `{other}` is not available for tiled builds; use                          `screened-poisson` (default) or `poisson`"
+                        "[mesh] algorithm `{other}` is not known; use `screened-poisson` \
+                         (default), `poisson`, `ball-pivoting` or `greedy`"
                     ),
                 ))
             }

@@ -149,7 +149,7 @@ mod packed_f32 {
     }
 
     pub fn unpack(bytes: &[u8]) -> Option<Vec<f32>> {
-        if bytes.len() % 4 != 0 {
+        if !bytes.len().is_multiple_of(4) {
             return None;
         }
         let n = bytes.len() / 4;

@@ -227,7 +227,11 @@ fn bad_mesh_settings_are_named() {
     for (extra, want) in [
         (
             "[mesh]\nalgorithm = \"marching-squares\"\n",
-            "algorithm `marching-squares` is not available",
+            "algorithm `marching-squares` is not known",
+        ),
+        (
+            "[mesh]\nalgorithm = \"ball-pivoting\"\n",
+            "citytile compare region.toml --algorithms ball-pivoting",
         ),
         ("[mesh]\ndegree = 2\n", "degree: only 1"),
         (
