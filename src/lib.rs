@@ -7,11 +7,14 @@
 //! sources' headers → [`ingest`] streams the points into the chunk store (see the `tiling`
 //! crate). Meshing, seams, LOD and 3D Tiles output build on the chunk store.
 
+pub mod ball_pivoting;
 pub mod build;
+pub mod compare;
 pub mod config;
 pub mod error;
 pub mod eval;
 pub mod glb;
+pub mod greedy;
 pub mod ingest;
 pub mod lod;
 pub mod mesh;
@@ -23,6 +26,7 @@ pub mod publish;
 pub mod reconstruct;
 pub mod region_eval;
 pub mod remote;
+pub mod report_image;
 pub mod seams;
 pub mod serve;
 pub mod texture;

@@ -49,7 +49,8 @@ enum Command {
         #[command(flatten)]
         opts: IngestArgs,
     },
-    /// Mesh one point cloud with screened Poisson, like PoissonRecon's command line.
+    /// Mesh one point cloud with screened Poisson (like PoissonRecon's command line) or one of
+    /// the paper's other algorithms (--algorithm).
     Reconstruct(ReconstructArgs),
     /// How well a mesh fits a cloud: distances both ways, holes, manifoldness. Either
     /// `--mesh M --cloud C`, or a region file: its last build, every tile and the whole city,
@@ -69,6 +70,25 @@ enum Command {
         /// The cloud (.ply, .las, .laz, .xyz).
         #[arg(long, value_name = "CLOUD", requires = "mesh")]
         cloud: Option<PathBuf>,
+    },
+    /// The paper's Table I on a region: mesh every tile with each algorithm, score each
+    /// against the points (μ, σ, faces, time, peak memory), and write
+    /// `<build>/compare/report.html` and `report.json` with error pictures and histograms.
+    Compare {
+        /// The region file.
+        region: PathBuf,
+        /// Algorithms to compare, comma-separated.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "screened-poisson,poisson,ball-pivoting,greedy",
+            value_parser = citytile::reconstruct::Algorithm::NAMES
+        )]
+        algorithms: Vec<String>,
+        #[command(flatten)]
+        interpolating: InterpolatingArgs,
+        #[command(flatten)]
+        opts: IngestArgs,
     },
     /// Serve a build over HTTP for 3D Tiles clients, with a CesiumJS viewer at `/`.
     Serve {
@@ -123,9 +143,12 @@ struct ReconstructArgs {
     /// Finest cell size in the cloud's units (m), instead of --depth.
     #[arg(long, value_name = "M")]
     cell_size: Option<f64>,
-    /// Screening weight α (0 = unscreened Poisson).
-    #[arg(long, default_value_t = 2.0, value_name = "A")]
-    point_weight: f64,
+    /// Meshing algorithm.
+    #[arg(long, default_value = "screened-poisson", value_parser = citytile::reconstruct::Algorithm::NAMES)]
+    algorithm: String,
+    /// Screening weight α (screened-poisson; default 2; 0 = unscreened Poisson).
+    #[arg(long, value_name = "A")]
+    point_weight: Option<f64>,
     /// Points a cell needs for its samples to refine the next level.
     #[arg(long, default_value_t = 1.5, value_name = "S")]
     samples_per_node: f32,
@@ -151,6 +174,77 @@ struct ReconstructArgs {
     /// solver extends past the data to its box walls).
     #[arg(long)]
     crop: bool,
+    #[command(flatten)]
+    interpolating: InterpolatingArgs,
+}
+
+/// Parameters of ball pivoting and greedy projection (MeshLab's and PCL's names).
+#[derive(Args)]
+struct InterpolatingArgs {
+    /// ball-pivoting: ball radii in metres, comma-separated, tried in increasing order
+    /// (default: 1.5, 3 and 6 × the mean nearest-neighbour distance).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        value_name = "M,M,...",
+        allow_negative_numbers = true
+    )]
+    radii: Vec<f64>,
+    /// ball-pivoting: points closer than this fraction of the smallest radius to an earlier
+    /// point are dropped.
+    #[arg(long, default_value_t = 0.2, value_name = "FRACTION")]
+    clustering: f64,
+    /// ball-pivoting: largest angle between neighbouring faces' normals (degrees).
+    #[arg(long, default_value_t = 90.0, value_name = "DEG")]
+    angle: f64,
+    /// greedy: neighbourhood radius as a multiple of the nearest neighbour's distance.
+    #[arg(long, default_value_t = 2.5)]
+    mu: f64,
+    /// greedy: neighbours considered per point.
+    #[arg(long, default_value_t = 100, value_name = "N")]
+    max_neighbours: usize,
+    /// greedy: largest edge length in metres (0: 10 × the mean nearest-neighbour distance).
+    #[arg(long, default_value_t = 0.0, value_name = "M")]
+    search_radius: f64,
+    /// greedy: smallest triangle angle (degrees).
+    #[arg(long, default_value_t = 10.0, value_name = "DEG")]
+    min_angle: f64,
+    /// greedy: largest triangle angle (degrees).
+    #[arg(long, default_value_t = 120.0, value_name = "DEG")]
+    max_angle: f64,
+    /// greedy: largest angle between a point's normal and a neighbour's (degrees).
+    #[arg(long, default_value_t = 45.0, value_name = "DEG")]
+    max_surface_angle: f64,
+    /// greedy: the normals are not consistently oriented (compare them up to sign).
+    #[arg(long)]
+    inconsistent_normals: bool,
+}
+
+impl InterpolatingArgs {
+    /// The algorithm `name` with these parameters.
+    fn algorithm(&self, name: &str) -> Result<citytile::reconstruct::Algorithm, Error> {
+        use citytile::reconstruct::Algorithm;
+        let (alg, _) = Algorithm::named(name).map_err(Error::Input)?;
+        Ok(match alg {
+            Algorithm::BallPivoting(_) => {
+                Algorithm::BallPivoting(citytile::ball_pivoting::Params {
+                    radii: self.radii.clone(),
+                    clustering: self.clustering,
+                    angle: self.angle,
+                })
+            }
+            Algorithm::Greedy(_) => Algorithm::Greedy(citytile::greedy::Params {
+                mu: self.mu,
+                max_neighbours: self.max_neighbours,
+                search_radius: self.search_radius,
+                min_angle: self.min_angle,
+                max_angle: self.max_angle,
+                max_surface_angle: self.max_surface_angle,
+                normal_consistency: !self.inconsistent_normals,
+            }),
+            other => other,
+        })
+    }
 }
 
 #[derive(Args)]
@@ -261,6 +355,12 @@ fn run(cli: &Cli) -> Result<(), Error> {
             }
         }
         Command::Reconstruct(a) => reconstruct(g, a)?,
+        Command::Compare {
+            region,
+            algorithms,
+            interpolating,
+            opts,
+        } => compare(g, region, algorithms, interpolating, opts)?,
         Command::Eval {
             region: Some(region),
             ..
@@ -408,6 +508,36 @@ fn build(g: &Global, region: &std::path::Path, mode: Mode, opts: &IngestArgs) ->
 }
 
 /// `eval region.toml`: every tile and the whole city; a table, or the JSON with `--json`.
+fn compare(
+    g: &Global,
+    region: &std::path::Path,
+    algorithms: &[String],
+    interpolating: &InterpolatingArgs,
+    opts: &IngestArgs,
+) -> Result<(), Error> {
+    let region = citytile::config::load(region)?;
+    let plan = Plan::prepare(&region)?;
+    let mesh = citytile::meshing::MeshOptions::from_region(&region)?;
+    let mut list = Vec::new();
+    for name in algorithms {
+        let (_, weight) = citytile::reconstruct::Algorithm::named(name).map_err(Error::Input)?;
+        // screened-poisson keeps the region's point_weight; poisson is unscreened.
+        let weight = weight.filter(|w| *w == 0.0);
+        list.push((name.clone(), interpolating.algorithm(name)?, weight));
+    }
+    let pb = progress(g);
+    ingest(&plan, &opts.ingest(), &pb)?;
+    let r = citytile::compare::compare(&plan, &mesh, &list, &pb)?;
+    pb.finish_and_clear();
+    if g.json {
+        println!("{}", serde_json::to_string_pretty(&r).expect("json"));
+    } else if !g.quiet {
+        print!("{}", citytile::compare::table(&r));
+        println!("report: {}/report.html", r.dir);
+    }
+    Ok(())
+}
+
 fn eval_region(g: &Global, region: &std::path::Path) -> Result<(), Error> {
     let region = citytile::config::load(region)?;
     let plan = Plan::prepare(&region)?;
@@ -539,16 +669,34 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
         (Some(d), None) => Resolution::Depth(d),
         (None, None) => Resolution::Auto,
     };
-    if a.point_weight < 0.0 || !a.point_weight.is_finite() {
+    let algorithm = a.interpolating.algorithm(&a.algorithm)?;
+    let (_, implied_weight) =
+        citytile::reconstruct::Algorithm::named(&a.algorithm).map_err(Error::Input)?;
+    let point_weight = match (implied_weight, a.point_weight) {
+        (Some(0.0), Some(w)) if w != 0.0 => {
+            return Err(Error::Input(format!(
+                "--point-weight {w}: --algorithm poisson is unscreened (weight 0); use \
+                 --algorithm screened-poisson for a screening weight"
+            )))
+        }
+        (None, Some(_)) => {
+            return Err(Error::Input(format!(
+                "--point-weight is a Poisson setting; --algorithm {} does not take it",
+                a.algorithm
+            )))
+        }
+        (_, Some(w)) => w,
+        (w, None) => w.unwrap_or(0.0),
+    };
+    if point_weight < 0.0 || !point_weight.is_finite() {
         return Err(Error::Input(format!(
-            "--point-weight {}: give a number ≥ 0",
-            a.point_weight
+            "--point-weight {point_weight}: give a number ≥ 0"
         )));
     }
     let settings = Settings {
         resolution,
         poisson: citytile::poisson::Params {
-            point_weight: a.point_weight,
+            point_weight,
             samples_per_node: a.samples_per_node,
             iters: a.iters,
             ..Default::default()
@@ -579,9 +727,13 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
         (lo[2], hi[2]) = (f64::NEG_INFINITY, f64::INFINITY);
         settings.clip = Some((lo, hi));
     }
-    let (mesh, report) =
-        citytile::reconstruct::reconstruct(&cloud.points, cloud.normals.as_deref(), &settings)
-            .map_err(|e| Error::Input(format!("{}: {e}", a.input.display())))?;
+    let (mesh, report) = citytile::reconstruct::reconstruct_with(
+        &cloud.points,
+        cloud.normals.as_deref(),
+        &settings,
+        &algorithm,
+    )
+    .map_err(|e| Error::Input(format!("{}: {e}", a.input.display())))?;
     if mesh.faces.is_empty() {
         tracing::warn!("{}: the reconstruction is empty", a.input.display());
     }
@@ -591,16 +743,23 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
     tiling::atomic::write_atomic(&a.out, &bytes).map_err(|e| Error::io("write", &a.out, e))?;
     let seconds = t.elapsed().as_secs_f64();
     if g.json {
-        let v = serde_json::json!({"command": "reconstruct", "out": a.out, "seconds": seconds, "report": report});
+        let v = serde_json::json!({"command": "reconstruct", "algorithm": a.algorithm, "out": a.out, "seconds": seconds, "report": report});
         println!("{}", serde_json::to_string_pretty(&v).expect("json"));
     } else if !g.quiet {
+        let grid = if report.solver.levels > 0 {
+            format!(
+                " (cell {:.4} m, {} levels)",
+                report.solver.cell, report.solver.levels
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "{} points → {} faces, {} vertices (cell {:.4} m, {} levels) in {seconds:.2} s → {}",
+            "{} points → {} faces, {} vertices by {}{grid} in {seconds:.2} s → {}",
             report.input_points,
             report.faces,
             report.vertices,
-            report.solver.cell,
-            report.solver.levels,
+            a.algorithm,
             a.out.display()
         );
     }

@@ -1,5 +1,7 @@
 //! One point cloud to one mesh: normals and areas, the screened Poisson solve, per-vertex
 //! density and trimming. Used by `citytile reconstruct` and, per tile, by `citytile build`.
+//! [`reconstruct_with`] also runs the paper's other algorithms (ball pivoting, greedy
+//! projection) on the same prepared points, for `reconstruct --algorithm` and `compare`.
 
 use crate::mesh::Mesh;
 use crate::normals::{self, PointTree};
@@ -64,6 +66,38 @@ impl Default for Settings {
     }
 }
 
+/// A meshing algorithm (the paper's four).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Algorithm {
+    /// Poisson surface reconstruction: screened (Kazhdan & Hoppe 2013) when
+    /// `Settings::poisson.point_weight` > 0, unscreened (Kazhdan, Bolitho & Hoppe 2006) at 0.
+    Poisson,
+    /// Ball pivoting (Bernardini et al. 1999).
+    BallPivoting(crate::ball_pivoting::Params),
+    /// Greedy projection triangulation (Marton et al. 2009).
+    Greedy(crate::greedy::Params),
+}
+
+impl Algorithm {
+    /// The names `--algorithm` and `[mesh] algorithm` take.
+    pub const NAMES: [&'static str; 4] = ["screened-poisson", "poisson", "ball-pivoting", "greedy"];
+
+    /// The algorithm called `name` with default parameters, and the screening weight it implies
+    /// (`None`: not a Poisson variant); an error naming the choices otherwise.
+    pub fn named(name: &str) -> Result<(Algorithm, Option<f64>), String> {
+        match name {
+            "screened-poisson" => Ok((Algorithm::Poisson, Some(2.0))),
+            "poisson" => Ok((Algorithm::Poisson, Some(0.0))),
+            "ball-pivoting" => Ok((Algorithm::BallPivoting(Default::default()), None)),
+            "greedy" => Ok((Algorithm::Greedy(Default::default()), None)),
+            other => Err(format!(
+                "algorithm `{other}` is not known; use one of {}",
+                Algorithm::NAMES.join(", ")
+            )),
+        }
+    }
+}
+
 /// What happened, for logs and `--json`.
 #[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Report {
@@ -104,6 +138,49 @@ pub fn reconstruct(
     // A closed piece of at most 8 faces is one grid node of the other sign: below the grid's
     // resolution (it appears at sharp corners), never a feature.
     mesh.drop_small_components(SUBCELL_FACES + 1);
+    clip(&mut mesh, s);
+    p.density_and_trim(&mut mesh, s);
+    let mut report = p.report;
+    report.trimmed_faces = before - mesh.faces.len();
+    report.faces = mesh.faces.len();
+    report.vertices = mesh.vertices.len();
+    report.seconds[2] = t2.elapsed().as_secs_f64();
+    Ok((mesh, report))
+}
+
+/// [`reconstruct`] with any [`Algorithm`]. Ball pivoting and greedy projection interpolate the
+/// prepared points (normals estimated or kept, outliers removed as `s` says): no solver grid,
+/// density or trimming; `s.clip` applies to all.
+pub fn reconstruct_with(
+    points: &[[f64; 3]],
+    normals: Option<&[[f32; 3]]>,
+    s: &Settings,
+    algorithm: &Algorithm,
+) -> Result<(Mesh, Report), String> {
+    if *algorithm == Algorithm::Poisson {
+        return reconstruct(points, normals, s);
+    }
+    let Some(p) = prepare(points, normals, s)? else {
+        return Ok((Mesh::default(), Report::default_for(points.len())));
+    };
+    let t1 = std::time::Instant::now();
+    let mut mesh = match algorithm {
+        Algorithm::BallPivoting(bp) => crate::ball_pivoting::reconstruct(&p.pts, &p.nrm, bp)?.0,
+        Algorithm::Greedy(g) => crate::greedy::reconstruct(&p.pts, &p.nrm, g)?,
+        Algorithm::Poisson => unreachable!("handled above"),
+    };
+    let mut report = p.report;
+    report.seconds[1] = t1.elapsed().as_secs_f64();
+    let before = mesh.faces.len();
+    clip(&mut mesh, s);
+    report.trimmed_faces = before - mesh.faces.len();
+    report.faces = mesh.faces.len();
+    report.vertices = mesh.vertices.len();
+    Ok((mesh, report))
+}
+
+/// Drops the faces whose centroid leaves `s.clip`.
+fn clip(mesh: &mut Mesh, s: &Settings) {
     if let Some((clo, chi)) = s.clip {
         let v = mesh.vertices.clone();
         mesh.retain_faces(|_, f| {
@@ -112,13 +189,6 @@ pub fn reconstruct(
             (0..3).all(|a| c[a] >= clo[a] && c[a] <= chi[a])
         });
     }
-    p.density_and_trim(&mut mesh, s);
-    let mut report = p.report;
-    report.trimmed_faces = before - mesh.faces.len();
-    report.faces = mesh.faces.len();
-    report.vertices = mesh.vertices.len();
-    report.seconds[2] = t2.elapsed().as_secs_f64();
-    Ok((mesh, report))
 }
 
 /// One tile of a build, meshed for [`crate::seams`]: the surface inside the tile's core

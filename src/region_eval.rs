@@ -252,7 +252,7 @@ pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
 /// The tile a stored point is scored in: the one whose core holds it, or, when that tile has
 /// no mesh (a point on the region's outer edge, or in a tile without a surface), the smallest
 /// key among the meshed tiles whose skirt holds it; `None` if there is none.
-fn owner(plan: &Plan, meshed: &HashSet<TileKey>, p: &[f64; 3]) -> Option<TileKey> {
+pub(crate) fn owner(plan: &Plan, meshed: &HashSet<TileKey>, p: &[f64; 3]) -> Option<TileKey> {
     let k = plan.grid.key_of(p[0], p[1]);
     if meshed.contains(&k) {
         return Some(k);

@@ -55,6 +55,24 @@ impl PointTree {
     }
 }
 
+impl PointTree {
+    /// Indices and squared distances of the points within squared distance `r2` of `q`, in
+    /// index order.
+    pub fn within(&self, q: &[f32; 3], r2: f32) -> Vec<(u32, f32)> {
+        let mut v: Vec<(u32, f32)> = self
+            .tree
+            .query(q)
+            .within::<SquaredEuclidean<f32>>(r2)
+            .unsorted()
+            .execute()
+            .into_iter()
+            .map(|r| (r.item, r.distance))
+            .collect();
+        v.sort_unstable_by_key(|r| r.0);
+        v
+    }
+}
+
 /// Normals, areas and neighbour distances from the `k` nearest neighbours of each point.
 /// `keep_normals` supplies normals from the source (a PLY with normals): they are kept where
 /// non-zero, and only areas are estimated for them.
