@@ -51,6 +51,10 @@ pub struct BuildReport {
     pub ingest: Option<IngestSummary>,
     /// Meshing.
     pub mesh: Option<MeshSummary>,
+    /// Per-tile accuracy, holes and manifoldness of the stitched meshes.
+    pub quality: Option<crate::quality::QualitySummary>,
+    /// Tiles that have no mesh, and why.
+    pub skipped: Vec<Skipped>,
     /// LOD.
     pub lod: Option<LodSummary>,
     /// 3D Tiles output and publishing.
@@ -61,6 +65,15 @@ pub struct BuildReport {
     pub seconds: f64,
     /// Peak resident memory (bytes, Linux).
     pub peak_rss_bytes: Option<u64>,
+}
+
+/// A tile the build made no mesh for.
+#[derive(Clone, Debug, Serialize)]
+pub struct Skipped {
+    /// Tile key.
+    pub key: String,
+    /// Why.
+    pub reason: String,
 }
 
 /// Where a mode's report goes: `report.json`, or `reports/shard-K-of-N.json` for a shard (so
@@ -98,6 +111,8 @@ pub fn run(
         tiles_failed: Vec::new(),
         ingest: None,
         mesh: None,
+        quality: None,
+        skipped: Vec::new(),
         lod: None,
         tiles: None,
         mirror: None,
@@ -113,13 +128,21 @@ pub fn run(
         report.exit_code = e.exit_code();
     }
     let path = report_path(&plan.out_dir, mode);
-    let written = path
+    let mut written = path
         .parent()
         .map_or(Ok(()), std::fs::create_dir_all)
         .and_then(|()| {
             tiling::atomic::write_atomic(&path, &serde_json::to_vec_pretty(&report).expect("json"))
         })
         .map_err(|e| Error::io("write", &path, e));
+    if written.is_ok() && !matches!(mode, Mode::Shard(_)) {
+        let html = path.with_extension("html");
+        written = tiling::atomic::write_atomic(
+            &html,
+            crate::build_html::html(&plan.name, &report).as_bytes(),
+        )
+        .map_err(|e| Error::io("write", &html, e));
+    }
     (report, r.and(written))
 }
 
@@ -164,6 +187,24 @@ fn stages(
     report.tiles_built = m.meshed;
     report.tiles_reused = m.reused;
     report.tiles_failed = m.failed.clone();
+    report.skipped = m
+        .empty_tiles
+        .iter()
+        .map(|k| Skipped {
+            key: k.clone(),
+            reason: "no surface: no points in its core (only its neighbours' skirt points), or \
+                     no usable points (fewer than 3 finite points, or none left after outlier \
+                     removal)"
+                .into(),
+        })
+        .chain(m.failed.iter().map(|k| Skipped {
+            key: k.clone(),
+            reason: format!(
+                "its solve failed: {}",
+                m.error.as_ref().map_or(String::new(), |e| e.to_string())
+            ),
+        }))
+        .collect();
     if let Some(e) = m.error.take() {
         report.mesh = Some(m);
         return Err(e);
@@ -178,6 +219,7 @@ fn stages(
     if shard.is_some() {
         return Ok(());
     }
+    report.quality = Some(crate::quality::assess(plan, pb)?);
     report.lod = Some(build_lod(plan, &lod_opts, pb)?);
     report.tiles = Some(write_tiles(
         plan,

@@ -9,6 +9,7 @@
 
 pub mod ball_pivoting;
 pub mod build;
+pub mod build_html;
 pub mod compare;
 pub mod config;
 pub mod error;
@@ -23,6 +24,7 @@ pub mod normals;
 pub mod plan;
 pub mod poisson;
 pub mod publish;
+pub mod quality;
 pub mod reconstruct;
 pub mod region_eval;
 pub mod remote;

@@ -25,7 +25,7 @@ use tiling::manifest::{Manifest, TileEntry};
 use tiling::{ChunkFile, Shard, TileKey};
 
 /// Bumped when the mesh output changes for the same input and settings.
-pub const MESH_VERSION: u32 = 3;
+pub const MESH_VERSION: u32 = 4;
 
 /// Validated `[mesh]` settings.
 #[derive(Clone, Debug)]
@@ -231,6 +231,10 @@ pub struct MeshSummary {
     pub stitched: usize,
     /// Tiles with no surface (no usable points).
     pub empty: usize,
+    /// Their keys.
+    pub empty_tiles: Vec<String>,
+    /// Solve time (s, summed over its steps) of each tile solved now.
+    pub tile_seconds: std::collections::BTreeMap<String, f64>,
     /// Tiles whose solve failed (the others were finished).
     pub failed: Vec<String>,
     /// Why the first of them failed; the stage's result is then this error.
@@ -275,6 +279,11 @@ pub struct SolveSteps {
 }
 
 impl SolveSteps {
+    /// All steps.
+    pub fn total(&self) -> f64 {
+        self.read + self.normals + self.octree + self.solve + self.extract + self.trim + self.write
+    }
+
     fn add(&mut self, o: &SolveSteps) {
         self.read += o.read;
         self.normals += o.normals;
@@ -458,11 +467,17 @@ pub fn mesh_tiles(
                     summary.reused += 1;
                 } else {
                     summary.meshed += 1;
+                    summary
+                        .tile_seconds
+                        .insert(entry.key.to_string(), steps.total());
                 }
                 summary.steps.add(&steps);
                 solves.push((entry, digest));
             }
-            Ok(None) => summary.empty += 1,
+            Ok(None) => {
+                summary.empty += 1;
+                summary.empty_tiles.push(entry.key.to_string());
+            }
             // The other tiles are finished first, so a re-run has only the failed ones to do.
             Err(e) => failed.push((entry.key, e)),
         }
@@ -590,7 +605,7 @@ pub fn mesh_tiles(
     if summary.empty > 0 {
         tracing::warn!(
             tiles = summary.empty,
-            "tiles without a surface (no usable points)"
+            "tiles without a surface (no usable points, or none in their core)"
         );
     }
     summary.seconds = t.elapsed().as_secs_f64();
@@ -712,7 +727,7 @@ fn read_border(path: &Path) -> std::io::Result<Border> {
 }
 
 /// Solves one chunk file into `parts/<key>.ply.zst` (interior, frame coordinates) and
-/// `parts/<key>.border`; `None` when the tile has no usable points.
+/// `parts/<key>.border`; `None` when the tile has no usable points, or none in its core.
 fn solve_one(
     plan: &Plan,
     chunk_path: &Path,
@@ -734,6 +749,16 @@ fn solve_one(
         })
         .collect();
     let normals: Option<Vec<[f32; 3]>> = chunk.normals().map(|n| n.to_vec());
+    // A tile whose core holds no point has only its neighbours' skirt points: their surface
+    // is the neighbours' to make, and anything here would be invented.
+    let cb = plan.grid.core_bounds(key);
+    let in_core = |p: &[f64; 3]| {
+        let (x, y) = (p[0] + a[0], p[1] + a[1]);
+        x >= cb.min[0] && x <= cb.max[0] && y >= cb.min[1] && y <= cb.max[1]
+    };
+    if !points.iter().any(in_core) {
+        return Ok(None);
+    }
     let sb = plan.grid.skirt_bounds(key);
     let mut s = settings.clone();
     s.bounds = Some((

@@ -92,7 +92,7 @@ fn montpellier_tiles_mesh_and_are_reused() {
     );
 }
 
-/// Modification times of every file in the build but the run report and the source digest
+/// Modification times of every file in the build but the run reports and the source digest
 /// cache (a file hashed within 2 s of its modification is hashed again next time, and its
 /// cache entry rewritten; see `Plan::source_digests`).
 fn modified(dir: &std::path::Path) -> Vec<(String, std::time::SystemTime)> {
@@ -100,6 +100,7 @@ fn modified(dir: &std::path::Path) -> Vec<(String, std::time::SystemTime)> {
         .into_iter()
         .filter(|p| {
             !p.ends_with("report.json")
+                && !p.ends_with("report.html")
                 && !p.ends_with(".lock")
                 && !p.ends_with("source-digests.json")
         })
@@ -418,4 +419,81 @@ fn glb_files(tileset: &std::path::Path) -> Vec<String> {
     let mut out = Vec::new();
     citytile::publish::content_uris(&t["root"], &mut out);
     out
+}
+
+/// `report.json` and `report.html`: per tile points, faces, accuracy (measured on a sample
+/// of the core's points; checked against `eval region.toml`, which measures all of them),
+/// holes and solve time; a tile without a surface is listed as skipped with the reason; a
+/// re-run reuses every figure.
+#[test]
+fn build_report_has_per_tile_quality_and_skips() {
+    let dir = montpellier_copy();
+    // Two stray points in a tile of their own, 25 m from any other tile's skirt.
+    let stray = [(770_725.0, 6_277_525.0), (770_726.0, 6_277_526.0)].map(|(x, y)| common::P {
+        x,
+        y,
+        z: 40.0,
+        class: 2,
+    });
+    common::write_las(&dir.path().join("data/stray.las"), &stray, 0.01);
+    let region = dir.path().join("region.toml");
+    let mut text = std::fs::read_to_string(&region).unwrap();
+    text = text.replace(
+        "[tiling]",
+        "[[sources]]\npath = \"data/stray.las\"\ncrs = \"EPSG:2154\"\n\n[tiling]",
+    );
+    std::fs::write(&region, text).unwrap();
+    let v = build_json(dir.path(), &[]);
+    let skipped = v["skipped"].as_array().unwrap();
+    assert_eq!(skipped.len(), 1, "{skipped:?}");
+    assert_eq!(skipped[0]["key"], "15414_125550");
+    assert!(skipped[0]["reason"]
+        .as_str()
+        .unwrap()
+        .contains("no usable points"));
+    let q = &v["quality"];
+    let tiles = q["tiles"].as_array().unwrap();
+    let meshed = v["mesh"]["meshed"].as_u64().unwrap();
+    assert!(meshed >= 6);
+    assert_eq!(
+        (tiles.len() as u64, q["measured"].as_u64()),
+        (meshed, Some(meshed))
+    );
+    let eval: serde_json::Value =
+        serde_json::from_str(&ok(dir.path(), &["--json", "eval", "region.toml"])).unwrap();
+    let times = v["mesh"]["tile_seconds"].as_object().unwrap();
+    let html = std::fs::read_to_string(dir.path().join("build/report.html")).unwrap();
+    assert!(html.contains("15414_125550") && html.contains("no usable points"));
+    for t in tiles {
+        let key = t["key"].as_str().unwrap();
+        let all = eval["tiles"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["key"] == key)
+            .unwrap();
+        assert_eq!(t["points"], all["points"], "{key}: the same core points");
+        assert!(t["measured"].as_u64().unwrap() <= 10_000);
+        assert_eq!(t["faces"], all["faces"]);
+        assert_eq!(t["holes"], all["holes"]);
+        let (sample, full) = (
+            t["c2m_mean"].as_f64().unwrap(),
+            all["c2m_mean"].as_f64().unwrap(),
+        );
+        assert!(
+            (sample - full).abs() < 0.1 * full,
+            "{key}: sampled mean {sample} vs {full} over all points"
+        );
+        assert!(times[key].as_f64().unwrap() > 0.0, "{key}: solve time");
+        assert!(html.contains(&format!("<td>{key}</td>")), "{key} row");
+    }
+    let again = build_json(dir.path(), &[]);
+    assert_eq!(
+        (
+            again["quality"]["measured"].as_u64(),
+            again["quality"]["reused"].as_u64()
+        ),
+        (Some(0), Some(meshed))
+    );
+    assert_eq!(again["quality"]["tiles"], v["quality"]["tiles"]);
 }

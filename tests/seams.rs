@@ -188,7 +188,9 @@ fn unscreened_poisson_tiles_are_crack_free_and_less_accurate() {
     std::fs::write(&region, text.replace("\"poisson\"", "\"ball-pivoting\"")).unwrap();
     let e = common::bad_input(dir.path(), &["build", "region.toml"]);
     assert!(
-        e.contains("`ball-pivoting` is not available") && e.contains("`poisson`"),
+        e.contains("`ball-pivoting` cannot make a crack-free tiled city")
+            && e.contains("`poisson`")
+            && e.contains("citytile compare"),
         "{e}"
     );
 }

@@ -171,7 +171,7 @@ pub fn read_store(
 }
 
 /// Every file below `dir` with its bytes, sorted by path (for byte-identity checks). Locks,
-/// the run reports (`report.json`, `reports/`: timings) and the cache of source digests
+/// the run reports (`report.json`, `report.html`, `reports/`: timings) and the cache of source digests
 /// (`chunks/source-digests.json`: keyed by file times) are left out: by design they are not
 /// deterministic, and no output depends on them.
 pub fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
@@ -186,7 +186,7 @@ pub fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
                 }
             } else if name != ".lock"
                 && name != "source-digests.json"
-                && !(d == base && name == "report.json")
+                && !(d == base && (name == "report.json" || name == "report.html"))
             {
                 out.push((
                     p.strip_prefix(base).unwrap().display().to_string(),

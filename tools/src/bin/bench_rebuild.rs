@@ -57,6 +57,7 @@ fn main() -> anyhow::Result<()> {
         .iter()
         .filter(|(p, t)| {
             !p.ends_with("report.json")
+                && !p.ends_with("report.html")
                 && !p.ends_with("source-digests.json")
                 && before.iter().find(|(q, _)| q == p).map(|x| x.1) != Some(*t)
         })
