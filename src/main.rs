@@ -608,6 +608,9 @@ fn print_stage_times(r: &citytile::build::BuildReport) {
         stages.push(("solve", m.solve_seconds));
         stages.push(("stitch", m.stitch_seconds));
     }
+    if let Some(q) = &r.quality {
+        stages.push(("quality", q.seconds));
+    }
     if let Some(l) = &r.lod {
         stages.push(("LOD", l.seconds));
     }

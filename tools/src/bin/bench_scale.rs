@@ -201,7 +201,7 @@ fn main() -> Result<()> {
         let st = |k: &str, f: &str| r.v[k][f].as_f64().unwrap_or(0.0);
         let pps = |sec: f64| r.points / sec.max(1e-9) / 1e6;
         println!(
-            "{:>6.1}M  read {:.1}  normals {:.1}  octree {:.1}  solve {:.1}  extract {:.1}  trim {:.1}  write {:.1}   |  Mpts/s: ingest {:.2}  solve {:.3}  stitch {:.2}  LOD {:.2}  GLB {:.2}",
+            "{:>6.1}M  read {:.1}  normals {:.1}  octree {:.1}  solve {:.1}  extract {:.1}  trim {:.1}  write {:.1}   |  Mpts/s: ingest {:.2}  solve {:.3}  stitch {:.2}  quality {:.2}  LOD {:.2}  GLB {:.2}",
             r.points / 1e6,
             f("read"),
             f("normals"),
@@ -213,6 +213,7 @@ fn main() -> Result<()> {
             pps(st("ingest", "seconds")),
             pps(st("mesh", "solve_seconds")),
             pps(st("mesh", "stitch_seconds")),
+            pps(st("quality", "seconds")),
             pps(st("lod", "seconds")),
             pps(st("tiles", "seconds")),
         );
@@ -237,8 +238,8 @@ fn main() -> Result<()> {
 
 fn print_header() {
     println!(
-        "{:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9} {:>8} {:>8} {:>6} {:>8} {:>21} {:>21}",
-        "points", "tiles", "wall s", "kpts/s", "ingest", "solve", "stitch", "LOD", "GLB", "peak RSS",
+        "{:>8} {:>6} {:>8} {:>8} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>9} {:>8} {:>8} {:>6} {:>8} {:>21} {:>21}",
+        "points", "tiles", "wall s", "kpts/s", "ingest", "solve", "stitch", "quality", "LOD", "GLB", "peak RSS",
         "input", "interm.", "×in", "output", "mesh→truth med/p95", "truth→mesh med/p95"
     );
 }
@@ -252,7 +253,7 @@ fn print_row_line(r: &Row) {
     let s = |k: &str, f: &str| r.v[k][f].as_f64().unwrap_or(0.0);
     let gb = |b: u64| format!("{:.2}G", b as f64 / 1e9);
     println!(
-        "{:>7.1}M {:>6} {:>8.0} {:>8.0} {:>7.0} {:>7.0} {:>7.0} {:>7.0} {:>7.0} {:>8.2}G {:>8} {:>8} {:>6.2} {:>8} {:>10.3}/{:<10.3} {:>10.3}/{:<10.3}",
+        "{:>7.1}M {:>6} {:>8.0} {:>8.0} {:>7.0} {:>7.0} {:>7.0} {:>7.0} {:>7.0} {:>7.0} {:>8.2}G {:>8} {:>8} {:>6.2} {:>8} {:>10.3}/{:<10.3} {:>10.3}/{:<10.3}",
         r.points / 1e6,
         r.tiles,
         r.wall,
@@ -260,6 +261,7 @@ fn print_row_line(r: &Row) {
         s("ingest", "seconds"),
         s("mesh", "solve_seconds"),
         s("mesh", "stitch_seconds"),
+        s("quality", "seconds"),
         s("lod", "seconds"),
         s("tiles", "seconds"),
         r.rss / (1u64 << 30) as f64,
