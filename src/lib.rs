@@ -22,6 +22,7 @@ pub mod mesh;
 pub mod meshing;
 pub mod normals;
 pub mod plan;
+pub mod ply_binary;
 pub mod poisson;
 pub mod publish;
 pub mod quality;

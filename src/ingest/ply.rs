@@ -5,6 +5,7 @@
 
 use super::{Batch, PointReader};
 use crate::error::{Error, Result};
+use crate::ply_binary::{self, number};
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{
     DefaultElement, ElementDef, Encoding, Property, PropertyAccess, PropertyAccessResult,
@@ -39,20 +40,6 @@ struct Vertex {
     class: u8,
 }
 
-fn scalar(p: &Property) -> Option<f64> {
-    Some(match *p {
-        Property::Char(v) => v as f64,
-        Property::UChar(v) => v as f64,
-        Property::Short(v) => v as f64,
-        Property::UShort(v) => v as f64,
-        Property::Int(v) => v as f64,
-        Property::UInt(v) => v as f64,
-        Property::Float(v) => v as f64,
-        Property::Double(v) => v,
-        _ => return None,
-    })
-}
-
 /// Colour channel to 16 bits: 8-bit integers are scaled by 257, floats in [0, 1] by 65535.
 fn colour(p: &Property) -> u16 {
     match *p {
@@ -60,7 +47,52 @@ fn colour(p: &Property) -> u16 {
         Property::Char(v) => v.max(0) as u16 * 257,
         Property::Float(v) => (v.clamp(0.0, 1.0) * 65535.0).round() as u16,
         Property::Double(v) => (v.clamp(0.0, 1.0) * 65535.0).round() as u16,
-        _ => scalar(p).map_or(0, |v| v.clamp(0.0, 65535.0) as u16),
+        _ => number(p).map_or(0, |v| v.clamp(0.0, 65535.0) as u16),
+    }
+}
+
+/// What a vertex property fills.
+#[derive(Clone, Copy)]
+enum Slot {
+    Coord(usize),
+    Normal(usize),
+    Rgb(usize),
+    Intensity,
+    Class,
+}
+
+/// The slot a property name fills (`None`: ignored).
+fn slot(name: &str) -> Option<Slot> {
+    Some(match name {
+        "x" => Slot::Coord(0),
+        "y" => Slot::Coord(1),
+        "z" => Slot::Coord(2),
+        "nx" | "normal_x" => Slot::Normal(0),
+        "ny" | "normal_y" => Slot::Normal(1),
+        "nz" | "normal_z" => Slot::Normal(2),
+        "red" | "r" | "diffuse_red" => Slot::Rgb(0),
+        "green" | "g" | "diffuse_green" => Slot::Rgb(1),
+        "blue" | "b" | "diffuse_blue" => Slot::Rgb(2),
+        "intensity" | "scalar_intensity" => Slot::Intensity,
+        "class" | "classification" | "scalar_classification" => Slot::Class,
+        _ => return None,
+    })
+}
+
+impl Vertex {
+    /// Stores a scalar property; false for lists.
+    fn set(&mut self, slot: Slot, p: &Property) -> bool {
+        let Some(v) = number(p) else {
+            return false;
+        };
+        match slot {
+            Slot::Coord(a) => (self.p[a], self.seen) = (v, self.seen | 1 << a),
+            Slot::Normal(a) => self.n[a] = v as f32,
+            Slot::Rgb(a) => self.rgb[a] = colour(p),
+            Slot::Intensity => self.intensity = v.clamp(0.0, 65535.0) as u16,
+            Slot::Class => self.class = v.clamp(0.0, 255.0) as u8,
+        }
+        true
     }
 }
 
@@ -69,26 +101,10 @@ impl PropertyAccess for Vertex {
         Vertex::default()
     }
     fn set_property(&mut self, name: &str, p: Property) -> PropertyAccessResult {
-        let Some(v) = scalar(&p) else {
-            return PropertyAccessResult::Ignored;
-        };
-        match name {
-            "x" => (self.p[0], self.seen) = (v, self.seen | 1),
-            "y" => (self.p[1], self.seen) = (v, self.seen | 2),
-            "z" => (self.p[2], self.seen) = (v, self.seen | 4),
-            "nx" | "normal_x" => self.n[0] = v as f32,
-            "ny" | "normal_y" => self.n[1] = v as f32,
-            "nz" | "normal_z" => self.n[2] = v as f32,
-            "red" | "r" | "diffuse_red" => self.rgb[0] = colour(&p),
-            "green" | "g" | "diffuse_green" => self.rgb[1] = colour(&p),
-            "blue" | "b" | "diffuse_blue" => self.rgb[2] = colour(&p),
-            "intensity" | "scalar_intensity" => self.intensity = v.clamp(0.0, 65535.0) as u16,
-            "class" | "classification" | "scalar_classification" => {
-                self.class = v.clamp(0.0, 255.0) as u8
-            }
-            _ => return PropertyAccessResult::Ignored,
+        match slot(name) {
+            Some(s) if self.set(s, &p) => PropertyAccessResult::Set,
+            _ => PropertyAccessResult::Ignored,
         }
-        PropertyAccessResult::Set
     }
 }
 
@@ -167,12 +183,21 @@ pub struct PlyReader {
     parser: Parser<Vertex>,
     index: u64,
     line: String,
+    /// Binary vertices of scalars only: the record size and each property's slot, decoded in
+    /// bulk by [`ply_binary`] instead of one property at a time.
+    fixed: Option<(usize, Vec<Option<Slot>>)>,
+    buf: Vec<u8>,
 }
 
 impl PlyReader {
     /// Opens `path` at its first vertex.
     pub fn open(path: &Path) -> Result<PlyReader> {
         let (reader, def, encoding, info) = open_parts(path)?;
+        let fixed = match encoding {
+            Encoding::Ascii => None,
+            _ => ply_binary::fixed_size(&def)
+                .map(|n| (n, def.properties.keys().map(|k| slot(k)).collect())),
+        };
         Ok(PlyReader {
             path: path.to_path_buf(),
             reader,
@@ -182,6 +207,8 @@ impl PlyReader {
             parser: Parser::new(),
             index: 0,
             line: String::new(),
+            fixed,
+            buf: Vec::new(),
         })
     }
 
@@ -221,6 +248,48 @@ impl PlyReader {
     }
 }
 
+impl PlyReader {
+    /// Up to `max` vertices of a fixed-size binary layout, decoded from one read.
+    fn next_vertices(
+        &mut self,
+        max: usize,
+        size: usize,
+        slots: &[Option<Slot>],
+    ) -> Result<Vec<Vertex>> {
+        use std::io::Read;
+        let n = (max as u64).min(self.info.count - self.index) as usize;
+        self.buf.clear();
+        let want = (n * size) as u64;
+        (&mut self.reader.get_mut())
+            .take(want)
+            .read_to_end(&mut self.buf)
+            .map_err(|e| Error::io("read", &self.path, e))?;
+        let big = matches!(self.encoding, Encoding::BinaryBigEndian);
+        let mut out = Vec::with_capacity(n);
+        for rec in self.buf.chunks_exact(size.max(1)).take(n) {
+            let mut v = Vertex::default();
+            ply_binary::record(rec, &self.def, big, |i, f| {
+                if let (Some(s), ply_binary::Field::Scalar(p)) = (slots[i], f) {
+                    v.set(s, &p);
+                }
+            });
+            out.push(v);
+        }
+        if (self.buf.len() as u64) < want {
+            let at = self.index + out.len() as u64;
+            return Err(Error::input_at(
+                &self.path,
+                format!("vertex {at}"),
+                format!(
+                    "cannot read vertex {at} of the {} the header announces (end of file); the file is truncated or its vertex count is wrong",
+                    self.info.count
+                ),
+            ));
+        }
+        Ok(out)
+    }
+}
+
 impl PointReader for PlyReader {
     fn read(&mut self, max: usize, out: &mut Batch) -> Result<usize> {
         out.clear();
@@ -231,8 +300,19 @@ impl PointReader for PlyReader {
         if self.info.has_rgb {
             flags |= FLAG_HAS_RGB;
         }
+        let mut bulk = match self.fixed.take() {
+            Some((size, slots)) => {
+                let r = self.next_vertices(max, size, &slots);
+                self.fixed = Some((size, slots));
+                r?.into_iter()
+            }
+            None => Vec::new().into_iter(),
+        };
         while out.len() < max && self.index < self.info.count {
-            let v = self.next_vertex()?;
+            let v = match bulk.next() {
+                Some(v) => v,
+                None => self.next_vertex()?,
+            };
             if v.seen != 7 {
                 return Err(Error::input_at(
                     &self.path,
@@ -263,5 +343,109 @@ impl PointReader for PlyReader {
             self.index += 1;
         }
         Ok(out.len())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Everything a reader gives, batch by batch.
+    fn read_all(path: &Path, batch: usize) -> Result<Vec<(f64, f64, f64, String, [f32; 3])>> {
+        let mut r = PlyReader::open(path)?;
+        let mut b = Batch::default();
+        let mut out = Vec::new();
+        while r.read(batch, &mut b)? > 0 {
+            for k in 0..b.len() {
+                let n = b.normals.get(k).copied().unwrap_or_default();
+                out.push((b.x[k], b.y[k], b.z[k], format!("{:?}", b.attrs[k]), n));
+            }
+        }
+        Ok(out)
+    }
+
+    /// The bulk binary path (both byte orders) gives exactly what the ASCII path gives, for
+    /// every property type it maps, and a short file is an error at the first missing vertex.
+    #[test]
+    fn binary_vertices_read_like_ascii() {
+        let head = |enc: &str| {
+            format!(
+                "ply\nformat {enc} 1.0\nelement vertex 5\nproperty double x\nproperty float y\n\
+                 property int z\nproperty float nx\nproperty float ny\nproperty float nz\n\
+                 property ushort intensity\nproperty uchar red\nproperty float green\n\
+                 property uchar blue\nproperty char classification\nproperty short other\n\
+                 element face 0\nproperty list uchar int vertex_indices\nend_header\n"
+            )
+        };
+        let rows: Vec<(f64, f32, i32, [f32; 3], u16, u8, f32, u8, i8, i16)> = (0..5)
+            .map(|i| {
+                (
+                    700000.25 + i as f64,
+                    6.25e6 - i as f32 * 2.0,
+                    40 + i,
+                    [
+                        0.0,
+                        if i == 2 { 0.0 } else { 0.6 },
+                        if i == 2 { 0.0 } else { 0.8 },
+                    ],
+                    1000 * i as u16,
+                    10 * i as u8,
+                    0.25 * i as f32,
+                    255,
+                    i as i8 + 1,
+                    -7,
+                )
+            })
+            .collect();
+        let mut ascii = head("ascii");
+        for r in &rows {
+            ascii += &format!(
+                "{} {} {} {} {} {} {} {} {} {} {} {}\n",
+                r.0, r.1, r.2, r.3[0], r.3[1], r.3[2], r.4, r.5, r.6, r.7, r.8, r.9
+            );
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a.ply");
+        std::fs::write(&a, &ascii).unwrap();
+        let want = read_all(&a, 2).unwrap();
+        assert_eq!(want.len(), 5);
+        for big in [false, true] {
+            let mut b = head(if big {
+                "binary_big_endian"
+            } else {
+                "binary_little_endian"
+            })
+            .into_bytes();
+            macro_rules! put {
+                ($v:expr) => {
+                    b.extend_from_slice(&if big {
+                        $v.to_be_bytes()
+                    } else {
+                        $v.to_le_bytes()
+                    })
+                };
+            }
+            for r in &rows {
+                put!(r.0);
+                put!(r.1);
+                put!(r.2);
+                for c in r.3 {
+                    put!(c);
+                }
+                put!(r.4);
+                put!(r.5);
+                put!(r.6);
+                put!(r.7);
+                put!(r.8);
+                put!(r.9);
+            }
+            let p = dir.path().join("b.ply");
+            std::fs::write(&p, &b).unwrap();
+            assert_eq!(read_all(&p, 2).unwrap(), want, "big endian: {big}");
+            assert_eq!(read_all(&p, 1 << 16).unwrap(), want, "big endian: {big}");
+            std::fs::write(&p, &b[..b.len() - 3]).unwrap();
+            let e = read_all(&p, 2).unwrap_err().to_string();
+            assert!(e.contains("vertex 4") && e.contains("truncated"), "{e}");
+        }
     }
 }

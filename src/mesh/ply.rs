@@ -144,6 +144,9 @@ pub fn read_any(path: &std::path::Path) -> io::Result<Mesh> {
         return Ok(m);
     }
     let bad = |m: String| io::Error::new(io::ErrorKind::InvalidData, m);
+    if let Some(m) = read_binary(&bytes)? {
+        return Ok(m);
+    }
     let ply = Parser::<DefaultElement>::new()
         .read_ply(&mut &bytes[..])
         .map_err(|e| bad(format!("not a readable PLY: {e}")))?;
@@ -187,17 +190,94 @@ pub fn read_any(path: &std::path::Path) -> io::Result<Mesh> {
             Some(Property::ListChar(v)) => v.iter().map(|&x| i64::from(x)).collect(),
             _ => return Err(bad(format!("face {i} has no vertex_indices list"))),
         };
-        if idx.iter().any(|&k| k < 0 || k as usize >= n) {
-            return Err(bad(format!(
-                "face {i} refers to a vertex beyond the {n} there are"
-            )));
-        }
-        for k in 1..idx.len().saturating_sub(1) {
-            mesh.faces
-                .push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
-        }
+        fan(&idx, n, i, &mut mesh.faces)?;
     }
     Ok(mesh)
+}
+
+/// Faces of a polygon, fanned into triangles, checked against `n` vertices.
+fn fan(idx: &[i64], n: usize, i: usize, out: &mut Vec<[u32; 3]>) -> io::Result<()> {
+    if idx.iter().any(|&k| k < 0 || k as usize >= n) {
+        return Err(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!("face {i} refers to a vertex beyond the {n} there are"),
+        ));
+    }
+    for k in 1..idx.len().saturating_sub(1) {
+        out.push([idx[0] as u32, idx[k] as u32, idx[k + 1] as u32]);
+    }
+    Ok(())
+}
+
+/// A binary PLY decoded straight from its bytes ([`crate::ply_binary`]); `None` for ASCII
+/// files, which take ply-rs-bw's reader.
+fn read_binary(bytes: &[u8]) -> io::Result<Option<Mesh>> {
+    use crate::ply_binary::{number, record, Field};
+    use ply_rs_bw::parser::{Parser, Reader};
+    use ply_rs_bw::ply::{DefaultElement, Encoding};
+    let bad = |m: String| io::Error::new(io::ErrorKind::InvalidData, m);
+    let mut reader = Reader::new(bytes);
+    let header = Parser::<DefaultElement>::new()
+        .read_header(&mut reader)
+        .map_err(|e| bad(format!("not a readable PLY: {e}")))?;
+    let big = match header.encoding {
+        Encoding::Ascii => return Ok(None),
+        Encoding::BinaryBigEndian => true,
+        Encoding::BinaryLittleEndian => false,
+    };
+    let mut b = reader.into_inner();
+    match (
+        header.elements.get_index_of("vertex"),
+        header.elements.get_index_of("face"),
+    ) {
+        (None, _) => return Err(bad("no `vertex` element".into())),
+        (Some(v), Some(f)) if f < v => return Ok(None),
+        _ => {}
+    }
+    let mut mesh = Mesh::default();
+    let mut idx: Vec<i64> = Vec::new();
+    for (name, def) in &header.elements {
+        if def.properties.is_empty() {
+            continue;
+        }
+        let prop = |n: &str| def.properties.get_index_of(n);
+        let xyz = [prop("x"), prop("y"), prop("z")];
+        let list = prop("vertex_indices").or_else(|| prop("vertex_index"));
+        // Counts come from the header: grow as records really arrive.
+        for i in 0..def.count {
+            let (mut p, mut seen) = ([0.0; 3], 0u8);
+            idx.clear();
+            let mut listed = false;
+            let used = record(b, def, big, |k, f| match (name.as_str(), f) {
+                ("vertex", Field::Scalar(v)) => {
+                    if let Some(a) = xyz.iter().position(|&j| j == Some(k)) {
+                        if let Some(v) = number(&v) {
+                            p[a] = v;
+                            seen |= 1 << a;
+                        }
+                    }
+                }
+                ("face", f @ Field::List { count, .. }) if list == Some(k) => {
+                    listed = (0..count).all(|j| f.index(j, big).map(|v| idx.push(v)).is_some());
+                }
+                _ => {}
+            })
+            .ok_or_else(|| bad(format!("{name} {i} of {} is cut short: the file is truncated or its header's counts are wrong", def.count)))?;
+            b = &b[used..];
+            match name.as_str() {
+                "vertex" if seen != 7 => {
+                    return Err(bad(format!("vertex {i} has no numeric x, y, z")))
+                }
+                "vertex" => mesh.vertices.push(p),
+                "face" if !listed => {
+                    return Err(bad(format!("face {i} has no vertex_indices list")))
+                }
+                "face" => fan(&idx, mesh.vertices.len(), i, &mut mesh.faces)?,
+                _ => {}
+            }
+        }
+    }
+    Ok(Some(mesh))
 }
 
 #[cfg(test)]
@@ -218,6 +298,72 @@ mod tests {
         let mut buf = Vec::new();
         write(&mut buf, &m, "test\nsecond line").unwrap();
         assert_eq!(read(&buf[..]).unwrap(), m);
+    }
+
+    #[test]
+    fn binary_reads_like_ascii() {
+        // float vertices with an extra property, a comment element, a quad and a triangle
+        // with uint indices after a scalar face property.
+        let verts = [
+            [0.5f32, 0.0, 1.0],
+            [1.0, 0.25, 0.0],
+            [1.0, 1.0, -3.0],
+            [0.0, 1.0, 0.0],
+        ];
+        let head = |enc: &str| {
+            format!(
+                "ply\nformat {enc} 1.0\nelement vertex 4\nproperty float x\nproperty float y\n\
+                 property float z\nproperty uchar red\nelement junk 1\nproperty short j\n\
+                 element face 2\nproperty uchar flag\nproperty list uchar uint vertex_indices\n\
+                 end_header\n"
+            )
+        };
+        let mut ascii = head("ascii");
+        for v in verts {
+            ascii += &format!("{} {} {} 200\n", v[0], v[1], v[2]);
+        }
+        ascii += "-4\n1 4 0 1 2 3\n0 3 3 2 1\n";
+        let dir = tempfile::tempdir().unwrap();
+        let a = dir.path().join("a.ply");
+        std::fs::write(&a, &ascii).unwrap();
+        let want = read_any(&a).unwrap();
+        assert_eq!(want.faces, vec![[0, 1, 2], [0, 2, 3], [3, 2, 1]]);
+        for big in [false, true] {
+            let mut b = head(if big {
+                "binary_big_endian"
+            } else {
+                "binary_little_endian"
+            })
+            .into_bytes();
+            let put = |b: &mut Vec<u8>, le: &[u8], be: &[u8]| {
+                b.extend_from_slice(if big { be } else { le })
+            };
+            for v in verts {
+                for c in v {
+                    put(&mut b, &c.to_le_bytes(), &c.to_be_bytes());
+                }
+                b.push(200);
+            }
+            put(&mut b, &(-4i16).to_le_bytes(), &(-4i16).to_be_bytes());
+            for f in [&[0u32, 1, 2, 3][..], &[3, 2, 1]] {
+                b.extend_from_slice(&[1, f.len() as u8]);
+                for i in f {
+                    put(&mut b, &i.to_le_bytes(), &i.to_be_bytes());
+                }
+            }
+            let p = dir.path().join("b.ply");
+            std::fs::write(&p, &b).unwrap();
+            let got = read_any(&p).unwrap();
+            assert_eq!(got.vertices, want.vertices, "big endian: {big}");
+            assert_eq!(got.faces, want.faces, "big endian: {big}");
+            // Cut short anywhere in the data: an error naming the element, never a panic.
+            let body = head("binary_little_endian").len();
+            for cut in [body + 3, body + 40, b.len() - 1] {
+                std::fs::write(&p, &b[..cut]).unwrap();
+                let e = read_any(&p).unwrap_err().to_string();
+                assert!(e.contains("cut short"), "{cut}: {e}");
+            }
+        }
     }
 
     #[test]
