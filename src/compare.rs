@@ -266,12 +266,10 @@ fn face_errors(m: &crate::mesh::Mesh, cloud: &[[f64; 3]]) -> Vec<f64> {
                 f.iter().map(|&v| m.vertices[v as usize][a]).sum::<f64>() / 3.0
             });
             let q: [f32; 3] = std::array::from_fn(|a| (c[a] - lo[a]) as f32);
-            tree.nearest(&q, 1)
-                .first()
-                .map_or(f64::INFINITY, |&(i, _)| {
-                    let p = cloud[i as usize];
-                    ((c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2) + (c[2] - p[2]).powi(2)).sqrt()
-                })
+            tree.nearest_one(&q).map_or(f64::INFINITY, |(i, _)| {
+                let p = cloud[i as usize];
+                ((c[0] - p[0]).powi(2) + (c[1] - p[1]).powi(2) + (c[2] - p[2]).powi(2)).sqrt()
+            })
         })
         .collect()
 }

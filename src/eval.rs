@@ -125,11 +125,7 @@ pub struct Detailed {
 pub fn detailed(mesh: &Mesh, points: &[[f64; 3]], cloud: &[[f64; 3]]) -> Detailed {
     let t = std::time::Instant::now();
     let grid = TriangleGrid::new(mesh);
-    let c2m: Vec<f64> = points
-        .par_iter()
-        .with_min_len(1024)
-        .map(|p| grid.distance(*p))
-        .collect();
+    let c2m = in_morton_order(points, |p| grid.distance(p));
     let samples = area_samples(mesh, points.len().min(MAX_SAMPLES), 0x5eed);
     let m2c: Vec<f64> = if cloud.is_empty() {
         Vec::new()
@@ -140,22 +136,17 @@ pub fn detailed(mesh: &Mesh, points: &[[f64; 3]], cloud: &[[f64; 3]]) -> Detaile
             .map(|p| std::array::from_fn(|a| (p[a] - lo[a]) as f32))
             .collect();
         let tree = PointTree::new(&local);
-        samples
-            .par_iter()
-            .with_min_len(1024)
-            .map(|s| {
-                let q: [f32; 3] = std::array::from_fn(|a| (s[a] - lo[a]) as f32);
-                // The f32 tree finds the nearest point; the distance is measured in f64.
-                match tree.nearest(&q, 1).first() {
-                    Some(&(i, _)) => {
-                        let c = cloud[i as usize];
-                        ((s[0] - c[0]).powi(2) + (s[1] - c[1]).powi(2) + (s[2] - c[2]).powi(2))
-                            .sqrt()
-                    }
-                    None => f64::INFINITY,
+        in_morton_order(&samples, |s| {
+            let q: [f32; 3] = std::array::from_fn(|a| (s[a] - lo[a]) as f32);
+            // The f32 tree finds the nearest point; the distance is measured in f64.
+            match tree.nearest_one(&q) {
+                Some((i, _)) => {
+                    let c = cloud[i as usize];
+                    ((s[0] - c[0]).powi(2) + (s[1] - c[1]).powi(2) + (s[2] - c[2]).powi(2)).sqrt()
                 }
-            })
-            .collect()
+                None => f64::INFINITY,
+            }
+        })
     };
     let topo = mesh.topology();
     let report = Report {
@@ -172,6 +163,24 @@ pub fn detailed(mesh: &Mesh, points: &[[f64; 3]], cloud: &[[f64; 3]]) -> Detaile
         seconds: t.elapsed().as_secs_f64(),
     };
     Detailed { report, c2m, m2c }
+}
+
+/// `f` of every point, in input order, evaluated in parallel in Morton order: neighbouring
+/// queries then walk the same part of the grid or tree, which keeps it in cache (random
+/// samples otherwise miss it on nearly every query).
+fn in_morton_order(points: &[[f64; 3]], f: impl Fn([f64; 3]) -> f64 + Sync) -> Vec<f64> {
+    let p32: Vec<[f32; 3]> = points.iter().map(|p| p.map(|c| c as f32)).collect();
+    let order = crate::normals::morton_order(&p32);
+    let found: Vec<f64> = order
+        .par_iter()
+        .with_min_len(1024)
+        .map(|&i| f(points[i as usize]))
+        .collect();
+    let mut out = vec![0.0; points.len()];
+    for (&i, d) in order.iter().zip(found) {
+        out[i as usize] = d;
+    }
+    out
 }
 
 /// `n` points uniform by area on `mesh` (deterministic for a seed).
@@ -219,10 +228,12 @@ pub fn area_samples(mesh: &Mesh, n: usize, seed: u64) -> Vec<[f64; 3]> {
 pub fn holes(mesh: &Mesh) -> usize {
     let mut edges: Vec<(u32, u32)> = mesh
         .faces
-        .iter()
-        .flat_map(|f| (0..3).map(move |k| (f[k].min(f[(k + 1) % 3]), f[k].max(f[(k + 1) % 3]))))
+        .par_iter()
+        .flat_map_iter(|f| {
+            (0..3).map(move |k| (f[k].min(f[(k + 1) % 3]), f[k].max(f[(k + 1) % 3])))
+        })
         .collect();
-    edges.sort_unstable();
+    edges.par_sort_unstable();
     let boundary: Vec<(u32, u32)> = edges
         .chunk_by(|a, b| a == b)
         .filter(|r| r.len() == 1)

@@ -102,18 +102,32 @@ impl<'a> TriangleGrid<'a> {
         });
         let mut best = f64::INFINITY;
         let max_r = *self.dims.iter().max().unwrap() as i64;
+        let span = |a: usize, r: i64| (c[a] - r).max(0)..=(c[a] + r).min(self.dims[a] as i64 - 1);
         for r in 0..=max_r {
-            for z in c[2] - r..=c[2] + r {
-                for y in c[1] - r..=c[1] + r {
-                    for x in c[0] - r..=c[0] + r {
-                        let on_shell =
-                            (x - c[0]).abs() == r || (y - c[1]).abs() == r || (z - c[2]).abs() == r;
-                        if !on_shell
-                            || [x, y, z]
-                                .iter()
-                                .zip(&self.dims)
-                                .any(|(&v, &d)| v < 0 || v >= d as i64)
-                        {
+            // The cells on the shell of the cube c ± r, clamped to the grid: all of a row
+            // where y or z is on the shell, else only its two ends.
+            for z in span(2, r) {
+                for y in span(1, r) {
+                    let inner = (y - c[1]).abs() < r && (z - c[2]).abs() < r;
+                    let (x0, x1, step) = if inner {
+                        (c[0] - r, c[0] + r, 2 * r as usize)
+                    } else {
+                        (*span(0, r).start(), *span(0, r).end(), 1)
+                    };
+                    for x in (x0..=x1).step_by(step) {
+                        if x < 0 || x >= self.dims[0] as i64 {
+                            continue;
+                        }
+                        // Skip a cell wholly farther than the best triangle so far.
+                        let gap = [x, y, z]
+                            .iter()
+                            .enumerate()
+                            .map(|(a, &v)| {
+                                let lo = self.origin[a] + v as f64 * self.cell;
+                                (lo - p[a]).max(p[a] - lo - self.cell).max(0.0).powi(2)
+                            })
+                            .sum::<f64>();
+                        if gap >= best * best {
                             continue;
                         }
                         let i =

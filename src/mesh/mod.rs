@@ -5,8 +5,6 @@ pub mod distance;
 pub mod glb_read;
 pub mod ply;
 
-use std::collections::HashMap;
-
 /// An indexed triangle mesh in world coordinates (or tile-local ones, as the caller says).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
@@ -75,22 +73,26 @@ pub fn read_mesh_file(path: &std::path::Path) -> crate::Result<Mesh> {
 impl Mesh {
     /// Counts boundary, non-manifold and misoriented edges, components and the Euler number.
     pub fn topology(&self) -> Topology {
-        let mut edges: HashMap<(u32, u32), (u32, u32)> =
-            HashMap::with_capacity(self.faces.len() * 2);
-        for f in &self.faces {
-            for k in 0..3 {
-                let (a, b) = (f[k], f[(k + 1) % 3]);
-                let e = edges.entry((a.min(b), a.max(b))).or_insert((0, 0));
-                if a < b {
-                    e.0 += 1;
-                } else {
-                    e.1 += 1;
-                }
-            }
-        }
+        use rayon::prelude::*;
+        // Every face's three directed edges as (undirected key, forward?), sorted: an edge's
+        // uses are then one run (a parallel sort beats a hash map on millions of faces).
+        let mut uses: Vec<(u64, bool)> = self
+            .faces
+            .par_iter()
+            .flat_map_iter(|f| {
+                (0..3).map(move |k| {
+                    let (a, b) = (f[k], f[(k + 1) % 3]);
+                    ((u64::from(a.min(b)) << 32) | u64::from(a.max(b)), a < b)
+                })
+            })
+            .collect();
+        uses.par_sort_unstable();
         let mut t = Topology::default();
-        for &(fw, bw) in edges.values() {
-            match fw + bw {
+        let mut edges = 0usize;
+        for run in uses.chunk_by(|x, y| x.0 == y.0) {
+            edges += 1;
+            let fw = run.iter().filter(|u| u.1).count();
+            match run.len() {
                 1 => t.boundary_edges += 1,
                 2 if fw != 1 => t.misoriented_edges += 1,
                 2 => {}
@@ -110,7 +112,7 @@ impl Mesh {
         t.components = (0..self.vertices.len())
             .filter(|&i| used[i] && uf.find(i as u32) == i as u32)
             .count();
-        t.euler = v as i64 - edges.len() as i64 + self.faces.len() as i64;
+        t.euler = v as i64 - edges as i64 + self.faces.len() as i64;
         t
     }
 

@@ -39,6 +39,20 @@ impl PointTree {
         }
     }
 
+    /// Index and squared distance of the nearest point to `q` (`None` for an empty tree);
+    /// cheaper than [`PointTree::nearest`] with `k` = 1.
+    pub fn nearest_one(&self, q: &[f32; 3]) -> Option<(u32, f32)> {
+        if self.n == 0 {
+            return None;
+        }
+        let r = self
+            .tree
+            .query(q)
+            .nearest_one::<SquaredEuclidean<f32>>()
+            .execute();
+        Some((r.item, r.distance))
+    }
+
     /// Indices and squared distances of the `k` nearest points to `q`, nearest first.
     pub fn nearest(&self, q: &[f32; 3], k: usize) -> Vec<(u32, f32)> {
         let k = k.min(self.n);
