@@ -430,3 +430,19 @@ fn laz_chunk_table_claiming_four_billion_chunks() {
     );
     assert!(e.contains("4294967295 chunks"), "{e}");
 }
+
+/// A LAZ point format 1 stream whose GPS-time sequence switches without end (found by fuzzing;
+/// it overflowed any stack in laz 0.13's recursive decoder and aborted the process): now a
+/// clear error naming the file, from the patched decoder (vendor/laz/CITYTILE-PATCH.md).
+#[test]
+fn laz_gps_time_stream_switching_without_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/las/laz_gps_time_v2_recursion");
+    std::fs::copy(src, dir.path().join("gps.laz")).unwrap();
+    region_with(dir.path(), "path = \"gps.laz\"\ncrs = \"EPSG:2154\"");
+    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+    assert!(e.contains("gps.laz"), "{e}");
+    assert!(e.contains("switches time sequence without end"), "{e}");
+    no_store(dir.path());
+}
