@@ -154,3 +154,87 @@ fn synthetic_city() {
         );
     }
 }
+
+/// Faces index existing vertices, have three distinct corners and no edge is used twice in
+/// the same direction (the algorithms' manifold promise), whatever the input.
+fn well_formed(m: &Mesh) {
+    let mut directed = std::collections::HashSet::new();
+    for f in &m.faces {
+        assert!(f.iter().all(|&i| (i as usize) < m.vertices.len()), "{f:?}");
+        assert!(f[0] != f[1] && f[1] != f[2] && f[0] != f[2], "{f:?}");
+        for k in 0..3 {
+            assert!(
+                directed.insert((f[k], f[(k + 1) % 3])),
+                "edge used twice: {f:?}"
+            );
+        }
+    }
+    assert!(m.vertices.iter().flatten().all(|c| c.is_finite()));
+}
+
+/// Degenerate clouds give an empty or well-formed mesh (or an error), never a panic or a hang:
+/// no points, two points, 500 copies of one point, points on a line, a flat grid whose normals
+/// lie in its plane, NaN coordinates and normals, and zero normals.
+#[test]
+fn degenerate_clouds() {
+    let grid: Vec<[f64; 3]> = (0..400)
+        .map(|i| [(i % 20) as f64 * 0.5, (i / 20) as f64 * 0.5, 3.0])
+        .collect();
+    let up = |n: usize| vec![[0.0f32, 0.0, 1.0]; n];
+    let line: Vec<[f64; 3]> = (0..200).map(|i| [i as f64 * 0.3, 2.0, 1.0]).collect();
+    let mut nan = grid.clone();
+    for p in nan.iter_mut().step_by(7) {
+        p[2] = f64::NAN;
+    }
+    let mut nan_normals = up(grid.len());
+    for n in nan_normals.iter_mut().step_by(5) {
+        *n = [f32::NAN, 0.0, 1.0];
+    }
+    let cases: Vec<(&str, Vec<[f64; 3]>, Vec<[f32; 3]>)> = vec![
+        ("empty", vec![], vec![]),
+        ("two points", grid[..2].to_vec(), up(2)),
+        ("one point 500 times", vec![[5.0, 5.0, 5.0]; 500], up(500)),
+        ("a line", line.clone(), up(line.len())),
+        (
+            "normals in the plane",
+            grid.clone(),
+            vec![[1.0, 0.0, 0.0]; grid.len()],
+        ),
+        ("NaN coordinates", nan.clone(), up(nan.len())),
+        ("NaN normals", grid.clone(), nan_normals),
+        ("zero normals", grid.clone(), vec![[0.0; 3]; grid.len()]),
+    ];
+    for (name, pts, nrm) in &cases {
+        let bp = citytile::ball_pivoting::reconstruct(pts, nrm, &Default::default());
+        let gr = citytile::greedy::reconstruct(pts, nrm, &Default::default());
+        for (alg, r) in [("ball-pivoting", bp.map(|r| r.0)), ("greedy", gr)] {
+            match r {
+                Ok(m) => {
+                    well_formed(&m);
+                    if matches!(
+                        *name,
+                        "empty" | "two points" | "one point 500 times" | "zero normals"
+                    ) {
+                        assert!(
+                            m.faces.is_empty(),
+                            "{alg} on {name}: {} faces",
+                            m.faces.len()
+                        );
+                    }
+                }
+                Err(e) => assert!(!e.is_empty(), "{alg} on {name}: empty error"),
+            }
+        }
+    }
+    // The NaN points are left out, the rest of the grid is still meshed.
+    let (m, _) = citytile::ball_pivoting::reconstruct(&nan, &up(nan.len()), &Default::default())
+        .expect("ball pivoting");
+    assert!(
+        m.faces.len() > 300,
+        "ball pivoting meshed {} faces",
+        m.faces.len()
+    );
+    let m =
+        citytile::greedy::reconstruct(&nan, &up(nan.len()), &Default::default()).expect("greedy");
+    assert!(m.faces.len() > 300, "greedy meshed {} faces", m.faces.len());
+}
