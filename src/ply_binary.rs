@@ -118,7 +118,7 @@ pub fn record(
             PropertyType::List(ct, item) => {
                 let cs = size(ct);
                 let c = number(&scalar(b.get(at..at + cs)?, ct, big_endian))?;
-                if !(c >= 0.0) {
+                if c.is_nan() || c < 0.0 {
                     return None;
                 }
                 let count = c as usize;

@@ -190,7 +190,8 @@ fn degenerate_clouds() {
     for n in nan_normals.iter_mut().step_by(5) {
         *n = [f32::NAN, 0.0, 1.0];
     }
-    let cases: Vec<(&str, Vec<[f64; 3]>, Vec<[f32; 3]>)> = vec![
+    type Case = (&'static str, Vec<[f64; 3]>, Vec<[f32; 3]>);
+    let cases: Vec<Case> = vec![
         ("empty", vec![], vec![]),
         ("two points", grid[..2].to_vec(), up(2)),
         ("one point 500 times", vec![[5.0, 5.0, 5.0]; 500], up(500)),

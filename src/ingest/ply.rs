@@ -350,8 +350,13 @@ impl PointReader for PlyReader {
 mod tests {
     use super::*;
 
+    /// A point as read: position, attributes (as text) and normal.
+    type Got = (f64, f64, f64, String, [f32; 3]);
+    /// A vertex as written: one field per property of the test header.
+    type Row = (f64, f32, i32, [f32; 3], u16, u8, f32, u8, i8, i16);
+
     /// Everything a reader gives, batch by batch.
-    fn read_all(path: &Path, batch: usize) -> Result<Vec<(f64, f64, f64, String, [f32; 3])>> {
+    fn read_all(path: &Path, batch: usize) -> Result<Vec<Got>> {
         let mut r = PlyReader::open(path)?;
         let mut b = Batch::default();
         let mut out = Vec::new();
@@ -377,7 +382,7 @@ mod tests {
                  element face 0\nproperty list uchar int vertex_indices\nend_header\n"
             )
         };
-        let rows: Vec<(f64, f32, i32, [f32; 3], u16, u8, f32, u8, i8, i16)> = (0..5)
+        let rows: Vec<Row> = (0..5)
             .map(|i| {
                 (
                     700000.25 + i as f64,
