@@ -265,3 +265,44 @@ fn deterministic_across_threads() {
     assert!(one.len() > 10_000);
     assert!(one == mesh_with(2), "1 and 2 threads differ");
 }
+
+/// The unscreened variant (`poisson`, point weight 0: Kazhdan, Bolitho & Hoppe 2006) on the
+/// sphere and the torus: closed with the right genus, within 10% of a cell on average and three
+/// quarters of a cell everywhere, and further from the truth than screened Poisson on the same
+/// points (without the screening term the solution is smoothed). Measured: mean 0.033 / 0.058
+/// cells, max 0.31 / 0.52 cells, 2.4× / 3.2× screened Poisson's mean.
+#[test]
+fn unscreened_poisson_on_sphere_and_torus() {
+    let mut rng = Rng(6);
+    let (ps, ns) = sphere(40_000, 1.0, &mut rng);
+    let (pt, nt) = torus(60_000, 1.0, 0.35, &mut rng);
+    let sphere_dist = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() - 1.0;
+    for (name, p, n, depth, genus) in [("sphere", &ps, &ns, 6, 0), ("torus", &pt, &nt, 7, 1)] {
+        let dist = |v: [f64; 3]| {
+            if genus == 0 {
+                sphere_dist(v)
+            } else {
+                torus_dist(1.0, 0.35)(v)
+            }
+        };
+        let (screened, cell) = run(p, n, depth);
+        let mut s = Settings {
+            resolution: Resolution::Depth(depth),
+            ..Settings::default()
+        };
+        s.poisson.point_weight = 0.0;
+        let (plain, _) = reconstruct(p, Some(n), &s).unwrap();
+        closed(&plain, 1, genus);
+        let (mean, max) = stats(&plain, dist);
+        let (mean_s, _) = stats(&screened, dist);
+        eprintln!("{name}: unscreened mean {mean:.5} max {max:.5}, screened mean {mean_s:.5}, cell {cell:.4}");
+        assert!(
+            mean < 0.1 * cell && max < 0.75 * cell,
+            "{name}: mean {mean} max {max} cell {cell}"
+        );
+        assert!(
+            mean > 1.5 * mean_s,
+            "{name}: unscreened {mean} vs screened {mean_s}"
+        );
+    }
+}

@@ -150,19 +150,7 @@ pub fn read_any(path: &std::path::Path) -> io::Result<Mesh> {
     let ply = Parser::<DefaultElement>::new()
         .read_ply(&mut &bytes[..])
         .map_err(|e| bad(format!("not a readable PLY: {e}")))?;
-    let scalar = |p: Option<&Property>| -> Option<f64> {
-        match p? {
-            Property::Float(v) => Some(f64::from(*v)),
-            Property::Double(v) => Some(*v),
-            Property::Int(v) => Some(f64::from(*v)),
-            Property::UInt(v) => Some(f64::from(*v)),
-            Property::Short(v) => Some(f64::from(*v)),
-            Property::UShort(v) => Some(f64::from(*v)),
-            Property::Char(v) => Some(f64::from(*v)),
-            Property::UChar(v) => Some(f64::from(*v)),
-            _ => None,
-        }
-    };
+    let scalar = |p: Option<&Property>| crate::ply_binary::number(p?);
     let verts = ply
         .payload
         .get("vertex")
