@@ -517,12 +517,32 @@ fn cesium_streams_the_city() {
     let artifacts = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts");
     std::fs::create_dir_all(&artifacts).unwrap();
     let shot = artifacts.join("cesium-montpellier.png");
-    let out = std::process::Command::new("node")
-        .arg(web.join("browser_test.mjs"))
-        .arg(&url)
-        .arg(&shot)
-        .output()
-        .expect("node runs");
+    let run = || {
+        std::process::Command::new("node")
+            .arg(web.join("browser_test.mjs"))
+            .arg(&url)
+            .arg(&shot)
+            .output()
+            .expect("node runs")
+    };
+    let mut out = run();
+    // Headless Chromium on a loaded 2-core machine has been seen to stall before its first tile
+    // (no tile loaded, no request failed, the 240 s wait timed out) and pass on the next launch:
+    // such a stall gets one more browser; every assertion below holds for the run that counts.
+    let stalled = |o: &std::process::Output| {
+        serde_json::from_slice::<Value>(&o.stdout).is_ok_and(|r| {
+            r["loaded"].as_u64() == Some(0)
+                && r["failed"].as_u64() == Some(0)
+                && r["error"].as_str().is_some_and(|e| e.contains("Timeout"))
+        })
+    };
+    if stalled(&out) {
+        eprintln!(
+            "the browser stalled before its first tile, trying once more: {}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        out = run();
+    }
     let _ = server.kill();
     let _ = server.wait();
     assert!(
