@@ -19,6 +19,7 @@
 
 use crate::mesh::Mesh;
 use crate::normals::PointTree;
+use crate::vec3::{cross, dot, mid, norm, sub, unit};
 use std::collections::{HashMap, HashSet, VecDeque};
 
 /// Ball-pivoting settings.
@@ -453,43 +454,6 @@ fn cluster(p: &[[f64; 3]], r: f64) -> Vec<usize> {
         }
     }
     keep
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn mid(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        0.5 * (a[0] + b[0]),
-        0.5 * (a[1] + b[1]),
-        0.5 * (a[2] + b[2]),
-    ]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let l = norm(a);
-    if l > 0.0 {
-        a.map(|c| c / l)
-    } else {
-        a
-    }
 }
 
 #[cfg(test)]

@@ -23,6 +23,7 @@
 
 use crate::mesh::Mesh;
 use crate::normals::PointTree;
+use crate::vec3::{cross, dot, norm, sub, unit};
 use std::collections::{HashSet, VecDeque};
 
 /// Greedy projection settings (PCL's names and defaults where PCL has them).
@@ -442,35 +443,6 @@ fn basis(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
 
 fn angle(a: [f64; 3], b: [f64; 3]) -> f64 {
     norm(cross(a, b)).atan2(dot(a, b))
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
-
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let l = norm(a);
-    if l > 0.0 {
-        a.map(|c| c / l)
-    } else {
-        a
-    }
 }
 
 #[cfg(test)]

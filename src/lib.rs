@@ -34,5 +34,6 @@ pub mod seams;
 pub mod serve;
 pub mod texture;
 pub mod tiles3d;
+pub mod vec3;
 
 pub use error::{Error, Result};

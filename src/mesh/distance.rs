@@ -1,6 +1,7 @@
 //! Exact unsigned point-to-mesh distance through a uniform grid of triangles.
 
 use super::Mesh;
+use crate::vec3::{dist, dot, sub};
 
 /// Triangles binned into a regular grid by their bounding boxes.
 pub struct TriangleGrid<'a> {
@@ -164,18 +165,6 @@ impl<'a> TriangleGrid<'a> {
         }
         Some(best)
     }
-}
-
-fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
-    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Exact distance from `p` to triangle `t` (closest-point regions, Ericson 2004, §5.1.5).
