@@ -106,28 +106,12 @@ pub fn reconstruct(
             params.angle
         ));
     }
-    let usable: Vec<usize> = (0..points.len())
-        .filter(|&i| {
-            points[i].iter().all(|c| c.is_finite())
-                && normals[i].iter().all(|c| c.is_finite())
-                && normals[i].iter().any(|&c| c != 0.0)
-        })
-        .collect();
-    if usable.len() < 3 {
+    let Some(o) = crate::oriented::oriented(points, normals) else {
         return Ok((Mesh::default(), Stats::default()));
-    }
-    let mut lo = [f64::INFINITY; 3];
-    for &i in &usable {
-        for a in 0..3 {
-            lo[a] = lo[a].min(points[i][a]);
-        }
-    }
-    let local: Vec<[f64; 3]> = usable
-        .iter()
-        .map(|&i| std::array::from_fn(|a| points[i][a] - lo[a]))
-        .collect();
+    };
+    let (lo, local) = (o.lo, &o.points);
     let radii = if params.radii.is_empty() {
-        let d = mean_spacing(&local);
+        let d = mean_spacing(local);
         vec![1.5 * d, 3.0 * d, 6.0 * d]
     } else {
         let mut r = params.radii.clone();
@@ -140,12 +124,9 @@ pub fn reconstruct(
         r.dedup();
         r
     };
-    let keep = cluster(&local, params.clustering * radii[0]);
+    let keep = cluster(local, params.clustering * radii[0]);
     let p: Vec<[f64; 3]> = keep.iter().map(|&i| local[i]).collect();
-    let n: Vec<[f64; 3]> = keep
-        .iter()
-        .map(|&i| unit(normals[usable[i]].map(f64::from)))
-        .collect();
+    let n: Vec<[f64; 3]> = keep.iter().map(|&i| o.normals[i]).collect();
     let p32: Vec<[f32; 3]> = p.iter().map(|v| v.map(|c| c as f32)).collect();
     let mut bp = Pivoter {
         p: &p,

@@ -83,30 +83,14 @@ pub fn reconstruct(
         return Err("greedy triangulation needs one normal per point".into());
     }
     check(params)?;
-    let usable: Vec<usize> = (0..points.len())
-        .filter(|&i| {
-            points[i].iter().all(|c| c.is_finite())
-                && normals[i].iter().all(|c| c.is_finite())
-                && normals[i].iter().any(|&c| c != 0.0)
-        })
-        .collect();
-    if usable.len() < 3 {
+    let Some(crate::oriented::Oriented {
+        lo,
+        points: p,
+        normals: n,
+    }) = crate::oriented::oriented(points, normals)
+    else {
         return Ok(Mesh::default());
-    }
-    let mut lo = [f64::INFINITY; 3];
-    for &i in &usable {
-        for a in 0..3 {
-            lo[a] = lo[a].min(points[i][a]);
-        }
-    }
-    let p: Vec<[f64; 3]> = usable
-        .iter()
-        .map(|&i| std::array::from_fn(|a| points[i][a] - lo[a]))
-        .collect();
-    let n: Vec<[f64; 3]> = usable
-        .iter()
-        .map(|&i| unit(normals[i].map(f64::from)))
-        .collect();
+    };
     let p32: Vec<[f32; 3]> = p.iter().map(|v| v.map(|c| c as f32)).collect();
     let tree = PointTree::new(&p32);
     let k = params.max_neighbours.max(2);

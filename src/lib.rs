@@ -21,6 +21,7 @@ pub mod lod;
 pub mod mesh;
 pub mod meshing;
 pub mod normals;
+pub mod oriented;
 pub mod plan;
 pub mod ply_binary;
 pub mod poisson;
