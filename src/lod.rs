@@ -437,7 +437,7 @@ pub fn simplify(mesh: &Mesh, planes: [[f64; 2]; 2], target: usize) -> (Mesh, f64
         .iter()
         .map(|v| planes[0].contains(&v[0]) || planes[1].contains(&v[1]))
         .collect();
-    let idx: Vec<u32> = mesh.faces.iter().flatten().copied().collect();
+    let idx = weld_equal_positions(&mesh.faces, &pos, &lock);
     // meshoptimizer does not check the link condition, so a collapse may pinch two sheets
     // together along an edge (foliage, narrow gaps): about 0.1% of the edges of a Montpellier
     // node. A pinch is not a crack — every edge keeps faces on both sides — and locking and
@@ -459,6 +459,42 @@ pub fn simplify(mesh: &Mesh, planes: [[f64; 2]; 2], target: usize) -> (Mesh, f64
     };
     m.compact();
     (m, f64::from(err))
+}
+
+/// The face indices with unlocked vertices welded to a vertex of equal `pos` (the first
+/// locked one, else the first unlocked one; locked vertices stay, since neighbouring nodes
+/// share them), faces that collapse dropped. meshoptimizer takes f32 positions, in which two
+/// vertices a micrometre apart are one position; marching cubes makes such pairs where a
+/// node's value is within rounding of the iso-value (two crossings at the node), and
+/// meshoptimizer reads equal positions as an attribute seam, which on the Montpellier build
+/// opened a 0.3 m hole in a simplified node. Welding them is the collapse of a zero-length edge.
+fn weld_equal_positions(faces: &[[u32; 3]], pos: &[[f32; 3]], lock: &[bool]) -> Vec<u32> {
+    // `+ 0.0` makes -0.0 and 0.0 one key.
+    let key = |p: &[f32; 3]| p.map(|x| (x + 0.0).to_bits());
+    // Per position: the first locked vertex, else the first unlocked one.
+    let mut first: std::collections::HashMap<[u32; 3], u32> =
+        std::collections::HashMap::with_capacity(pos.len());
+    for (i, p) in pos.iter().enumerate() {
+        let e = first.entry(key(p)).or_insert(i as u32);
+        if lock[i] && !lock[*e as usize] {
+            *e = i as u32;
+        }
+    }
+    let rep: Vec<u32> = (0..pos.len())
+        .map(|i| {
+            if lock[i] {
+                i as u32
+            } else {
+                first[&key(&pos[i])]
+            }
+        })
+        .collect();
+    faces
+        .iter()
+        .map(|f| f.map(|v| rep[v as usize]))
+        .filter(|f| f[0] != f[1] && f[1] != f[2] && f[0] != f[2])
+        .flatten()
+        .collect()
 }
 
 /// The distance between `node` and `children` both ways under `metric`: from every child
@@ -729,5 +765,24 @@ mod tests {
             density: None,
         };
         assert_eq!(merge(&[a, c]).vertices.len(), 5);
+    }
+
+    /// Unlocked vertices at one f32 position are welded (to the locked one where there is
+    /// one), faces that collapse are dropped, and locked vertices are never merged.
+    #[test]
+    fn equal_positions_weld_but_locked_vertices_stay() {
+        let pos = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [1.0, 0.0, 0.0],  // = 1, unlocked
+            [-0.0, 1.0, 0.0], // = 2 (locked), unlocked
+            [2.0, 2.0, 0.0],  // locked
+            [2.0, 2.0, 0.0],  // locked too
+        ];
+        let lock = [false, false, true, false, false, true, true];
+        let faces = [[0, 1, 2], [0, 3, 4], [1, 3, 5], [5, 6, 0], [3, 5, 6]];
+        let idx = weld_equal_positions(&faces, &pos, &lock);
+        assert_eq!(idx, vec![0, 1, 2, 0, 1, 2, 5, 6, 0, 1, 5, 6]);
     }
 }
