@@ -711,6 +711,7 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
         min_island: a.min_island,
         bounds: None,
         clip: None,
+        cube: None,
     };
     let cloud = citytile::ingest::read_cloud(&a.input)?;
     tracing::info!(points = cloud.points.len(), "read {}", a.input.display());

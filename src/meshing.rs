@@ -25,7 +25,7 @@ use tiling::manifest::{Manifest, TileEntry};
 use tiling::{ChunkFile, Shard, TileKey};
 
 /// Bumped when the mesh output changes for the same input and settings.
-pub const MESH_VERSION: u32 = 4;
+pub const MESH_VERSION: u32 = 5;
 
 /// Validated `[mesh]` settings.
 #[derive(Clone, Debug)]
@@ -155,6 +155,7 @@ impl MeshOptions {
                 min_island: m.min_island,
                 bounds: None,
                 clip: None,
+                cube: None,
             },
             parallel_tiles: m.parallel_tiles.max(1),
             threads: m.threads.filter(|&t| t > 0),
@@ -295,14 +296,15 @@ impl SolveSteps {
     }
 }
 
-/// The region's world grid: cell, anchor and z range shared by every tile.
+/// The region's world grid: cell and anchor shared by every tile, and the region's z range.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct WorldGrid {
     /// Finest cell (m); the tile size is a whole number of cells.
     pub cell: f64,
     /// World position of grid index 0.
     pub anchor: [f64; 3],
-    /// z range of every tile's solve (m).
+    /// The stored points' z range rounded out to 16 m: the output frame's height and the
+    /// screening cube (each tile solves over its own points' range).
     pub z: [f64; 2],
 }
 
@@ -624,7 +626,17 @@ fn solve_settings(
     settings.resolution = Resolution::CellSize(world.cell);
     settings.poisson.coarsen = false;
     settings.clip = None;
-    let text = format!("{MESH_VERSION} {settings:?} {world:?}");
+    // Each tile solves over its own points' height range (see `solve_one`), so the screening
+    // cube comes from the region: 1.1 × the largest of the tile-with-skirt's width and the
+    // region's height range, what one tile solved over the whole range would use.
+    let width = plan.grid.tile_size + 2.0 * plan.grid.skirt;
+    settings.cube = Some(1.1 * width.max(world.z[1] - world.z[0]));
+    // The region's z range enters through the cube only (a power of two once the cell is
+    // applied), so heights beyond it re-solve only the tiles they fall in.
+    let text = format!(
+        "{MESH_VERSION} {settings:?} cell {} anchor {:?}",
+        world.cell, world.anchor
+    );
     Ok((world, settings, text))
 }
 
@@ -679,16 +691,28 @@ fn world_grid(manifest: &Manifest, plan: &Plan, settings: &Settings) -> Result<W
     if !(zlo.is_finite() && zhi.is_finite()) {
         (zlo, zhi) = (0.0, 1.0);
     }
-    let q = 16.0;
-    let z = [
-        (zlo / q).floor() * q,
-        ((zhi / q).ceil() * q).max((zlo / q).floor() * q + q),
-    ];
     Ok(WorldGrid {
         cell,
         anchor: [plan.grid.origin[0], plan.grid.origin[1], 0.0],
-        z,
+        z: height_range(zlo, zhi),
     })
+}
+
+/// Room a tile's solve column leaves under its lowest point, max(16 cells, 4 m), on top of the
+/// solver's pad, so the surface closes before the floor. Measured on the synthetic city of
+/// `tests/seams.rs` (0.3125 m cells, 2.8 m solver pad): with no extra room the unscreened
+/// solve's surface reached the floor near the region's corners (12 boundary edges), with 4 m
+/// it did not.
+fn floor_margin(cell: f64) -> f64 {
+    (16.0 * cell).max(4.0)
+}
+
+/// The region's height range, rounded out to multiples of 16 m (at least 16 m tall) so its
+/// frame stays when heights change a little.
+fn height_range(zlo: f64, zhi: f64) -> [f64; 2] {
+    let q = 16.0;
+    let lo = (zlo / q).floor() * q;
+    [lo, ((zhi / q).ceil() * q).max(lo + q)]
 }
 
 /// The region-wide cell size when `[mesh]` gives none: from the median tile density (points
@@ -759,11 +783,24 @@ fn solve_one(
     if !points.iter().any(in_core) {
         return Ok(None);
     }
+    // The tile with its skirt; in z its own points' range with room below (the solver pads
+    // and snaps it to the grid). A tile's height range need not match its neighbours': the
+    // stitch averages a border node over the tiles that have it (see `crate::seams`), and
+    // the points near a border, which the surface there passes among, lie in both tiles'
+    // chunks.
+    let (zlo, zhi) = points
+        .iter()
+        .map(|p| p[2])
+        .filter(|z| z.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), z| {
+            (l.min(z), h.max(z))
+        });
+    let z = [zlo - floor_margin(world.cell), zhi];
     let sb = plan.grid.skirt_bounds(key);
     let mut s = settings.clone();
     s.bounds = Some((
-        [sb.min[0] - a[0], sb.min[1] - a[1], world.z[0] - a[2]],
-        [sb.max[0] - a[0], sb.max[1] - a[1], world.z[1] - a[2]],
+        [sb.min[0] - a[0], sb.min[1] - a[1], z[0] - a[2]],
+        [sb.max[0] - a[0], sb.max[1] - a[1], z[1] - a[2]],
     ));
     let core = world.core(plan, key);
     let read = t0.elapsed().as_secs_f64();

@@ -48,6 +48,10 @@ pub struct Settings {
     /// Box the solution is clipped to (faces whose centroid leaves it are dropped), e.g. a
     /// tile's bounds with skirt. `None` keeps the whole surface.
     pub clip: Option<([f64; 3], [f64; 3])>,
+    /// Side of the screening reference cube (m) instead of the one the box implies. A build
+    /// sets one for the whole region, so α means the same in every tile whatever its height
+    /// range.
+    pub cube: Option<f64>,
 }
 
 impl Default for Settings {
@@ -62,6 +66,7 @@ impl Default for Settings {
             min_island: 0,
             bounds: None,
             clip: None,
+            cube: None,
         }
     }
 }
@@ -340,7 +345,7 @@ pub fn domain_for(
     };
     let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max).max(1e-6);
     // PoissonRecon's cube: 1.1 × the largest extent.
-    let cube = 1.1 * ext;
+    let cube = s.cube.unwrap_or(1.1 * ext);
     let (cell, cube) = match s.resolution {
         Resolution::Depth(d) => {
             if !(1..=20).contains(&d) {

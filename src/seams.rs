@@ -5,8 +5,10 @@
 //! mechanism that makes them meet exactly:
 //!
 //! 1. **One world grid.** All tiles are solved on the same finest grid: one cell size for the
-//!    region, with the tile size a whole number of cells, grid index 0 at the tiling grid's
-//!    origin, and one z range for the whole region. Tile borders lie on grid planes, and every
+//!    region, with the tile size a whole number of cells, and grid index 0 at the tiling grid's
+//!    origin. Each tile's grid spans its own points' height range (padded and snapped to the
+//!    grid), so a flat tile next to a tower solves a short column. Tile borders lie on grid
+//!    planes, and every
 //!    vertex position is computed from world grid indices as `(index + t) · cell`, so the same
 //!    grid edge with the same `t` gives the same bits in any tile.
 //! 2. **Solve pass** ([`Solved::new`]): each tile is triangulated in its core except the one
@@ -15,7 +17,9 @@
 //!    surface is the zero set of `χ − iso` in every tile.
 //! 3. **Stitch pass** ([`stitch`]): on each border plane node, the shifted values of every tile
 //!    whose core touches the node (two on an edge, four at a corner) are averaged, in tile-key
-//!    order so every tile computes the same bits. The seam layer is then triangulated with the
+//!    order so every tile computes the same bits; above or below a tile's column its end value
+//!    stands in (the surface near a border runs among points that both tiles hold, so it
+//!    crosses the border inside both columns). The seam layer is then triangulated with the
 //!    same marching-cubes table: a cell face on the border plane has the same four averaged
 //!    corner values in both tiles, so both draw the same segments there (the table resolves
 //!    each face from its own corners only) with the same vertices. Faces on the layer's inner
@@ -300,7 +304,7 @@ pub fn stitch(
     min_piece: usize,
 ) -> Result<Mesh, String> {
     for n in neighbours {
-        if n.cell != own.cell || n.z0 != own.z0 || n.nz != own.nz {
+        if n.cell != own.cell {
             return Err(format!(
                 "tile {} was solved on another grid than tile {} (cell {} m vs {} m); rebuild \
                  both (delete the build's meshes folder)",
@@ -314,16 +318,7 @@ pub fn stitch(
         .chain(std::iter::once(own))
         .collect();
     tiles.sort_by_key(|t| (t.key.j, t.key.i));
-    let index: Vec<HashMap<[i64; 2], usize>> = tiles
-        .iter()
-        .map(|t| {
-            layer_columns(t.lo, t.hi)
-                .into_iter()
-                .enumerate()
-                .map(|(i, c)| (c, i))
-                .collect()
-        })
-        .collect();
+    let index: Vec<Columns> = tiles.iter().map(|t| Columns::new(t.lo, t.hi)).collect();
     let own_at = tiles
         .iter()
         .position(|t| t.key == own.key)
@@ -334,7 +329,7 @@ pub fn stitch(
     let node = |x: i64, y: i64, z: i64| -> Node {
         let plane = x == x0 || x == x1 || y == y0 || y == y1;
         let zi = (z - own.z0) as usize;
-        let col = index[own_at][&[x, y]];
+        let col = index[own_at].get(x, y);
         let raw = own.values[col * own.nz as usize + zi];
         if !plane {
             return Node {
@@ -347,7 +342,12 @@ pub fn stitch(
         let mut n = 0u32;
         for (t, idx) in tiles.iter().zip(&index) {
             if x >= t.lo[0] && x <= t.hi[0] && y >= t.lo[1] && y <= t.hi[1] {
-                let v = t.values[idx[&[x, y]] * t.nz as usize + zi];
+                // Tiles solve over their own height ranges: above or below a neighbour's
+                // column, its end value stands in (it is far from the surface there: every
+                // point near the border is in both tiles, and each range is padded beyond
+                // its points). Every tile sharing the node computes the same bits.
+                let zt = (z - t.z0).clamp(0, i64::from(t.nz) - 1) as usize;
+                let v = t.values[idx.get(x, y) * t.nz as usize + zt];
                 sum += f64::from(v) - f64::from(t.iso);
                 n += 1;
             }
@@ -455,6 +455,32 @@ pub fn stitch(
     }
     drop_unanchored_pieces(&mut mesh, &seam_vertex, min_piece);
     Ok(mesh)
+}
+
+/// The column numbers of a core's seam layer ([`layer_columns`] order) by node (x, y), in a
+/// dense table over the core (the stitch looks one up for every corner it visits).
+struct Columns {
+    lo: [i64; 2],
+    width: i64,
+    index: Vec<u32>,
+}
+
+impl Columns {
+    fn new(lo: [i64; 2], hi: [i64; 2]) -> Columns {
+        let width = hi[0] - lo[0] + 1;
+        let mut index = vec![u32::MAX; (width * (hi[1] - lo[1] + 1)) as usize];
+        for (i, c) in layer_columns(lo, hi).into_iter().enumerate() {
+            index[((c[1] - lo[1]) * width + c[0] - lo[0]) as usize] = i as u32;
+        }
+        Columns { lo, width, index }
+    }
+
+    /// The column of node (x, y), which must be on the layer.
+    fn get(&self, x: i64, y: i64) -> usize {
+        let i = self.index[((y - self.lo[1]) * self.width + x - self.lo[0]) as usize];
+        assert!(i != u32::MAX, "node ({x}, {y}) is not on the seam layer");
+        i as usize
+    }
 }
 
 /// Drops connected pieces with fewer than `min_faces` faces unless they reach a border plane

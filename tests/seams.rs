@@ -31,6 +31,21 @@ fn tile_meshes(meshes: &Path) -> Vec<(String, Mesh)> {
         .collect()
 }
 
+/// The distinct height ranges (first world z node, nodes per column) the tiles of a build
+/// solved over, from their border files: more than one means the seams joined columns of
+/// different heights.
+fn height_ranges(meshes: &Path) -> BTreeSet<(i64, u32)> {
+    std::fs::read_dir(meshes.join("parts"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "border"))
+        .map(|p| {
+            let b = citytile::seams::Border::decode(&std::fs::read(&p).unwrap()).unwrap();
+            (b.z0, b.nz)
+        })
+        .collect()
+}
+
 /// Checks that the union of the tiles is crack-free: edge-manifold, consistently oriented,
 /// its only boundary on the outer border `[x0, x1] × [y0, y1]`, and each shared border's
 /// vertices bit-identical in both tiles. Returns the union.
@@ -135,6 +150,8 @@ fn build_synthetic_city(extra_mesh: &str) -> (tempfile::TempDir, Vec<P>, Mesh) {
     assert_eq!(v["mesh"]["stitched"].as_u64(), Some(9), "{v}");
     let tiles = tile_meshes(&dir.path().join("build/meshes"));
     assert_eq!(tiles.len(), 9);
+    let ranges = height_ranges(&dir.path().join("build/meshes"));
+    assert!(ranges.len() > 1, "{ranges:?}");
     let u = assert_crack_free(&tiles, [ox, oy, ox + 120.0, oy + 120.0], 40.0, [0.0, 0.0]);
     (dir, pts, u)
 }
@@ -272,6 +289,8 @@ fn montpellier_tiles_meet_exactly() {
         (i1 + 1) as f64 * 50.0,
         (j1 + 1) as f64 * 50.0,
     ];
+    let ranges = height_ranges(&meshes);
+    assert!(ranges.len() > 1, "{ranges:?}");
     let u = assert_crack_free(&tiles, outer, 50.0, [0.0, 0.0]);
     assert!(u.faces.len() > 300_000, "{}", u.faces.len());
     let before = common::snapshot(&meshes);
@@ -314,6 +333,8 @@ fn delft_files_stitch_across_their_seam() {
         (85_072.299 / c).ceil() * c,
         (447_641.299 / c).ceil() * c,
     ];
+    let ranges = height_ranges(&dir.path().join("build/meshes"));
+    assert!(ranges.len() > 1, "{ranges:?}");
     let u = assert_crack_free(&tiles, outer, 100.0, [0.0, 0.0]);
     // The seam between the files carries a real surface: many shared vertices at X = 85000.
     let on_seam = u.vertices.iter().filter(|v| v[0] == 85_000.0).count();
