@@ -446,3 +446,37 @@ fn laz_gps_time_stream_switching_without_end() {
     assert!(e.contains("switches time sequence without end"), "{e}");
     no_store(dir.path());
 }
+
+/// A LAS 1.4 file whose first extended VLR claims about 2⁵⁸ bytes (found by fuzzing: the
+/// `las` crate reserved that much and aborted the process): a clear error naming the file
+/// and the record's byte offset.
+#[test]
+fn evlr_longer_than_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions/las/evlr_length_2e64");
+    std::fs::copy(src, dir.path().join("evlr.las")).unwrap();
+    region_with(dir.path(), "path = \"evlr.las\"\ncrs = \"EPSG:2154\"");
+    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+    assert!(e.contains("evlr.las"), "{e}");
+    assert!(e.contains("first extended VLR"), "{e}");
+    assert!(e.contains("where the file has"), "{e}");
+    no_store(dir.path());
+}
+
+/// A LAZ file whose LASzip VLR asks for point-wise compression with variable-size chunks
+/// (found by fuzzing: LASzip panicked at its first point): a clear error naming the file.
+#[test]
+fn laz_pointwise_with_variable_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/las/laz_pointwise_variable_chunks");
+    std::fs::copy(src, dir.path().join("pw.laz")).unwrap();
+    region_with(dir.path(), "path = \"pw.laz\"\ncrs = \"EPSG:2154\"");
+    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+    assert!(e.contains("pw.laz"), "{e}");
+    assert!(
+        e.contains("point-wise compression with variable-size chunks"),
+        "{e}"
+    );
+    no_store(dir.path());
+}

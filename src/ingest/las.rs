@@ -107,6 +107,18 @@ fn laszip_vlr(path: &Path, h: &las::Header) -> Result<laz::LazVlr> {
             "it lists no compressed items; the file is damaged",
         ));
     }
+    // The VLR starts with the compressor (u16). Point-wise compression (1) has no chunk
+    // table, and LASzip panics when it is also told that chunks vary in size (found by
+    // fuzzing).
+    let compressor = u16::from_le_bytes([vlr.data[0], vlr.data[1]]);
+    if compressor == 1 && laz.uses_variable_size_chunks() {
+        return Err(Error::input_at(
+            path,
+            "LASzip VLR",
+            "it asks for point-wise compression with variable-size chunks, which has no chunk \
+             table to find the chunks by; the file is damaged",
+        ));
+    }
     // LASzip slices each record by the items' own sizes and panics when they disagree with
     // their types or with the record (found by fuzzing): check both first.
     use laz::LazItemType as T;
@@ -146,6 +158,40 @@ fn laszip_vlr(path: &Path, h: &las::Header) -> Result<laz::LazVlr> {
     Ok(laz)
 }
 
+/// The `las` crate reads a LAS 1.4 file's first extended VLR with the length its header
+/// states (a u64) and reserves that much memory first, so a damaged length asks for up to
+/// 2⁶⁴ bytes and aborts the process (found by fuzzing). An EVLR longer than the rest of the
+/// file is damage, refused before the crate reads it.
+fn check_evlr_length(path: &Path, f: &mut File, raw: &las::raw::Header, len: u64) -> Result<()> {
+    let Some(evlr) = raw.evlr else {
+        return Ok(());
+    };
+    // The EVLR header: reserved (2), user id (16), record id (2), length after header (8),
+    // description (32).
+    let (start, header) = (evlr.start_of_first_evlr, 60u64);
+    if start.saturating_add(header) > len {
+        // Too short to hold one; the crate's own read reports it.
+        return Ok(());
+    }
+    let io = |e| Error::io("read", path, e);
+    let mut b8 = [0u8; 8];
+    f.seek(SeekFrom::Start(start + 20)).map_err(io)?;
+    f.read_exact(&mut b8).map_err(io)?;
+    let n = u64::from_le_bytes(b8);
+    let room = len - start - header;
+    if n > room {
+        return Err(Error::input_at(
+            path,
+            format!("byte {start} (first extended VLR)"),
+            format!(
+                "the record claims {n} bytes where the file has {room} left; the file is \
+                 damaged, re-export or re-download it"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Reads and checks the header of a LAS/LAZ file.
 pub fn read_header(path: &Path) -> Result<LasHeader> {
     let mut f = File::open(path).map_err(|e| Error::io("open", path, e))?;
@@ -153,6 +199,7 @@ pub fn read_header(path: &Path) -> Result<LasHeader> {
     let raw = las::raw::Header::read_from(&mut f)
         .map_err(|e| las_err(path, "header", e, "the file is not a valid LAS/LAZ file"))?;
     check_chunk_count(path, &mut f, &raw, file_len)?;
+    check_evlr_length(path, &mut f, &raw, file_len)?;
     f.seek(SeekFrom::Start(0))
         .map_err(|e| Error::io("read", path, e))?;
     // The header and VLRs only: no decompressor is made (and so no chunk table read) here.
@@ -358,15 +405,17 @@ impl LasReader {
         // Headers through a small buffer: each seek of a buffered reader refills it, and a large
         // buffer would read a small file several times over.
         let mut small = BufReader::with_capacity(64 << 10, &file);
-        let header = las::Header::new(&mut small).map_err(damaged)?;
+        let raw = las::raw::Header::read_from(&mut small).map_err(damaged)?;
+        let offset = raw.offset_to_point_data;
+        // Checked before the `las` crate reads the VLRs and LASzip the chunk table.
+        let mut probe = file.try_clone().map_err(|e| Error::io("open", path, e))?;
+        check_chunk_count(path, &mut probe, &raw, len)?;
+        check_evlr_length(path, &mut probe, &raw, len)?;
         small
             .seek(SeekFrom::Start(0))
             .map_err(|e| Error::io("read", path, e))?;
-        let raw = las::raw::Header::read_from(&mut small).map_err(damaged)?;
-        let offset = raw.offset_to_point_data;
+        let header = las::Header::new(&mut small).map_err(damaged)?;
         drop(small);
-        let mut probe = file.try_clone().map_err(|e| Error::io("open", path, e))?;
-        check_chunk_count(path, &mut probe, &raw, len)?;
         let mut f = BufReader::with_capacity((len / 4).clamp(64 << 10, 1 << 20) as usize, file);
         let seek_err = |e: las::Error| {
             las_err(
