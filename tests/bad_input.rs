@@ -480,3 +480,19 @@ fn laz_pointwise_with_variable_chunks() {
     );
     no_store(dir.path());
 }
+
+/// A layered LAZ (format 8) whose chunk table offset cannot be followed: LASzip then starts
+/// reading 16 bytes into the point data, where a layer size of 3.9 GB made it allocate that
+/// much (found by fuzzing). The layer check reads where LASzip reads: a clear error, fast.
+#[test]
+fn laz_layer_size_where_laszip_reads_without_a_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/las/laz_layers_without_chunk_table");
+    std::fs::copy(src, dir.path().join("layers.laz")).unwrap();
+    region_with(dir.path(), "path = \"layers.laz\"\ncrs = \"EPSG:2154\"");
+    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+    assert!(e.contains("layers.laz"), "{e}");
+    assert!(e.contains("bytes of layers"), "{e}");
+    no_store(dir.path());
+}

@@ -344,14 +344,16 @@ fn check_layer_sizes(
     len: u64,
 ) -> std::result::Result<(), LayerCheck> {
     use laz::LazItemType as T;
-    let (mut raw, mut layers, mut layered) = (0u64, 0u64, false);
+    // LASzip picks the layered decoder by the first item's version, whatever the items are.
+    let layered = vlr
+        .items()
+        .first()
+        .is_some_and(|i| matches!(i.version(), 3 | 4));
+    let (mut raw, mut layers) = (0u64, 0u64);
     for item in vlr.items() {
         raw += u64::from(item.size());
         layers += match item.item_type() {
-            T::Point14 => {
-                layered = true;
-                9
-            }
+            T::Point14 => 9,
             T::RGB14 | T::WavePacket14 => 1,
             T::RGBNIR14 => 2,
             T::Byte14(n) => u64::from(n),
@@ -362,9 +364,19 @@ fn check_layer_sizes(
         return Ok(());
     }
     let io = LayerCheck::Io;
-    let mut at = point_data + 8;
+    // Where LASzip starts reading, found as `LasZipDecompressor::selective` finds it, on the
+    // same reader: after the chunk table's offset when the table reads, else 8 bytes on from
+    // wherever the failed read left the stream (a failed seek leaves it after the offset, so
+    // LASzip then starts 16 bytes in; found by fuzzing).
+    f.seek(SeekFrom::Start(point_data)).map_err(io)?;
+    let table = laz::laszip::ChunkTable::read_from(&mut *f, vlr).ok();
+    let mut at = f.stream_position().map_err(io)?;
+    if table.is_none() {
+        at = at.saturating_add(8);
+    }
     let mut seen = 0u64;
     let mut word = [0u8; 4];
+    let mut chunk = 0usize;
     while seen < points {
         let head = raw + 4 + 4 * layers;
         if at + head > len {
@@ -385,8 +397,26 @@ fn check_layer_sizes(
                 "byte {at} (chunk of point {seen}: {count} points, {sum} bytes of layers)"
             )));
         }
-        seen += count;
+        // LASzip ends a chunk after the count it knows, not the chunk's own: the table's
+        // (variable-size chunks) or the VLR's chunk size.
+        let known = if !vlr.uses_variable_size_chunks() {
+            u64::from(vlr.chunk_size())
+        } else if let Some(t) = &table {
+            match t.as_ref().get(chunk) {
+                Some(e) => e.point_count,
+                // A table shorter than the points is refused by the caller.
+                None => return Ok(()),
+            }
+        } else {
+            count
+        };
+        if known == 0 {
+            // LASzip never leaves this chunk.
+            return Ok(());
+        }
+        seen += known;
         at += head + sum;
+        chunk += 1;
     }
     Ok(())
 }
