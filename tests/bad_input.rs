@@ -431,20 +431,36 @@ fn laz_chunk_table_claiming_four_billion_chunks() {
     assert!(e.contains("4294967295 chunks"), "{e}");
 }
 
+/// Ingests the saved fuzz input `fuzz/regressions/las/<regression>` as `name`: a clear
+/// error that names the file and contains every one of `says`, and no chunk store.
+fn ingest_regression(regression: &str, name: &str, says: &[&str]) {
+    let dir = tempfile::tempdir().unwrap();
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz/regressions/las")
+        .join(regression);
+    std::fs::copy(src, dir.path().join(name)).unwrap();
+    region_with(
+        dir.path(),
+        &format!("path = \"{name}\"\ncrs = \"EPSG:2154\""),
+    );
+    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
+    assert!(e.contains(name), "{e}");
+    for s in says {
+        assert!(e.contains(s), "{e}");
+    }
+    no_store(dir.path());
+}
+
 /// A LAZ point format 1 stream whose GPS-time sequence switches without end (found by fuzzing;
 /// it overflowed any stack in laz 0.13's recursive decoder and aborted the process): now a
 /// clear error naming the file, from the patched decoder (vendor/laz/CITYTILE-PATCH.md).
 #[test]
 fn laz_gps_time_stream_switching_without_end() {
-    let dir = tempfile::tempdir().unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fuzz/regressions/las/laz_gps_time_v2_recursion");
-    std::fs::copy(src, dir.path().join("gps.laz")).unwrap();
-    region_with(dir.path(), "path = \"gps.laz\"\ncrs = \"EPSG:2154\"");
-    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
-    assert!(e.contains("gps.laz"), "{e}");
-    assert!(e.contains("switches time sequence without end"), "{e}");
-    no_store(dir.path());
+    ingest_regression(
+        "laz_gps_time_v2_recursion",
+        "gps.laz",
+        &["switches time sequence without end"],
+    );
 }
 
 /// A LAS 1.4 file whose first extended VLR claims about 2⁵⁸ bytes (found by fuzzing: the
@@ -452,33 +468,22 @@ fn laz_gps_time_stream_switching_without_end() {
 /// and the record's byte offset.
 #[test]
 fn evlr_longer_than_the_file() {
-    let dir = tempfile::tempdir().unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/regressions/las/evlr_length_2e64");
-    std::fs::copy(src, dir.path().join("evlr.las")).unwrap();
-    region_with(dir.path(), "path = \"evlr.las\"\ncrs = \"EPSG:2154\"");
-    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
-    assert!(e.contains("evlr.las"), "{e}");
-    assert!(e.contains("first extended VLR"), "{e}");
-    assert!(e.contains("where the file has"), "{e}");
-    no_store(dir.path());
+    ingest_regression(
+        "evlr_length_2e64",
+        "evlr.las",
+        &["byte 256 (first extended VLR)", "where the file has"],
+    );
 }
 
 /// A LAZ file whose LASzip VLR asks for point-wise compression with variable-size chunks
 /// (found by fuzzing: LASzip panicked at its first point): a clear error naming the file.
 #[test]
 fn laz_pointwise_with_variable_chunks() {
-    let dir = tempfile::tempdir().unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fuzz/regressions/las/laz_pointwise_variable_chunks");
-    std::fs::copy(src, dir.path().join("pw.laz")).unwrap();
-    region_with(dir.path(), "path = \"pw.laz\"\ncrs = \"EPSG:2154\"");
-    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
-    assert!(e.contains("pw.laz"), "{e}");
-    assert!(
-        e.contains("point-wise compression with variable-size chunks"),
-        "{e}"
+    ingest_regression(
+        "laz_pointwise_variable_chunks",
+        "pw.laz",
+        &["point-wise compression with variable-size chunks"],
     );
-    no_store(dir.path());
 }
 
 /// A layered LAZ (format 8) whose chunk table offset cannot be followed: LASzip then starts
@@ -486,13 +491,9 @@ fn laz_pointwise_with_variable_chunks() {
 /// much (found by fuzzing). The layer check reads where LASzip reads: a clear error, fast.
 #[test]
 fn laz_layer_size_where_laszip_reads_without_a_table() {
-    let dir = tempfile::tempdir().unwrap();
-    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("fuzz/regressions/las/laz_layers_without_chunk_table");
-    std::fs::copy(src, dir.path().join("layers.laz")).unwrap();
-    region_with(dir.path(), "path = \"layers.laz\"\ncrs = \"EPSG:2154\"");
-    let e = bad_input(dir.path(), &["ingest", "region.toml"]);
-    assert!(e.contains("layers.laz"), "{e}");
-    assert!(e.contains("bytes of layers"), "{e}");
-    no_store(dir.path());
+    ingest_regression(
+        "laz_layers_without_chunk_table",
+        "layers.laz",
+        &["byte 491 (chunk of point 0", "bytes of layers"],
+    );
 }
