@@ -497,3 +497,15 @@ fn laz_layer_size_where_laszip_reads_without_a_table() {
         &["byte 491 (chunk of point 0", "bytes of layers"],
     );
 }
+
+/// A point format 6 LAZ whose arithmetic-coded stream is corrupt so that the decoder's value
+/// leaves its interval (found by fuzzing: LASzip indexed its symbol table past the end and
+/// panicked): a clear error naming the file, from the patched decoder.
+#[test]
+fn laz_arithmetic_stream_past_its_interval() {
+    ingest_regression(
+        "laz_decoder_table_index",
+        "ac.laz",
+        &["arithmetic decoder value is past its interval"],
+    );
+}
