@@ -13,6 +13,7 @@ use crate::plan::Plan;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 use std::sync::Mutex;
+use std::sync::MutexGuard;
 
 /// A range of points of one source: the unit of parallel work.
 #[derive(Debug, Clone, Copy)]
@@ -32,6 +33,10 @@ pub struct Tracker {
     finalised: Vec<AtomicBool>,
     dirty: Vec<AtomicBool>,
     done: Mutex<Vec<Option<Finalised>>>,
+    /// Tiles ready to finalise while reading goes on, and the right to finalise them: one tile
+    /// at a time, so peak memory holds one tile's sort, however many workers read.
+    ready: Mutex<Vec<u32>>,
+    finaliser: Mutex<()>,
 }
 
 impl OnSpill for Tracker {
@@ -76,6 +81,8 @@ impl Tracker {
             finalised: (0..n).map(|_| AtomicBool::new(false)).collect(),
             dirty: (0..n).map(|_| AtomicBool::new(false)).collect(),
             done: Mutex::new((0..n).map(|_| None).collect()),
+            ready: Mutex::new(Vec::new()),
+            finaliser: Mutex::new(()),
         }
     }
 
@@ -99,9 +106,11 @@ impl Tracker {
         Ok(())
     }
 
-    /// A unit is done: finalises, on this worker, the tiles no other unit is expected to touch.
-    /// (Handing them to the pool let two tile sorts run at once near the end, which raised peak
-    /// memory without a measurable gain in speed.)
+    /// A unit is done: the tiles no other unit is expected to touch are ready. This worker
+    /// finalises them (and any another worker queued meanwhile) unless another worker is
+    /// finalising already, which then takes them too. One tile at a time: two workers sorting
+    /// at once doubled the sort buffers (peak RSS 1.32× on the 20M-point small-file layout
+    /// against 2M) for no measurable gain in speed, since each sort is parallel inside.
     pub fn unit_done(
         &self,
         plan: &Plan,
@@ -110,16 +119,36 @@ impl Tracker {
         u: &Unit,
         budget: &Budget,
     ) -> Result<()> {
-        for &t in &self.expected[u.source] {
-            if self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1 {
+        {
+            let mut ready = lock(&self.ready);
+            for &t in &self.expected[u.source] {
+                if self.pending[t as usize].fetch_sub(1, Ordering::SeqCst) == 1 {
+                    ready.push(t);
+                }
+            }
+        }
+        loop {
+            let Ok(turn) = self.finaliser.try_lock() else {
+                return Ok(()); // the worker finalising will take them
+            };
+            let batch = std::mem::take(&mut *lock(&self.ready));
+            if batch.is_empty() {
+                drop(turn);
+                // A tile queued after the look above, by a worker that found the lock taken.
+                if lock(&self.ready).is_empty() {
+                    return Ok(());
+                }
+                continue;
+            }
+            for t in batch {
                 self.finalise(plan, spill, tiles_dir, t, budget)?;
             }
         }
-        Ok(())
     }
 
     /// Tiles still to finalise once every unit is done: those no unit expected (points beyond
-    /// a header's bounds) and those that received points after they were finalised.
+    /// a header's bounds), those that received points after they were finalised, and any left
+    /// in the queue.
     pub fn late(&self) -> Vec<u32> {
         (0..self.finalised.len() as u32)
             .filter(|&t| {
@@ -143,4 +172,8 @@ impl Tracker {
             }
         }
     }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
 }
