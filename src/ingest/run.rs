@@ -1,7 +1,7 @@
 //! The ingest driver: split sources into work units, read and bin them in parallel, then build
 //! the chunk store and publish its manifest.
 
-use super::bins::{seq, Bins, SpillDir, SpillRecord};
+use super::bins::{seq, Bins, SpillDir};
 use super::store::{collect_garbage, publish_chunks, remove_stale_temporaries, Budget};
 use super::tracker::{Tracker, Unit};
 use super::{open_reader, Batch, SourceInfo};
@@ -531,14 +531,7 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
                     && y < f.interior.max[1]
                 {
                     rec.pos = [(x - f.origin[0]) as f32, (y - f.origin[1]) as f32, z as f32];
-                    bins.push(
-                        f.tile,
-                        SpillRecord {
-                            seq: s,
-                            rec,
-                            normal,
-                        },
-                    )?;
+                    bins.push(f.tile, s, rec, normal)?;
                     c.keep(x, y);
                     continue;
                 }
@@ -551,14 +544,7 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
                 };
                 let o = grid.tile_origin(key);
                 rec.pos = [(x - o[0]) as f32, (y - o[1]) as f32, z as f32];
-                bins.push(
-                    t,
-                    SpillRecord {
-                        seq: s,
-                        rec,
-                        normal,
-                    },
-                )?;
+                bins.push(t, s, rec, normal)?;
                 kept = true;
             }
             if n_keys == 1 && kept {

@@ -2,7 +2,7 @@
 //! the chunk file (named by its content digest, so an unchanged tile is not rewritten and an
 //! interrupted ingest never touches a file the current manifest uses), then the manifest.
 
-use super::bins::{SpillDir, SpillRecord};
+use super::bins::{seq_of, SpillDir, SpillNormal, SpillRecord};
 use crate::error::{Error, Result};
 use crate::plan::Plan;
 use rayon::prelude::*;
@@ -65,13 +65,18 @@ pub fn finalise_tile(
     };
     let need = meta.len() * 2;
     budget.acquire(need);
+    let npath = spill.normals_path(t);
     let r = spill
         .with_tile(t, || {
             mark();
-            map_spill(&path)
+            let normals = match fs::metadata(&npath) {
+                Ok(_) => Some(map_spill::<SpillNormal>(&npath)?),
+                Err(_) => None,
+            };
+            Ok((map_spill::<SpillRecord>(&path)?, normals))
         })
-        .and_then(|map| {
-            with_sorted_records(&map, |recs, normals| {
+        .and_then(|(map, normals)| {
+            with_sorted_records(&map, normals.as_deref(), |recs, normals| {
                 write_tile(plan, tiles_dir, t, recs, normals)
             })
         });
@@ -93,13 +98,13 @@ pub fn publish_chunks(pending: Vec<PendingFile>, tiles_dir: &Path) -> Result<()>
     sync_dir(tiles_dir).map_err(|e| Error::io("sync", tiles_dir, e))
 }
 
-/// A tile's spill file, mapped read-only. Appends after mapping are not seen (and are caught by
-/// the dirty flag), so the mapping is a consistent snapshot.
-fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
+/// A tile's spill file of `T` records, mapped read-only. Appends after mapping are not seen
+/// (and are caught by the dirty flag), so the mapping is a consistent snapshot.
+fn map_spill<T>(path: &Path) -> Result<memmap2::Mmap> {
     let f = fs::File::open(path).map_err(|e| Error::io("read", path, e))?;
     // SAFETY: spill files are only ever appended to; the mapped prefix never changes.
     let map = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::io("map", path, e))?;
-    if !map.len().is_multiple_of(std::mem::size_of::<SpillRecord>()) {
+    if !map.len().is_multiple_of(std::mem::size_of::<T>()) {
         return Err(Error::Internal(format!(
             "{}: spill file of {} bytes is not whole records",
             path.display(),
@@ -109,9 +114,25 @@ fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
     Ok(map)
 }
 
-/// Sorts a spill's records into sequence order, then calls `f` with them.
+/// The (key, index) pairs of spilled items, sorted by key. A spill is a concatenation of runs
+/// already in order (one per flush of a worker), which the stable sort detects and merges;
+/// keys are unique, so there is one order. Pairs, not whole records, are sorted.
+fn sorted_order(keys: impl ExactSizeIterator<Item = u64>) -> Vec<(u64, u32)> {
+    let mut order: Vec<(u64, u32)> = keys.enumerate().map(|(i, k)| (k, i as u32)).collect();
+    if order.len() > 1 << 16 {
+        order.par_sort_by_key(|o| o.0);
+    } else {
+        order.sort_by_key(|o| o.0);
+    }
+    order
+}
+
+/// Sorts a spill's records into sequence order, and the normals spill (if any) with them,
+/// then calls `f` with them. (Fresh buffers per tile, not per-thread reuse: kept buffers
+/// would overlap with the other workers' reading and raise peak memory.)
 fn with_sorted_records<T>(
     map: &[u8],
+    normals_map: Option<&[u8]>,
     f: impl FnOnce(&[PointRecord], Option<&[[f32; 3]]>) -> Result<T>,
 ) -> Result<T> {
     let recs: &[SpillRecord] = bytemuck::try_cast_slice(map)
@@ -122,27 +143,42 @@ fn with_sorted_records<T>(
             recs.len()
         )));
     }
-    // Sort (key, index) pairs, not 48-byte records. The spill is a concatenation of runs
-    // already in order (one per flush of a worker), which the stable sort detects and merges;
-    // keys are unique, so there is one order. (Fresh buffers per tile, not per-thread reuse:
-    // kept buffers would overlap with the other workers' reading and raise peak memory.)
-    let mut order: Vec<(u64, u32)> = recs
-        .iter()
-        .enumerate()
-        .map(|(i, r)| (r.seq, i as u32))
-        .collect();
-    if order.len() > 1 << 16 {
-        order.par_sort_by_key(|o| o.0);
-    } else {
-        order.sort_by_key(|o| o.0);
-    }
+    let order = sorted_order(recs.iter().map(|r| seq_of(r.seq)));
     let records: Vec<PointRecord> = order.iter().map(|o| recs[o.1 as usize].rec).collect();
-    let normals: Option<Vec<[f32; 3]>> = records
-        .iter()
-        .any(|r| r.flags & FLAG_HAS_NORMAL != 0)
-        .then(|| order.iter().map(|o| recs[o.1 as usize].normal).collect());
     drop(order);
+    let normals = match normals_map {
+        Some(m) => {
+            let spilled: &[SpillNormal] = bytemuck::try_cast_slice(m)
+                .map_err(|e| Error::Internal(format!("normals spill mapping: {e}")))?;
+            Some(normals_in_order(&records, spilled)?)
+        }
+        None => None,
+    };
     f(&records, normals.as_deref())
+}
+
+/// The normal of every record in order (zero for those without one), from the spilled
+/// normals, which are those of the records flagged [`FLAG_HAS_NORMAL`], in any order.
+fn normals_in_order(records: &[PointRecord], spilled: &[SpillNormal]) -> Result<Vec<[f32; 3]>> {
+    let order = sorted_order(spilled.iter().map(|n| seq_of(n.seq)));
+    let mut next = order.iter().map(|o| spilled[o.1 as usize].normal);
+    let mut out = Vec::with_capacity(records.len());
+    for r in records {
+        if r.flags & FLAG_HAS_NORMAL != 0 {
+            let n = next.next().ok_or_else(|| {
+                Error::Internal("normals spill holds fewer normals than flagged points".into())
+            })?;
+            out.push(n);
+        } else {
+            out.push([0.0; 3]);
+        }
+    }
+    if next.next().is_some() {
+        return Err(Error::Internal(
+            "normals spill holds more normals than flagged points".into(),
+        ));
+    }
+    Ok(out)
 }
 
 /// Writes one tile's chunk (returned pending), or finds it already written.
@@ -221,4 +257,87 @@ pub fn collect_garbage(tiles_dir: &Path, keep: &[TileEntry]) -> Result<usize> {
         }
     }
     Ok(removed)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ingest::bins::seq_words;
+
+    fn rec(x: f32, normal: bool) -> PointRecord {
+        PointRecord {
+            pos: [x, 0.0, 0.0],
+            flags: if normal { FLAG_HAS_NORMAL } else { 0 },
+            ..Default::default()
+        }
+    }
+
+    /// Two spilled runs (as two workers' flushes leave them), points with and without normals
+    /// mixed: records come out in key order, each with its own normal, zero for the others.
+    #[test]
+    fn records_and_their_normals_come_out_in_key_order() {
+        // (key, has normal), in spill order: run 1 is keys 10..13, run 2 keys 0..3.
+        let spilled = [
+            (10, true),
+            (11, false),
+            (12, true),
+            (0, false),
+            (1, true),
+            (2, true),
+        ];
+        let recs: Vec<SpillRecord> = spilled
+            .iter()
+            .map(|&(k, n)| SpillRecord {
+                seq: seq_words(k | 1 << 40),
+                rec: rec(k as f32, n),
+            })
+            .collect();
+        // Normals spill in its own order: by run, but the runs swapped.
+        let normals: Vec<SpillNormal> = [1u64, 2, 10, 12]
+            .iter()
+            .map(|&k| SpillNormal {
+                seq: seq_words(k | 1 << 40),
+                normal: [k as f32, 0.0, 1.0],
+            })
+            .collect();
+        let (xs, ns) = with_sorted_records(
+            bytemuck::cast_slice(&recs),
+            Some(bytemuck::cast_slice(&normals)),
+            |r, n| {
+                Ok((
+                    r.iter().map(|r| r.pos[0]).collect::<Vec<_>>(),
+                    n.unwrap().to_vec(),
+                ))
+            },
+        )
+        .unwrap();
+        assert_eq!(xs, [0.0, 1.0, 2.0, 10.0, 11.0, 12.0]);
+        let nx: Vec<f32> = ns.iter().map(|n| n[0]).collect();
+        assert_eq!(nx, [0.0, 1.0, 2.0, 10.0, 0.0, 12.0]);
+        assert_eq!(ns[1][2], 1.0);
+        assert_eq!(ns[4], [0.0; 3]);
+        // A normal missing or extra is an internal error, not a shifted normal.
+        let short = with_sorted_records(
+            bytemuck::cast_slice(&recs),
+            Some(bytemuck::cast_slice(&normals[..3])),
+            |_, _| Ok(()),
+        );
+        assert!(short.is_err());
+        let mut extra = normals.clone();
+        extra.push(normals[0]);
+        let long = with_sorted_records(
+            bytemuck::cast_slice(&recs),
+            Some(bytemuck::cast_slice(&extra)),
+            |_, _| Ok(()),
+        );
+        assert!(long.is_err());
+    }
+
+    #[test]
+    fn spill_records_pack_without_padding() {
+        assert_eq!(std::mem::size_of::<SpillRecord>(), 36);
+        assert_eq!(std::mem::size_of::<SpillNormal>(), 20);
+        let k = 0x0123_4567_89ab_cdef;
+        assert_eq!(crate::ingest::bins::seq_of(seq_words(k)), k);
+    }
 }
