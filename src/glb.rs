@@ -23,6 +23,31 @@ pub fn write_glb(
     z_range: [f64; 2],
     quantum: Option<f64>,
 ) -> Option<Vec<u8>> {
+    write_glb_with(mesh, centre, z_range, quantum, None)
+}
+
+/// A base colour texture for [`write_glb_with`].
+pub struct GlbTexture<'a> {
+    /// Per vertex: texture coordinates (glTF's: origin at the image's top left).
+    pub uv: &'a [[f32; 2]],
+    /// Per vertex: whether its colour comes from the texture (its `COLOR_0` is then white;
+    /// otherwise it keeps its vertex colour, and its UV should point at a white texel).
+    pub textured: &'a [bool],
+    /// The image, encoded.
+    pub image: &'a [u8],
+    /// Its media type: `image/png` or `image/jpeg`.
+    pub mime: &'a str,
+}
+
+/// [`write_glb`], with a base colour texture if given (glTF 2.0 §3.9.2: the material's base
+/// colour is the texture times `COLOR_0`).
+pub fn write_glb_with(
+    mesh: &Mesh,
+    centre: [f64; 3],
+    z_range: [f64; 2],
+    quantum: Option<f64>,
+    texture: Option<&GlbTexture>,
+) -> Option<Vec<u8>> {
     let n = mesh.vertices.len();
     let to_yup = |p: [f64; 3]| [p[0], p[2], -p[1]];
     let centre = match quantum {
@@ -59,7 +84,11 @@ pub fn write_glb(
         .vertices
         .iter()
         .zip(&normals)
-        .map(|(v, nz)| {
+        .enumerate()
+        .map(|(i, (v, nz))| {
+            if texture.is_some_and(|t| t.textured[i]) {
+                return [255; 4];
+            }
             let h = ((v[2] - z_range[0]) / span).clamp(0.0, 1.0);
             let shade = 0.55 + 0.45 * nz[2].abs();
             let rgb = [200.0 - 70.0 * h, 190.0 - 40.0 * h, 165.0 + 50.0 * h];
@@ -94,6 +123,9 @@ pub fn write_glb(
         add(bytemuck::cast_slice(&nrm), 34962, None);
     }
     add(bytemuck::cast_slice(&col), 34962, None);
+    if let Some(t) = texture {
+        add(bytemuck::cast_slice(t.uv), 34962, None); // view 3
+    }
     let wide = n > u16::MAX as usize;
     if wide {
         let idx: Vec<u32> = mesh.faces.iter().flatten().copied().collect();
@@ -101,6 +133,9 @@ pub fn write_glb(
     } else {
         let idx: Vec<u16> = mesh.faces.iter().flatten().map(|&v| v as u16).collect();
         add(bytemuck::cast_slice(&idx), 34963, None);
+    }
+    if let Some(t) = texture {
+        add(t.image, 0, None); // an image: no target
     }
     while !bin.len().is_multiple_of(4) {
         bin.push(0);
@@ -130,11 +165,11 @@ pub fn write_glb(
                 byte_stride: stride.map(json::buffer::Stride),
                 extensions: None,
                 extras: Default::default(),
-                target: Some(Valid(if target == 34962 {
-                    json::buffer::Target::ArrayBuffer
-                } else {
-                    json::buffer::Target::ElementArrayBuffer
-                })),
+                target: match target {
+                    34962 => Some(Valid(json::buffer::Target::ArrayBuffer)),
+                    34963 => Some(Valid(json::buffer::Target::ElementArrayBuffer)),
+                    _ => None,
+                },
             })
         })
         .collect();
@@ -183,8 +218,11 @@ pub fn write_glb(
         accessor(1, n, T::Vec3, C::F32, false, None, None)
     });
     let a_col = root.push(accessor(2, n, T::Vec4, C::U8, true, None, None));
+    let uv_view = texture.map(|_| 3);
+    let idx_view = 3 + usize::from(texture.is_some());
+    let a_uv = uv_view.map(|v| root.push(accessor(v, n, T::Vec2, C::F32, false, None, None)));
     let a_idx = root.push(accessor(
-        3,
+        idx_view,
         mesh.faces.len() * 3,
         T::Scalar,
         if wide { C::U32 } else { C::U16 },
@@ -192,10 +230,39 @@ pub fn write_glb(
         None,
         None,
     ));
+    let base_color_texture = texture.map(|t| {
+        let image = root.push(json::Image {
+            buffer_view: Some(view_ids[idx_view + 1]),
+            mime_type: Some(json::image::MimeType(t.mime.to_string())),
+            uri: None,
+            extensions: None,
+            extras: Default::default(),
+        });
+        let sampler = root.push(json::texture::Sampler {
+            mag_filter: Some(Valid(json::texture::MagFilter::Linear)),
+            min_filter: Some(Valid(json::texture::MinFilter::Linear)),
+            wrap_s: Valid(json::texture::WrappingMode::ClampToEdge),
+            wrap_t: Valid(json::texture::WrappingMode::ClampToEdge),
+            ..Default::default()
+        });
+        let tex = root.push(json::Texture {
+            sampler: Some(sampler),
+            source: image,
+            extensions: None,
+            extras: Default::default(),
+        });
+        json::texture::Info {
+            index: tex,
+            tex_coord: 0,
+            extensions: None,
+            extras: Default::default(),
+        }
+    });
     let material = root.push(json::Material {
         pbr_metallic_roughness: json::material::PbrMetallicRoughness {
             metallic_factor: json::material::StrengthFactor(0.0),
             roughness_factor: json::material::StrengthFactor(1.0),
+            base_color_texture,
             ..Default::default()
         },
         ..Default::default()
@@ -204,6 +271,9 @@ pub fn write_glb(
     attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
     attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
     attributes.insert(Valid(json::mesh::Semantic::Colors(0)), a_col);
+    if let Some(a) = a_uv {
+        attributes.insert(Valid(json::mesh::Semantic::TexCoords(0)), a);
+    }
     let gmesh = root.push(json::Mesh {
         extensions: None,
         extras: Default::default(),

@@ -1,0 +1,462 @@
+//! Texturing against exact truth. A synthetic city (ground and boxes) with a procedural colour
+//! is rendered from eight posed cameras on an orbit (the paper's set-up) and from one held-out
+//! view. Its reconstruction (screened Poisson from points sampled on the exact surface) is
+//! textured from the eight images (view selection with the depth test, UVs by projection, one
+//! atlas) and rendered from the held-out view; the PSNR against the ground-truth render there
+//! is asserted, and compared with the paper's Algorithm 1 (no depth test) and with vertex
+//! colours (what the point cloud alone gives). The textured tile is written as a GLB and put
+//! through the Khronos glTF validator.
+
+use citytile::mesh::Mesh;
+use citytile::reconstruct::{reconstruct, Resolution, Settings};
+use citytile::texture::atlas::{bake, sample, AtlasOptions, Textured};
+use citytile::texture::camera::{Camera, Model};
+use citytile::texture::render::{hit_position, psnr, render, Hit};
+use citytile::texture::views::{look_at, select_views, SelectOptions, View};
+use std::path::Path;
+
+#[path = "../tools/src/city.rs"]
+#[allow(dead_code)]
+mod city;
+
+/// Adds a rectangle `o + a·u + b·v` split into `nu × nv` quads, facing `u × v`.
+fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
+    let base = m.vertices.len() as u32;
+    for j in 0..=nv {
+        for i in 0..=nu {
+            let (a, b) = (i as f64 / nu as f64, j as f64 / nv as f64);
+            m.vertices
+                .push(std::array::from_fn(|k| o[k] + a * u[k] + b * v[k]));
+        }
+    }
+    let w = nu as u32 + 1;
+    for j in 0..nv as u32 {
+        for i in 0..nu as u32 {
+            let p = base + j * w + i;
+            m.faces.push([p, p + 1, p + w + 1]);
+            m.faces.push([p, p + w + 1, p + w]);
+        }
+    }
+}
+
+/// Buildings: (x0, y0, width, depth, height).
+const BUILDINGS: [[f64; 5]; 6] = [
+    [-30.0, -28.0, 16.0, 12.0, 24.0],
+    [4.0, -30.0, 14.0, 18.0, 10.0],
+    [-34.0, 8.0, 12.0, 22.0, 14.0],
+    [-6.0, 2.0, 10.0, 10.0, 32.0],
+    [14.0, 6.0, 20.0, 12.0, 8.0],
+    [18.0, 26.0, 12.0, 10.0, 18.0],
+];
+
+/// The exact surface: a 100 m ground with the buildings' roofs and walls on it (1 m quads).
+fn truth() -> Mesh {
+    let mut m = Mesh::default();
+    quads(
+        &mut m,
+        [-50.0, -50.0, 0.0],
+        [100.0, 0.0, 0.0],
+        [0.0, 100.0, 0.0],
+        100,
+        100,
+    );
+    for b in BUILDINGS {
+        let [x, y, w, d, h] = b;
+        let (nw, nd, nh) = (w as usize, d as usize, h as usize);
+        quads(&mut m, [x, y, h], [w, 0.0, 0.0], [0.0, d, 0.0], nw, nd);
+        quads(&mut m, [x, y, 0.0], [w, 0.0, 0.0], [0.0, 0.0, h], nw, nh);
+        quads(
+            &mut m,
+            [x + w, y, 0.0],
+            [0.0, d, 0.0],
+            [0.0, 0.0, h],
+            nd,
+            nh,
+        );
+        quads(
+            &mut m,
+            [x + w, y + d, 0.0],
+            [-w, 0.0, 0.0],
+            [0.0, 0.0, h],
+            nw,
+            nh,
+        );
+        quads(
+            &mut m,
+            [x, y + d, 0.0],
+            [0.0, -d, 0.0],
+            [0.0, 0.0, h],
+            nd,
+            nh,
+        );
+    }
+    m
+}
+
+/// The procedural colour of the surface at `p`: 1.5 m blocks of flat colour (like paving,
+/// roof tiles, road markings) with sharp edges, over a smooth 10 m shading. The blocks' edges
+/// are sharper than the reconstruction's vertices (about 0.3 m apart) can carry and wider
+/// than the images' 0.13–0.2 m pixels.
+fn colour(p: [f64; 3]) -> [u8; 3] {
+    let cell = p.map(|c| (c / 1.5).floor() as i64);
+    let mut h = (cell[0] * 73_856_093) ^ (cell[1] * 19_349_663) ^ (cell[2] * 83_492_791);
+    h = h.wrapping_mul(0x5851_f42d_4c95_7f2d);
+    let block = [(h >> 40) & 255, (h >> 24) & 255, (h >> 8) & 255].map(|v| v as f64 / 255.0);
+    let shade = 0.75 + 0.25 * (0.6 * p[0] + 0.4 * p[2]).sin() * (0.5 * p[1]).cos();
+    block.map(|v| ((0.15 + 0.8 * v) * shade * 255.0).round().clamp(0.0, 255.0) as u8)
+}
+
+fn view(eye: [f64; 3]) -> View {
+    scaled_view(eye, 1)
+}
+
+/// The view from `eye` with `s` times the pixels per side.
+fn scaled_view(eye: [f64; 3], s: u32) -> View {
+    let k = f64::from(s);
+    View {
+        camera: Camera {
+            model: Model::SimpleRadial {
+                f: 1200.0 * k,
+                cx: 512.0 * k,
+                cy: 384.0 * k,
+                k: -0.02,
+            },
+            width: 1024 * s,
+            height: 768 * s,
+        },
+        pose: look_at(eye, [0.0, 0.0, 5.0], [0.0, 0.0, 1.0]),
+    }
+}
+
+/// What a camera at `eye` records of the exact surface: the procedural colour averaged over
+/// each pixel (3 × 3 samples, as a lens and sensor integrate), and which pixels show it.
+fn photograph(exact: &Mesh, eye: [f64; 3]) -> (image::RgbImage, Vec<bool>) {
+    const S: u32 = 3;
+    let (fine, fine_mask) = render(exact, &scaled_view(eye, S), |h| {
+        colour(hit_position(exact, h))
+    });
+    let (w, h) = (fine.width() / S, fine.height() / S);
+    let mut img = image::RgbImage::new(w, h);
+    let mut mask = vec![false; (w * h) as usize];
+    for y in 0..h {
+        for x in 0..w {
+            let mut sum = [0u32; 3];
+            let mut hits = 0;
+            for j in 0..S {
+                for i in 0..S {
+                    let (fx, fy) = (x * S + i, y * S + j);
+                    let p = fine.get_pixel(fx, fy);
+                    for c in 0..3 {
+                        sum[c] += u32::from(p[c]);
+                    }
+                    hits += u32::from(fine_mask[(fy * fine.width() + fx) as usize]);
+                }
+            }
+            img.put_pixel(
+                x,
+                y,
+                image::Rgb(sum.map(|v| ((v + S * S / 2) / (S * S)) as u8)),
+            );
+            // Pixels wholly on the surface (edge pixels mix in the background).
+            mask[(y * w + x) as usize] = hits == S * S;
+        }
+    }
+    (img, mask)
+}
+
+/// Camera centres of the eight views on a circular orbit (radius 110 m, 100 m up).
+fn orbit_eyes() -> Vec<[f64; 3]> {
+    (0..8)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 8.0;
+            [110.0 * a.cos(), 110.0 * a.sin(), 100.0]
+        })
+        .collect()
+}
+
+/// A camera centre between two orbit positions, lower: not used for texturing.
+fn held_out_eye() -> [f64; 3] {
+    let a = 1.5 * std::f64::consts::TAU / 8.0;
+    [95.0 * a.cos(), 95.0 * a.sin(), 80.0]
+}
+
+fn held_out() -> View {
+    view(held_out_eye())
+}
+
+/// Points sampled on the exact surface (4 per m², deterministic), with exact normals.
+fn samples(m: &Mesh) -> (Vec<[f64; 3]>, Vec<[f32; 3]>) {
+    let mut rng = city::Rng(7);
+    let (mut p, mut n) = (Vec::new(), Vec::new());
+    for f in &m.faces {
+        let [a, b, c] = f.map(|i| m.vertices[i as usize]);
+        let u: [f64; 3] = std::array::from_fn(|k| b[k] - a[k]);
+        let v: [f64; 3] = std::array::from_fn(|k| c[k] - a[k]);
+        let cr = citytile::mesh::cross(u, v);
+        let area = 0.5 * (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+        let count = (4.0 * area + rng.uniform()).floor() as usize;
+        for _ in 0..count {
+            let (mut s, mut t) = (rng.uniform(), rng.uniform());
+            if s + t > 1.0 {
+                (s, t) = (1.0 - s, 1.0 - t);
+            }
+            let q: [f64; 3] = std::array::from_fn(|k| a[k] + s * u[k] + t * v[k]);
+            // The ground under a building is inside it: no sensor sees it.
+            let under = BUILDINGS.iter().any(|b| {
+                q[2] < 1e-9
+                    && q[0] > b[0]
+                    && q[0] < b[0] + b[2]
+                    && q[1] > b[1]
+                    && q[1] < b[1] + b[3]
+            });
+            if !under {
+                p.push(q);
+                n.push(cr.map(|c| (c / (2.0 * area)) as f32));
+            }
+        }
+    }
+    (p, n)
+}
+
+fn reconstruction(exact: &Mesh) -> Mesh {
+    let (p, n) = samples(exact);
+    // The cell from the point density, as a build chooses it (0.63 m here).
+    let s = Settings {
+        resolution: Resolution::Auto,
+        ..Settings::default()
+    };
+    reconstruct(&p, Some(&n), &s).unwrap().0
+}
+
+/// Colour at a hit on the reconstruction from per-vertex colours (linear across the face).
+fn vertex_shade(mesh: &Mesh, vc: &[[u8; 3]], h: &Hit) -> [u8; 3] {
+    let f = mesh.faces[h.face as usize];
+    std::array::from_fn(|c| {
+        (0..3)
+            .map(|i| h.bary[i] * f64::from(vc[f[i] as usize][c]))
+            .sum::<f64>()
+            .round() as u8
+    })
+}
+
+/// The held-out render of a textured mesh and its PSNR against the truth's, over the pixels
+/// both show. The renders and an error image go to `target/test-artifacts/texture_bake/`.
+fn score(name: &str, t: &Textured, truth_img: &image::RgbImage, truth_mask: &[bool]) -> f64 {
+    let (img, mask) = render(&t.mesh, &held_out(), |h| {
+        let src = t.source_vertex[t.mesh.faces[h.face as usize][0] as usize];
+        let vc = colour(t.mesh.vertices[src as usize]);
+        sample(t, h.face as usize, h.bary, vc)
+    });
+    compare(name, &img, &mask, truth_img, truth_mask)
+}
+
+fn compare(
+    name: &str,
+    img: &image::RgbImage,
+    mask: &[bool],
+    truth_img: &image::RgbImage,
+    truth_mask: &[bool],
+) -> f64 {
+    let both: Vec<bool> = mask.iter().zip(truth_mask).map(|(a, b)| *a && *b).collect();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_bake");
+    std::fs::create_dir_all(&dir).unwrap();
+    img.save(dir.join(format!("{name}.png"))).unwrap();
+    let mut diff = img.clone();
+    for ((p, q), m) in diff.pixels_mut().zip(truth_img.pixels()).zip(&both) {
+        let e = (0..3)
+            .map(|c| (i32::from(p[c]) - i32::from(q[c])).unsigned_abs())
+            .max()
+            .unwrap();
+        *p = if *m {
+            image::Rgb([e.min(255) as u8; 3])
+        } else {
+            image::Rgb([0, 0, 80])
+        };
+    }
+    diff.save(dir.join(format!("{name}_error.png"))).unwrap();
+    truth_img.save(dir.join("truth.png")).unwrap();
+    psnr(truth_img, img, &both)
+}
+
+/// Measured on this project's machine (held-out PSNR): the exact surface textured 31.2 dB —
+/// what projection, atlas and two bilinear resamplings lose; the reconstruction textured
+/// 20.6 dB, Algorithm 1 (no depth test) 18.9 dB, vertex colours 15.6 dB. The gap
+/// from 31 dB is the reconstruction's geometry: screened Poisson on 4 points/m² leaves the
+/// ground within a few centimetres but dimpled by up to half a cell where the sampling is
+/// locally sparse (the references do the same: see the README's mesh→truth figures), and it
+/// rounds the walls' feet, so the block edges land a pixel or two off from another view.
+/// The bounds keep margins of 0.7–1.7 dB.
+#[test]
+fn textured_reconstruction_matches_the_held_out_view() {
+    let exact = truth();
+    let views: Vec<View> = orbit_eyes().into_iter().map(view).collect();
+    let images: Vec<image::RgbImage> = orbit_eyes()
+        .into_iter()
+        .map(|e| photograph(&exact, e).0)
+        .collect();
+    let (truth_img, truth_mask) = photograph(&exact, held_out_eye());
+    let shown = truth_mask.iter().filter(|&&m| m).count();
+    assert!(
+        shown > 300_000,
+        "the held-out view shows the city ({shown} px)"
+    );
+    let opts = SelectOptions::default();
+    let atlas = AtlasOptions::default();
+
+    // The exact surface: only the texturing itself can lose anything.
+    let choice = select_views(&exact, &views, &opts);
+    let exact_tex = bake(&exact, &views, &images, &choice, &atlas);
+    let exact_psnr = score("exact_textured", &exact_tex, &truth_img, &truth_mask);
+
+    let mesh = reconstruction(&exact);
+    assert!(mesh.faces.len() > 50_000, "{} faces", mesh.faces.len());
+    let choice = select_views(&mesh, &views, &opts);
+    let tex = bake(&mesh, &views, &images, &choice, &atlas);
+    let alg1_choice = select_views(
+        &mesh,
+        &views,
+        &SelectOptions {
+            occlusion: false,
+            ..opts
+        },
+    );
+    let alg1 = bake(&mesh, &views, &images, &alg1_choice, &atlas);
+
+    // The baked mesh is the input, vertices split per chart.
+    assert_eq!(tex.mesh.faces.len(), mesh.faces.len());
+    for (f, g) in tex.mesh.faces.iter().zip(&mesh.faces) {
+        for k in 0..3 {
+            assert_eq!(tex.source_vertex[f[k] as usize], g[k]);
+            assert_eq!(
+                tex.mesh.vertices[f[k] as usize],
+                mesh.vertices[g[k] as usize]
+            );
+        }
+    }
+    assert!(tex.uv.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
+    assert!(tex.atlas.width() <= 4096 && tex.atlas.height() <= 4096);
+
+    let textured = score("textured", &tex, &truth_img, &truth_mask);
+    let algorithm1 = score("algorithm1", &alg1, &truth_img, &truth_mask);
+    let vc: Vec<[u8; 3]> = mesh.vertices.iter().map(|v| colour(*v)).collect();
+    let (vimg, vmask) = render(&mesh, &held_out(), |h| vertex_shade(&mesh, &vc, h));
+    let vertex = compare("vertex_colours", &vimg, &vmask, &truth_img, &truth_mask);
+    let seen = choice.iter().filter(|c| c.is_some()).count();
+    eprintln!(
+        "faces {} (seen {seen}), atlas {}×{} at scale {:.2}; held-out PSNR: exact surface \
+         {exact_psnr:.2} dB, textured {textured:.2} dB, Algorithm 1 {algorithm1:.2} dB, \
+         vertex colours {vertex:.2} dB",
+        mesh.faces.len(),
+        tex.atlas.width(),
+        tex.atlas.height(),
+        tex.scale
+    );
+    assert!(
+        exact_psnr > 29.5,
+        "exact surface textured {exact_psnr:.2} dB"
+    );
+    assert!(textured > 19.0, "textured {textured:.2} dB");
+    assert!(
+        textured > vertex + 3.5,
+        "textured {textured:.2} vs vertex colours {vertex:.2}"
+    );
+    assert!(
+        textured > algorithm1 + 1.0,
+        "textured {textured:.2} vs Algorithm 1 {algorithm1:.2}"
+    );
+
+    glb_passes_the_validator(&tex);
+}
+
+/// Crops shrink, all by one factor, when they do not fit the largest atlas.
+#[test]
+fn crops_shrink_to_fit_a_small_atlas() {
+    let exact = truth();
+    let eyes = orbit_eyes();
+    let views: Vec<View> = eyes.iter().map(|&e| view(e)).collect();
+    let images: Vec<image::RgbImage> = views
+        .iter()
+        .map(|v| image::RgbImage::from_pixel(v.camera.width, v.camera.height, image::Rgb([9; 3])))
+        .collect();
+    let choice = select_views(&exact, &views, &SelectOptions::default());
+    let big = bake(&exact, &views, &images, &choice, &AtlasOptions::default());
+    let small = bake(
+        &exact,
+        &views,
+        &images,
+        &choice,
+        &AtlasOptions { max_size: 1024 },
+    );
+    assert_eq!(big.scale, 1.0);
+    assert!(small.scale < 0.75, "scale {}", small.scale);
+    assert!(small.atlas.width() <= 1024 && small.atlas.height() <= 1024);
+    // Same UV layout per face up to the packing: every corner still inside the atlas.
+    assert!(small.uv.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
+    assert_eq!(small.mesh.faces.len(), exact.faces.len());
+}
+
+/// The textured tile as a GLB (atlas as PNG) through the Khronos glTF validator.
+fn glb_passes_the_validator(t: &Textured) {
+    let mut png = Vec::new();
+    t.atlas
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    let texture = citytile::glb::GlbTexture {
+        uv: &t.uv,
+        textured: &t.textured,
+        image: &png,
+        mime: "image/png",
+    };
+    let glb =
+        citytile::glb::write_glb_with(&t.mesh, [0.0, 0.0, 10.0], [0.0, 30.0], None, Some(&texture))
+            .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("textured.glb");
+    std::fs::write(&path, &glb).unwrap();
+    // The GLB reads back with its texture coordinates and image.
+    let g = gltf::Gltf::from_slice(&glb).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let prim = g.meshes().next().unwrap().primitives().next().unwrap();
+    let reader = prim.reader(|_| Some(blob));
+    let uv: Vec<[f32; 2]> = reader.read_tex_coords(0).unwrap().into_f32().collect();
+    assert_eq!(uv, t.uv);
+    let info = prim
+        .material()
+        .pbr_metallic_roughness()
+        .base_color_texture()
+        .expect("a base colour texture");
+    let gltf::image::Source::View { view, mime_type } = info.texture().source().source() else {
+        panic!("the image is not in the GLB");
+    };
+    assert_eq!(mime_type, "image/png");
+    let bytes = &blob[view.offset()..view.offset() + view.length()];
+    let back = image::load_from_memory(bytes).unwrap().to_rgb8();
+    assert_eq!(back, t.atlas);
+
+    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
+    assert!(
+        web.join("node_modules/gltf-validator").is_dir(),
+        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
+        web.display()
+    );
+    let out = std::process::Command::new("node")
+        .arg(web.join("validate_gltf.mjs"))
+        .arg(&path)
+        .output()
+        .expect("node runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_str(
+        String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
+    assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
+}
