@@ -11,8 +11,9 @@ use citytile::mesh::Mesh;
 use citytile::reconstruct::{reconstruct, Resolution, Settings};
 use citytile::texture::atlas::{bake, sample, AtlasOptions, Textured};
 use citytile::texture::camera::{Camera, Model};
+use citytile::texture::levelling::{apply_levels, estimate_levels, Level, LevelOptions};
 use citytile::texture::render::{hit_position, psnr, render, Hit};
-use citytile::texture::views::{look_at, select_views, SelectOptions, View};
+use citytile::texture::views::{candidates, look_at, select_views, SelectOptions, View};
 use std::path::Path;
 
 #[path = "../tools/src/city.rs"]
@@ -286,15 +287,50 @@ fn compare(
 /// locally sparse (the references do the same: see the README's mesh→truth figures), and it
 /// rounds the walls' feet, so the block edges land a pixel or two off from another view.
 /// The bounds keep margins of 0.7–1.7 dB.
+/// The synthetic set-up, made once for all tests of this file.
+struct Scene {
+    exact: Mesh,
+    views: Vec<View>,
+    images: Vec<image::RgbImage>,
+    truth_img: image::RgbImage,
+    truth_mask: Vec<bool>,
+    mesh: Mesh,
+}
+
+fn scene() -> &'static Scene {
+    static SCENE: std::sync::OnceLock<Scene> = std::sync::OnceLock::new();
+    SCENE.get_or_init(|| {
+        let exact = truth();
+        let views: Vec<View> = orbit_eyes().into_iter().map(view).collect();
+        let images: Vec<image::RgbImage> = orbit_eyes()
+            .into_iter()
+            .map(|e| photograph(&exact, e).0)
+            .collect();
+        let (truth_img, truth_mask) = photograph(&exact, held_out_eye());
+        let mesh = reconstruction(&exact);
+        Scene {
+            exact,
+            views,
+            images,
+            truth_img,
+            truth_mask,
+            mesh,
+        }
+    })
+}
+
 #[test]
 fn textured_reconstruction_matches_the_held_out_view() {
-    let exact = truth();
-    let views: Vec<View> = orbit_eyes().into_iter().map(view).collect();
-    let images: Vec<image::RgbImage> = orbit_eyes()
-        .into_iter()
-        .map(|e| photograph(&exact, e).0)
-        .collect();
-    let (truth_img, truth_mask) = photograph(&exact, held_out_eye());
+    let Scene {
+        exact,
+        views,
+        images,
+        truth_img,
+        truth_mask,
+        mesh,
+    } = scene();
+    let (exact, views, images, truth_img, truth_mask, mesh) =
+        (exact, views, images, truth_img, truth_mask, mesh);
     let shown = truth_mask.iter().filter(|&&m| m).count();
     assert!(
         shown > 300_000,
@@ -304,23 +340,22 @@ fn textured_reconstruction_matches_the_held_out_view() {
     let atlas = AtlasOptions::default();
 
     // The exact surface: only the texturing itself can lose anything.
-    let choice = select_views(&exact, &views, &opts);
-    let exact_tex = bake(&exact, &views, &images, &choice, &atlas);
-    let exact_psnr = score("exact_textured", &exact_tex, &truth_img, &truth_mask);
+    let choice = select_views(exact, views, &opts);
+    let exact_tex = bake(exact, views, images, &choice, &atlas);
+    let exact_psnr = score("exact_textured", &exact_tex, truth_img, truth_mask);
 
-    let mesh = reconstruction(&exact);
     assert!(mesh.faces.len() > 50_000, "{} faces", mesh.faces.len());
-    let choice = select_views(&mesh, &views, &opts);
-    let tex = bake(&mesh, &views, &images, &choice, &atlas);
+    let choice = select_views(mesh, views, &opts);
+    let tex = bake(mesh, views, images, &choice, &atlas);
     let alg1_choice = select_views(
-        &mesh,
-        &views,
+        mesh,
+        views,
         &SelectOptions {
             occlusion: false,
             ..opts
         },
     );
-    let alg1 = bake(&mesh, &views, &images, &alg1_choice, &atlas);
+    let alg1 = bake(mesh, views, images, &alg1_choice, &atlas);
 
     // The baked mesh is the input, vertices split per chart.
     assert_eq!(tex.mesh.faces.len(), mesh.faces.len());
@@ -336,11 +371,11 @@ fn textured_reconstruction_matches_the_held_out_view() {
     assert!(tex.uv.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
     assert!(tex.atlas.width() <= 4096 && tex.atlas.height() <= 4096);
 
-    let textured = score("textured", &tex, &truth_img, &truth_mask);
-    let algorithm1 = score("algorithm1", &alg1, &truth_img, &truth_mask);
+    let textured = score("textured", &tex, truth_img, truth_mask);
+    let algorithm1 = score("algorithm1", &alg1, truth_img, truth_mask);
     let vc: Vec<[u8; 3]> = mesh.vertices.iter().map(|v| colour(*v)).collect();
-    let (vimg, vmask) = render(&mesh, &held_out(), |h| vertex_shade(&mesh, &vc, h));
-    let vertex = compare("vertex_colours", &vimg, &vmask, &truth_img, &truth_mask);
+    let (vimg, vmask) = render(mesh, &held_out(), |h| vertex_shade(mesh, &vc, h));
+    let vertex = compare("vertex_colours", &vimg, &vmask, truth_img, truth_mask);
     let seen = choice.iter().filter(|c| c.is_some()).count();
     eprintln!(
         "faces {} (seen {seen}), atlas {}×{} at scale {:.2}; held-out PSNR: exact surface \
@@ -366,6 +401,102 @@ fn textured_reconstruction_matches_the_held_out_view() {
     );
 
     glb_passes_the_validator(&tex);
+}
+
+/// Views photographed under different light (a gain and an offset per view and channel,
+/// averaging to none): the textured city shows seams between charts and loses PSNR; levelling
+/// the views against each other on the faces they share recovers most of it.
+#[test]
+fn levelling_removes_the_lighting_differences_between_views() {
+    let s = scene();
+    let mut rng = city::Rng(11);
+    let n = s.views.len();
+    // Gains 0.7–1.3 and offsets ±30 levels, shifted so that their means are 1 and 0.
+    let mut gain: Vec<[f64; 3]> = (0..n)
+        .map(|_| std::array::from_fn(|_| 0.7 + 0.6 * rng.uniform()))
+        .collect();
+    let mut offset: Vec<[f64; 3]> = (0..n)
+        .map(|_| std::array::from_fn(|_| 60.0 * rng.uniform() - 30.0))
+        .collect();
+    for k in 0..3 {
+        let (mg, mo) = (
+            gain.iter().map(|g| g[k]).sum::<f64>() / n as f64,
+            offset.iter().map(|o| o[k]).sum::<f64>() / n as f64,
+        );
+        gain.iter_mut().for_each(|g| g[k] += 1.0 - mg);
+        offset.iter_mut().for_each(|o| o[k] -= mo);
+    }
+    let lit: Vec<image::RgbImage> = s
+        .images
+        .iter()
+        .enumerate()
+        .map(|(i, img)| {
+            let l = Level {
+                gain: gain[i],
+                offset: offset[i],
+            };
+            let mut out = img.clone();
+            out.pixels_mut().for_each(|p| p.0 = l.apply(p.0));
+            out
+        })
+        .collect();
+    let opts = SelectOptions::default();
+    let cands = candidates(&s.mesh, &s.views, &opts);
+    let choice = select_views(&s.mesh, &s.views, &opts);
+    let atlas = AtlasOptions::default();
+    let plain = score(
+        "textured",
+        &bake(&s.mesh, &s.views, &s.images, &choice, &atlas),
+        &s.truth_img,
+        &s.truth_mask,
+    );
+    let unlevelled = score(
+        "lit_unlevelled",
+        &bake(&s.mesh, &s.views, &lit, &choice, &atlas),
+        &s.truth_img,
+        &s.truth_mask,
+    );
+    let levels = estimate_levels(&s.mesh, &s.views, &lit, &cands, &LevelOptions::default());
+    let levelled_images = apply_levels(&lit, &levels);
+    let levelled = score(
+        "lit_levelled",
+        &bake(&s.mesh, &s.views, &levelled_images, &choice, &atlas),
+        &s.truth_img,
+        &s.truth_mask,
+    );
+    // The corrections undo the lighting: g'·(g·c + o) + o' ≈ c.
+    let mut worst = 0.0f64;
+    let mut before = 0.0f64;
+    for i in 0..n {
+        for k in 0..3 {
+            before = before.max((128.0 * (gain[i][k] - 1.0) + offset[i][k]).abs());
+            let total_gain = levels[i].gain[k] * gain[i][k];
+            let total_offset = levels[i].gain[k] * offset[i][k] + levels[i].offset[k];
+            // Net error on a mid-grey level, in 8-bit levels.
+            worst = worst.max((128.0 * (total_gain - 1.0) + total_offset).abs());
+        }
+    }
+    eprintln!(
+        "held-out PSNR: plain {plain:.2} dB, lit {unlevelled:.2} dB, lit and levelled \
+         {levelled:.2} dB; largest error on grey: {before:.1} levels lit, {worst:.1} levelled"
+    );
+    assert!(
+        unlevelled < plain - 1.0,
+        "the lighting should cost PSNR: {unlevelled:.2} vs {plain:.2}"
+    );
+    assert!(
+        levelled > unlevelled + 1.0,
+        "levelled {levelled:.2} vs unlevelled {unlevelled:.2}"
+    );
+    assert!(
+        levelled > plain - 0.5,
+        "levelled {levelled:.2} vs plain {plain:.2}"
+    );
+    // Not to zero: the brightest views clip at 255, which no gain undoes.
+    assert!(
+        worst < before / 5.0,
+        "net error {worst:.1} levels (lit: {before:.1})"
+    );
 }
 
 /// Crops shrink, all by one factor, when they do not fit the largest atlas.

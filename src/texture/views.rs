@@ -130,8 +130,28 @@ fn raster(z: &mut [f32], w: usize, h: usize, a: [f64; 3], b: [f64; 3], c: [f64; 
     }
 }
 
-/// The view each face takes (`None`: no view sees it), in face order.
+/// The view each face takes (`None`: no view sees it), in face order: among its candidates
+/// ([`candidates`]) the one in which it projects to the largest area.
 pub fn select_views(mesh: &Mesh, views: &[View], opts: &SelectOptions) -> Vec<Option<u32>> {
+    candidates(mesh, views, opts)
+        .into_iter()
+        .map(|c| {
+            c.iter()
+                .fold(None, |best: Option<(u32, f64)>, &(v, a)| {
+                    if best.is_none_or(|(_, b)| a > b) {
+                        Some((v, a))
+                    } else {
+                        best
+                    }
+                })
+                .map(|b| b.0)
+        })
+        .collect()
+}
+
+/// Per face, the views that see it (inside the image, facing the camera within `max_angle`,
+/// not occluded when `occlusion` is on) with its projected area there (px²), in view order.
+pub fn candidates(mesh: &Mesh, views: &[View], opts: &SelectOptions) -> Vec<Vec<(u32, f64)>> {
     let buffers: Vec<Option<DepthBuffer>> = views
         .par_iter()
         .map(|v| {
@@ -148,7 +168,7 @@ pub fn select_views(mesh: &Mesh, views: &[View], opts: &SelectOptions) -> Vec<Op
             let p = f.map(|i| mesh.vertices[i as usize]);
             let n = normal(p);
             let g: [f64; 3] = std::array::from_fn(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0);
-            let mut best: Option<(u32, f64)> = None;
+            let mut out = Vec::new();
             for (vi, v) in views.iter().enumerate() {
                 let d: [f64; 3] = std::array::from_fn(|k| centres[vi][k] - g[k]);
                 let dl = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -188,11 +208,9 @@ pub fn select_views(mesh: &Mesh, views: &[View], opts: &SelectOptions) -> Vec<Op
                     * ((uv[1][0] - uv[0][0]) * (uv[2][1] - uv[0][1])
                         - (uv[1][1] - uv[0][1]) * (uv[2][0] - uv[0][0]))
                         .abs();
-                if best.is_none_or(|(_, a)| area > a) {
-                    best = Some((vi as u32, area));
-                }
+                out.push((vi as u32, area));
             }
-            best.map(|b| b.0)
+            out
         })
         .collect()
 }
