@@ -9,9 +9,9 @@
 
 use citytile::mesh::Mesh;
 use citytile::reconstruct::{reconstruct, Resolution, Settings};
-use citytile::texture::atlas::{bake, sample, AtlasOptions, Textured};
+use citytile::texture::atlas::{bake, bake_levelled, sample, AtlasOptions, Textured};
 use citytile::texture::camera::{Camera, Model};
-use citytile::texture::levelling::{apply_levels, estimate_levels, Level, LevelOptions};
+use citytile::texture::levelling::{estimate_levels, Level, LevelOptions};
 use citytile::texture::render::{hit_position, psnr, render, Hit};
 use citytile::texture::views::{candidates, look_at, select_views, SelectOptions, View};
 use std::path::Path;
@@ -457,10 +457,9 @@ fn levelling_removes_the_lighting_differences_between_views() {
         &s.truth_mask,
     );
     let levels = estimate_levels(&s.mesh, &s.views, &lit, &cands, &LevelOptions::default());
-    let levelled_images = apply_levels(&lit, &levels);
     let levelled = score(
         "lit_levelled",
-        &bake(&s.mesh, &s.views, &levelled_images, &choice, &atlas),
+        &bake_levelled(&s.mesh, &s.views, &lit, &choice, &levels, &atlas),
         &s.truth_img,
         &s.truth_mask,
     );

@@ -9,6 +9,7 @@
 //! pixel everywhere, as a coarser LOD level would have). Faces no view sees take a white patch
 //! and keep their vertex colour (glTF multiplies `COLOR_0` with the base colour texture).
 
+use super::levelling::Level;
 use super::views::View;
 use crate::mesh::Mesh;
 
@@ -63,7 +64,22 @@ pub fn bake(
     choice: &[Option<u32>],
     opts: &AtlasOptions,
 ) -> Textured {
+    let identity = vec![Level::default(); views.len()];
+    bake_levelled(mesh, views, images, choice, &identity, opts)
+}
+
+/// [`bake`], each crop corrected by its view's colour level as it is copied
+/// ([`super::levelling::estimate_levels`]), so no levelled copy of the images is needed.
+pub fn bake_levelled(
+    mesh: &Mesh,
+    views: &[View],
+    images: &[image::RgbImage],
+    choice: &[Option<u32>],
+    levels: &[Level],
+    opts: &AtlasOptions,
+) -> Textured {
     assert_eq!(views.len(), images.len());
+    assert_eq!(views.len(), levels.len());
     assert_eq!(choice.len(), mesh.faces.len());
     let charts = charts(mesh, views, choice);
     let untextured: Vec<u32> = (0..mesh.faces.len() as u32)
@@ -112,13 +128,15 @@ pub fn bake(
         let place = places[ci];
         let v = &views[c.view as usize];
         let img = &images[c.view as usize];
+        let level = &levels[c.view as usize];
         // Copy the crop: each atlas texel centre maps back to image coordinates.
         let s = sizes(scale)[ci];
         for ty in 0..s[1] {
             for tx in 0..s[0] {
                 let ix = c.lo[0] + (f64::from(tx) + 0.5 - f64::from(PAD)) / scale;
                 let iy = c.lo[1] + (f64::from(ty) + 0.5 - f64::from(PAD)) / scale;
-                atlas.put_pixel(place[0] + tx, place[1] + ty, bilinear(img, ix, iy));
+                let px = level.apply(bilinear(img, ix, iy).0);
+                atlas.put_pixel(place[0] + tx, place[1] + ty, image::Rgb(px));
             }
         }
         let mut local: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();

@@ -54,6 +54,9 @@ pub struct LevelOptions {
     pub huber: f64,
     /// Reweighting rounds.
     pub rounds: usize,
+    /// Faces to sample at most (evenly, by index): a handful of unknowns per view needs far
+    /// fewer than a tile has, and each face costs its views' pairs.
+    pub max_faces: usize,
 }
 
 impl Default for LevelOptions {
@@ -62,6 +65,7 @@ impl Default for LevelOptions {
             regularisation: 0.01,
             huber: 20.0,
             rounds: 4,
+            max_faces: 50_000,
         }
     }
 }
@@ -79,10 +83,15 @@ pub fn estimate_levels(
     // Observations: per face seen by two or more views, (view, colour) at the centroid.
     let mut obs: Vec<Vec<(usize, [f64; 3])>> = Vec::new();
     let mut seen = vec![0usize; nv];
-    for (f, c) in mesh.faces.iter().zip(candidates) {
-        if c.len() < 2 {
-            continue;
-        }
+    let shared = candidates.iter().filter(|c| c.len() >= 2).count();
+    let stride = shared.div_ceil(opts.max_faces.max(1)).max(1);
+    let sampled = mesh
+        .faces
+        .iter()
+        .zip(candidates)
+        .filter(|(_, c)| c.len() >= 2)
+        .step_by(stride);
+    for (f, c) in sampled {
         let g: [f64; 3] = std::array::from_fn(|k| {
             f.iter().map(|&v| mesh.vertices[v as usize][k]).sum::<f64>() / 3.0
         });
@@ -211,21 +220,6 @@ fn solve_dense(mut a: Vec<f64>, mut b: Vec<f64>, n: usize) -> Vec<f64> {
         };
     }
     x
-}
-
-/// The images with their views' corrections applied.
-pub fn apply_levels(images: &[image::RgbImage], levels: &[Level]) -> Vec<image::RgbImage> {
-    images
-        .iter()
-        .zip(levels)
-        .map(|(img, l)| {
-            let mut out = img.clone();
-            for p in out.pixels_mut() {
-                p.0 = l.apply(p.0);
-            }
-            out
-        })
-        .collect()
 }
 
 #[cfg(test)]

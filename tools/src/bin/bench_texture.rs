@@ -1,0 +1,228 @@
+//! Texturing benchmark (issue: texturing). A 1.3M-face tile (a 320 m synthetic city: ground and
+//! boxes, 0.4 m quads) with 2, 4, 8 and 16 views of 4000 × 3000 on a circular orbit: time and
+//! peak RSS of texturing it (candidate views with depth buffers, view selection, colour
+//! levelling, atlas), each view count in its own process so peak RSS is its own.
+//!
+//! Run: `cargo run --release -p citytile-tools --bin bench_texture` (no data written).
+
+use citytile::mesh::Mesh;
+use citytile::texture::atlas::{bake_levelled, AtlasOptions};
+use citytile::texture::camera::{Camera, Model};
+use citytile::texture::levelling::{estimate_levels, LevelOptions};
+use citytile::texture::render::{hit_position, render};
+use citytile::texture::views::{candidates, look_at, SelectOptions, View};
+use std::time::Instant;
+
+fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
+    let base = m.vertices.len() as u32;
+    for j in 0..=nv {
+        for i in 0..=nu {
+            let (a, b) = (i as f64 / nu as f64, j as f64 / nv as f64);
+            m.vertices
+                .push(std::array::from_fn(|k| o[k] + a * u[k] + b * v[k]));
+        }
+    }
+    let w = nu as u32 + 1;
+    for j in 0..nv as u32 {
+        for i in 0..nu as u32 {
+            let p = base + j * w + i;
+            m.faces.push([p, p + 1, p + w + 1]);
+            m.faces.push([p, p + w + 1, p + w]);
+        }
+    }
+}
+
+/// Ground of 320 m in 0.4 m quads and a 6 × 6 grid of boxes (roofs and walls in 1 m quads).
+fn city() -> Mesh {
+    let mut m = Mesh::default();
+    quads(
+        &mut m,
+        [-160.0, -160.0, 0.0],
+        [320.0, 0.0, 0.0],
+        [0.0, 320.0, 0.0],
+        800,
+        800,
+    );
+    for i in 0..6 {
+        for j in 0..6 {
+            let (x, y) = (-140.0 + 48.0 * i as f64, -140.0 + 48.0 * j as f64);
+            let (w, d, h) = (20.0, 16.0, 8.0 + 5.0 * ((i * 7 + j * 3) % 6) as f64);
+            let (nw, nd, nh) = (20, 16, h as usize);
+            quads(&mut m, [x, y, h], [w, 0.0, 0.0], [0.0, d, 0.0], nw, nd);
+            quads(&mut m, [x, y, 0.0], [w, 0.0, 0.0], [0.0, 0.0, h], nw, nh);
+            quads(
+                &mut m,
+                [x + w, y, 0.0],
+                [0.0, d, 0.0],
+                [0.0, 0.0, h],
+                nd,
+                nh,
+            );
+            quads(
+                &mut m,
+                [x + w, y + d, 0.0],
+                [-w, 0.0, 0.0],
+                [0.0, 0.0, h],
+                nw,
+                nh,
+            );
+            quads(
+                &mut m,
+                [x, y + d, 0.0],
+                [0.0, -d, 0.0],
+                [0.0, 0.0, h],
+                nd,
+                nh,
+            );
+        }
+    }
+    m
+}
+
+fn colour(p: [f64; 3]) -> [u8; 3] {
+    let c = p.map(|v| (v / 1.5).floor() as i64);
+    let h = ((c[0] * 73_856_093) ^ (c[1] * 19_349_663) ^ (c[2] * 83_492_791))
+        .wrapping_mul(0x5851_f42d_4c95_7f2d);
+    [(h >> 40) as u8, (h >> 24) as u8, (h >> 8) as u8]
+}
+
+fn views(n: usize) -> Vec<View> {
+    (0..n)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / n as f64;
+            View {
+                camera: Camera {
+                    model: Model::SimpleRadial {
+                        f: 3600.0,
+                        cx: 2000.0,
+                        cy: 1500.0,
+                        k: -0.02,
+                    },
+                    width: 4000,
+                    height: 3000,
+                },
+                pose: look_at(
+                    [330.0 * a.cos(), 330.0 * a.sin(), 300.0],
+                    [0.0, 0.0, 0.0],
+                    [0.0, 0.0, 1.0],
+                ),
+            }
+        })
+        .collect()
+}
+
+/// One measurement (child process): prints a JSON line.
+fn run(n: usize) {
+    let mesh = city();
+    let vs = views(n);
+    let t = Instant::now();
+    let images: Vec<image::RgbImage> = vs
+        .iter()
+        .map(|v| render(&mesh, v, |h| colour(hit_position(&mesh, h))).0)
+        .collect();
+    let render_s = t.elapsed().as_secs_f64();
+    // Rendering the test images is not texturing: reset the high-water mark (Linux
+    // `clear_refs` 5) so peak RSS counts the images held and what texturing adds.
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+    let rss_images = citytile::ingest::run::peak_rss_bytes().unwrap_or(0);
+    let t = Instant::now();
+    let cands = candidates(&mesh, &vs, &SelectOptions::default());
+    let t_cand = t.elapsed().as_secs_f64();
+    let choice: Vec<Option<u32>> = cands
+        .iter()
+        .map(|c| {
+            c.iter()
+                .fold(None, |b: Option<(u32, f64)>, &(v, a)| {
+                    if b.is_none_or(|(_, x)| a > x) {
+                        Some((v, a))
+                    } else {
+                        b
+                    }
+                })
+                .map(|b| b.0)
+        })
+        .collect();
+    let t = Instant::now();
+    let levels = estimate_levels(&mesh, &vs, &images, &cands, &LevelOptions::default());
+    let t_level = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let tex = bake_levelled(
+        &mesh,
+        &vs,
+        &images,
+        &choice,
+        &levels,
+        &AtlasOptions::default(),
+    );
+    let t_bake = t.elapsed().as_secs_f64();
+    println!(
+        "{}",
+        serde_json::json!({
+            "views": n,
+            "faces": mesh.faces.len(),
+            "render_s": render_s,
+            "candidates_s": t_cand,
+            "levelling_s": t_level,
+            "atlas_s": t_bake,
+            "texturing_s": t_cand + t_level + t_bake,
+            "atlas": [tex.atlas.width(), tex.atlas.height()],
+            "atlas_scale": tex.scale,
+            "rss_images": rss_images,
+            "peak_rss": citytile::ingest::run::peak_rss_bytes().unwrap_or(0),
+        })
+    );
+}
+
+fn main() -> anyhow::Result<()> {
+    if let Some(n) = std::env::args().nth(1) {
+        run(n.parse()?);
+        return Ok(());
+    }
+    println!("(peak RSS from the start of texturing, the decoded images already held; at start:");
+    println!(" RSS then, mostly the images, 36 MB per 4000×3000 view)\n");
+    println!(
+        "{:>5} {:>9} {:>11} {:>11} {:>11} {:>11} {:>11} {:>12} {:>13}",
+        "views",
+        "faces",
+        "texture s",
+        "candid. s",
+        "levels s",
+        "atlas s",
+        "atlas",
+        "peak RSS MB",
+        "at start MB"
+    );
+    let mut first: Option<(f64, f64)> = None;
+    for n in [2usize, 4, 8, 16] {
+        let out = std::process::Command::new(std::env::current_exe()?)
+            .arg(n.to_string())
+            .output()?;
+        anyhow::ensure!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+        let f = |k: &str| v[k].as_f64().unwrap_or(0.0);
+        let mb = |k: &str| f(k) / 1e6;
+        println!(
+            "{:>5} {:>9} {:>11.2} {:>11.2} {:>11.2} {:>11.2} {:>11} {:>12.0} {:>13.0}",
+            n,
+            v["faces"],
+            f("texturing_s"),
+            f("candidates_s"),
+            f("levelling_s"),
+            f("atlas_s"),
+            format!("{}×{}", v["atlas"][0], v["atlas"][1]),
+            mb("peak_rss"),
+            mb("rss_images")
+        );
+        if n == 8 {
+            first = Some((f("texturing_s"), mb("peak_rss")));
+        }
+    }
+    if let Some((t, r)) = first {
+        println!("\n8 views of 4000×3000 on the 1.3M-face tile: {t:.1} s, peak RSS {r:.0} MB");
+    }
+    Ok(())
+}
