@@ -13,7 +13,9 @@ use citytile::texture::atlas::{bake, bake_levelled, sample, AtlasOptions, Textur
 use citytile::texture::camera::{Camera, Model};
 use citytile::texture::levelling::{estimate_levels, Level, LevelOptions};
 use citytile::texture::render::{hit_position, psnr, render, Hit};
-use citytile::texture::views::{candidates, look_at, select_views, SelectOptions, View};
+use citytile::texture::views::{
+    candidates, look_at, seam_edges, select_views, smooth_choice, SelectOptions, View,
+};
 use std::path::Path;
 
 #[path = "../tools/src/city.rs"]
@@ -496,6 +498,43 @@ fn levelling_removes_the_lighting_differences_between_views() {
         worst < before / 5.0,
         "net error {worst:.1} levels (lit: {before:.1})"
     );
+}
+
+/// Smoothing the choice (neighbouring faces prefer one view) halves the seams between charts
+/// for a small loss of held-out PSNR.
+#[test]
+fn smoothing_the_view_choice_cuts_seams() {
+    let s = scene();
+    let opts = SelectOptions::default();
+    let cands = candidates(&s.mesh, &s.views, &opts);
+    let choice = select_views(&s.mesh, &s.views, &opts);
+    let smooth = smooth_choice(&s.mesh, &cands, &choice, 2.0, 8);
+    // Every face keeps a view that sees it.
+    for ((c, v), old) in cands.iter().zip(&smooth).zip(&choice) {
+        assert_eq!(v.is_some(), old.is_some());
+        if let Some(v) = v {
+            assert!(c.iter().any(|x| x.0 == *v));
+        }
+    }
+    let (before, after) = (seam_edges(&s.mesh, &choice), seam_edges(&s.mesh, &smooth));
+    let atlas = AtlasOptions::default();
+    let plain = score(
+        "textured",
+        &bake(&s.mesh, &s.views, &s.images, &choice, &atlas),
+        &s.truth_img,
+        &s.truth_mask,
+    );
+    let smoothed = score(
+        "textured_smoothed",
+        &bake(&s.mesh, &s.views, &s.images, &smooth, &atlas),
+        &s.truth_img,
+        &s.truth_mask,
+    );
+    eprintln!("seam edges {before} -> {after}; held-out PSNR {plain:.2} -> {smoothed:.2} dB");
+    // Measured: 73,134 → 36,703 seam edges, 20.55 → 20.29 dB (a face sometimes takes a view
+    // with fewer texels for it, to match its neighbours).
+    assert!(after * 10 < before * 6, "seam edges {before} -> {after}");
+    assert!(smoothed > plain - 0.5, "PSNR {plain:.2} -> {smoothed:.2}");
 }
 
 /// Crops shrink, all by one factor, when they do not fit the largest atlas.

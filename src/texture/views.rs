@@ -238,3 +238,89 @@ pub fn look_at(eye: [f64; 3], target: [f64; 3], up: [f64; 3]) -> Pose {
     let t = std::array::from_fn(|i| -(0..3).map(|k| r[i][k] * eye[k]).sum::<f64>());
     Pose { r, t }
 }
+
+/// Smooths a view choice so that neighbouring faces prefer the same view, as a Potts model
+/// solved by iterated conditional modes: in each sweep, face by face in index order (so the
+/// result is the same on any number of threads), a face takes the candidate view maximising
+/// `area / best area + weight · (share of its edge neighbours with that view)`. Fewer charts
+/// mean fewer seams where two views' colours or registration differ; a face never takes a view
+/// that does not see it. Faces without candidates stay `None`.
+pub fn smooth_choice(
+    mesh: &Mesh,
+    candidates: &[Vec<(u32, f64)>],
+    choice: &[Option<u32>],
+    weight: f64,
+    sweeps: usize,
+) -> Vec<Option<u32>> {
+    let adj = edge_neighbours(mesh);
+    let mut cur = choice.to_vec();
+    for _ in 0..sweeps {
+        let mut changed = false;
+        for f in 0..mesh.faces.len() {
+            let c = &candidates[f];
+            let best_area = c.iter().map(|x| x.1).fold(0.0, f64::max);
+            if c.is_empty() || best_area <= 0.0 {
+                continue;
+            }
+            let nb = &adj[f];
+            let mut best: Option<(u32, f64)> = None;
+            for &(v, area) in c {
+                let same = nb.iter().filter(|&&g| cur[g as usize] == Some(v)).count();
+                let score = area / best_area + weight * same as f64 / nb.len().max(1) as f64;
+                if best.is_none_or(|(_, s)| score > s) {
+                    best = Some((v, score));
+                }
+            }
+            let b = best.map(|b| b.0);
+            if b != cur[f] {
+                cur[f] = b;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    cur
+}
+
+/// For every face, the faces sharing one of its edges.
+fn edge_neighbours(mesh: &Mesh) -> Vec<Vec<u32>> {
+    let mut edges: Vec<(u32, u32, u32)> = Vec::with_capacity(mesh.faces.len() * 3);
+    for (fi, f) in mesh.faces.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            edges.push((a.min(b), a.max(b), fi as u32));
+        }
+    }
+    edges.par_sort_unstable();
+    let mut adj: Vec<Vec<u32>> = vec![Vec::new(); mesh.faces.len()];
+    for run in edges.chunk_by(|x, y| x.0 == y.0 && x.1 == y.1) {
+        for x in run {
+            for y in run {
+                if x.2 != y.2 {
+                    adj[x.2 as usize].push(y.2);
+                }
+            }
+        }
+    }
+    adj
+}
+
+/// Edges whose two faces took different views (both some view): the atlas's seams.
+pub fn seam_edges(mesh: &Mesh, choice: &[Option<u32>]) -> usize {
+    edge_neighbours(mesh)
+        .iter()
+        .enumerate()
+        .map(|(f, nb)| {
+            nb.iter()
+                .filter(|&&g| {
+                    (g as usize) > f
+                        && choice[f].is_some()
+                        && choice[g as usize].is_some()
+                        && choice[f] != choice[g as usize]
+                })
+                .count()
+        })
+        .sum()
+}
