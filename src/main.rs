@@ -71,6 +71,9 @@ enum Command {
         #[arg(long, value_name = "CLOUD", requires = "mesh")]
         cloud: Option<PathBuf>,
     },
+    /// Texture one mesh from the posed images of a COLMAP text model (in the mesh's frame):
+    /// view selection with a depth test, colour levelling, one atlas, a textured GLB.
+    Texture(TextureArgs),
     /// The paper's Table I on a region: mesh every tile with each algorithm, score each
     /// against the points (μ, σ, faces, time, peak memory), and write
     /// `<build>/compare/report.html` and `report.json` with error pictures and histograms.
@@ -176,6 +179,34 @@ struct ReconstructArgs {
     crop: bool,
     #[command(flatten)]
     interpolating: InterpolatingArgs,
+}
+
+#[derive(Args)]
+struct TextureArgs {
+    /// The mesh (.ply, .glb, or a citytile tileset.json), in the model's frame.
+    #[arg(long, value_name = "MESH")]
+    mesh: PathBuf,
+    /// Folder of the COLMAP text model (cameras.txt, images.txt, points3D.txt).
+    #[arg(long, value_name = "DIR")]
+    model: PathBuf,
+    /// Folder the model's image names are relative to (PNG or JPEG).
+    #[arg(long, value_name = "DIR")]
+    images: PathBuf,
+    /// Output GLB.
+    #[arg(long, value_name = "GLB")]
+    out: PathBuf,
+    /// Use N views evenly spaced around the mesh (the paper uses 8); default: all.
+    #[arg(long, value_name = "N")]
+    views: Option<usize>,
+    /// Weight of choice smoothing, so neighbouring faces prefer one view (0: off).
+    #[arg(long, default_value_t = 2.0, value_name = "W")]
+    smooth: f64,
+    /// Do not level colours between views.
+    #[arg(long)]
+    no_levelling: bool,
+    /// Largest atlas side (texels).
+    #[arg(long, default_value_t = 4096, value_name = "PX")]
+    max_atlas: u32,
 }
 
 /// Parameters of ball pivoting and greedy projection (MeshLab's and PCL's names).
@@ -355,6 +386,49 @@ fn run(cli: &Cli) -> Result<(), Error> {
             }
         }
         Command::Reconstruct(a) => reconstruct(g, a)?,
+        Command::Texture(a) => {
+            if !(a.smooth >= 0.0 && a.smooth.is_finite()) {
+                return Err(Error::Input(format!(
+                    "--smooth {}: give a weight ≥ 0",
+                    a.smooth
+                )));
+            }
+            if !(64..=16384).contains(&a.max_atlas) {
+                return Err(Error::Input(format!(
+                    "--max-atlas {}: give a side from 64 to 16384 texels",
+                    a.max_atlas
+                )));
+            }
+            let job = citytile::texture::run::TextureJob {
+                mesh: a.mesh.clone(),
+                model: a.model.clone(),
+                images: a.images.clone(),
+                out: a.out.clone(),
+                views: a.views,
+                smooth: a.smooth,
+                level: !a.no_levelling,
+                max_atlas: a.max_atlas,
+            };
+            let r = citytile::texture::run::texture_mesh(&job)?;
+            if g.json {
+                let v = serde_json::json!({"command": "texture", "out": a.out, "summary": r});
+                println!("{}", serde_json::to_string_pretty(&v).expect("json"));
+            } else if !g.quiet {
+                println!(
+                    "{} of {} faces textured from {} views, atlas {}×{} (scale {:.2}), {} bytes \
+                     in {:.2} s → {}",
+                    r.textured_faces,
+                    r.faces,
+                    r.views.len(),
+                    r.atlas[0],
+                    r.atlas[1],
+                    r.atlas_scale,
+                    r.bytes,
+                    r.seconds,
+                    a.out.display()
+                );
+            }
+        }
         Command::Compare {
             region,
             algorithms,

@@ -537,6 +537,171 @@ fn smoothing_the_view_choice_cuts_seams() {
     assert!(smoothed > plain - 0.5, "PSNR {plain:.2} -> {smoothed:.2}");
 }
 
+/// Writes the scene as a user would bring it: the reconstruction as PLY, the eight images as
+/// PNG (one as JPEG) and a COLMAP text model of their cameras.
+fn write_inputs(dir: &Path, s: &Scene) {
+    let mut ply = Vec::new();
+    citytile::mesh::ply::write(&mut ply, &s.mesh, "reconstruction").unwrap();
+    std::fs::write(dir.join("mesh.ply"), ply).unwrap();
+    let model = dir.join("sparse");
+    let images = dir.join("images");
+    std::fs::create_dir_all(&model).unwrap();
+    std::fs::create_dir_all(&images).unwrap();
+    let mut cams = String::from("# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n");
+    let mut imgs = String::from("# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n");
+    for (i, (v, img)) in s.views.iter().zip(&s.images).enumerate() {
+        let Model::SimpleRadial { f, cx, cy, k } = v.camera.model else {
+            unreachable!()
+        };
+        cams += &format!(
+            "{} SIMPLE_RADIAL {} {} {f} {cx} {cy} {k}\n",
+            i + 1,
+            v.camera.width,
+            v.camera.height
+        );
+        let q = v.pose.to_quaternion();
+        let t = v.pose.t;
+        // Image ids in reverse, so model order (by id) differs from file order.
+        let name = if i == 3 {
+            format!("view{i}.jpg")
+        } else {
+            format!("view{i}.png")
+        };
+        imgs += &format!(
+            "{} {} {} {} {} {} {} {} {} {name}\n\n",
+            8 - i,
+            q[0],
+            q[1],
+            q[2],
+            q[3],
+            t[0],
+            t[1],
+            t[2],
+            i + 1
+        );
+        img.save(images.join(&name)).unwrap();
+    }
+    std::fs::write(model.join("cameras.txt"), cams).unwrap();
+    std::fs::write(model.join("images.txt"), imgs).unwrap();
+    std::fs::write(model.join("points3D.txt"), "# none\n").unwrap();
+}
+
+fn citytile_cmd(dir: &Path, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_citytile"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap()
+}
+
+/// `citytile texture` on files: the COLMAP model and images (PNG and JPEG) in, a textured GLB
+/// out that passes the validator, the same bytes on a second run; `--views 4` picks four evenly
+/// spaced views; a missing or wrongly sized image is a clear error naming the file, and leaves
+/// the last output as it was.
+#[test]
+fn texture_command_textures_a_mesh_from_a_colmap_model() {
+    let s = scene();
+    let dir = tempfile::tempdir().unwrap();
+    write_inputs(dir.path(), s);
+    let args = [
+        "--json", "texture", "--mesh", "mesh.ply", "--model", "sparse", "--images", "images",
+        "--out", "city.glb",
+    ];
+    let out = citytile_cmd(dir.path(), &args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = &v["summary"];
+    assert_eq!(r["faces"].as_u64(), Some(s.mesh.faces.len() as u64));
+    assert_eq!(r["views"].as_array().unwrap().len(), 8);
+    // Model order is by image id: the last file first.
+    assert_eq!(r["views"][0], "view7.png");
+    assert!(r["textured_faces"].as_u64().unwrap() as f64 > 0.95 * s.mesh.faces.len() as f64);
+    let glb = std::fs::read(dir.path().join("city.glb")).unwrap();
+    assert_eq!(r["bytes"].as_u64(), Some(glb.len() as u64));
+    let g = gltf::Gltf::from_slice(&glb).unwrap();
+    let prim = g.meshes().next().unwrap().primitives().next().unwrap();
+    assert!(prim
+        .material()
+        .pbr_metallic_roughness()
+        .base_color_texture()
+        .is_some());
+    validate(&dir.path().join("city.glb"));
+    // Twice: the same bytes.
+    assert!(citytile_cmd(dir.path(), &args).status.success());
+    assert_eq!(std::fs::read(dir.path().join("city.glb")).unwrap(), glb);
+
+    let mut four = args.to_vec();
+    four.extend(["--views", "4"]);
+    let out = citytile_cmd(dir.path(), &four);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let names: Vec<&str> = v["summary"]["views"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    // Every other view of the orbit (90° apart) from the first in model (id) order, the
+    // JPEG one among them.
+    assert_eq!(names, ["view7.png", "view5.png", "view3.jpg", "view1.png"]);
+    let four_glb = std::fs::read(dir.path().join("city.glb")).unwrap();
+    assert_ne!(four_glb, glb);
+
+    // A missing image and one of the wrong size: errors that name the file.
+    std::fs::remove_file(dir.path().join("images/view5.png")).unwrap();
+    let out = citytile_cmd(dir.path(), &args[1..]);
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("view5.png"), "{e}");
+    image::RgbImage::new(100, 100)
+        .save(dir.path().join("images/view5.png"))
+        .unwrap();
+    let out = citytile_cmd(dir.path(), &args[1..]);
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("view5.png") && e.contains("100×100") && e.contains("1024×768"),
+        "{e}"
+    );
+    // The last good output is untouched by the failed runs.
+    assert_eq!(
+        std::fs::read(dir.path().join("city.glb")).unwrap(),
+        four_glb
+    );
+}
+
+fn validate(path: &Path) {
+    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
+    let out = std::process::Command::new("node")
+        .arg(web.join("validate_gltf.mjs"))
+        .arg(path)
+        .output()
+        .expect("node runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_str(
+        String::from_utf8(out.stdout)
+            .unwrap()
+            .lines()
+            .next()
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
+    assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
+}
+
 /// Crops shrink, all by one factor, when they do not fit the largest atlas.
 #[test]
 fn crops_shrink_to_fit_a_small_atlas() {

@@ -192,6 +192,51 @@ impl Pose {
         }
     }
 
+    /// COLMAP's unit quaternion (w, x, y, z) of the rotation, with w ≥ 0 (Shepperd's method:
+    /// from the largest of the four diagonal combinations, for accuracy).
+    pub fn to_quaternion(&self) -> [f64; 4] {
+        let r = &self.r;
+        let tr = r[0][0] + r[1][1] + r[2][2];
+        let q = if tr > 0.0 {
+            let s = 2.0 * (1.0 + tr).sqrt();
+            [
+                0.25 * s,
+                (r[2][1] - r[1][2]) / s,
+                (r[0][2] - r[2][0]) / s,
+                (r[1][0] - r[0][1]) / s,
+            ]
+        } else if r[0][0] > r[1][1] && r[0][0] > r[2][2] {
+            let s = 2.0 * (1.0 + r[0][0] - r[1][1] - r[2][2]).sqrt();
+            [
+                (r[2][1] - r[1][2]) / s,
+                0.25 * s,
+                (r[0][1] + r[1][0]) / s,
+                (r[0][2] + r[2][0]) / s,
+            ]
+        } else if r[1][1] > r[2][2] {
+            let s = 2.0 * (1.0 + r[1][1] - r[0][0] - r[2][2]).sqrt();
+            [
+                (r[0][2] - r[2][0]) / s,
+                (r[0][1] + r[1][0]) / s,
+                0.25 * s,
+                (r[1][2] + r[2][1]) / s,
+            ]
+        } else {
+            let s = 2.0 * (1.0 + r[2][2] - r[0][0] - r[1][1]).sqrt();
+            [
+                (r[1][0] - r[0][1]) / s,
+                (r[0][2] + r[2][0]) / s,
+                (r[1][2] + r[2][1]) / s,
+                0.25 * s,
+            ]
+        };
+        if q[0] < 0.0 {
+            q.map(|c| -c)
+        } else {
+            q
+        }
+    }
+
     /// A world point in camera coordinates.
     pub fn to_camera(&self, p: [f64; 3]) -> [f64; 3] {
         std::array::from_fn(|i| {
@@ -245,5 +290,21 @@ mod tests {
         let centre = pose.centre();
         let back = pose.to_camera(centre);
         assert!(back.iter().all(|v| v.abs() < 1e-12));
+        // Rotation → quaternion → rotation, on every branch of Shepperd's method.
+        for q in [
+            [s, 0.0, 0.0, s],
+            [0.1, 0.9, 0.3, -0.2],
+            [0.05, -0.2, 0.95, 0.1],
+            [0.02, 0.1, -0.2, 0.97],
+            [1.0, 0.0, 0.0, 0.0],
+        ] {
+            let p = Pose::from_quaternion(q, [0.0; 3]);
+            let back = Pose::from_quaternion(p.to_quaternion(), [0.0; 3]);
+            for i in 0..3 {
+                for j in 0..3 {
+                    assert!((p.r[i][j] - back.r[i][j]).abs() < 1e-12, "{q:?}");
+                }
+            }
+        }
     }
 }

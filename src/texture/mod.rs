@@ -9,4 +9,5 @@ pub mod camera;
 pub mod colmap;
 pub mod levelling;
 pub mod render;
+pub mod run;
 pub mod views;
