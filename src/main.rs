@@ -207,6 +207,19 @@ struct TextureArgs {
     /// Largest atlas side (texels).
     #[arg(long, default_value_t = 4096, value_name = "PX")]
     max_atlas: u32,
+    /// Places a model made in another frame: world = S · R(q) · model + T.
+    #[arg(
+        long,
+        value_name = "S,QW,QX,QY,QZ,TX,TY,TZ",
+        value_delimiter = ',',
+        allow_negative_numbers = true,
+        conflicts_with = "control_points"
+    )]
+    similarity: Vec<f64>,
+    /// Estimates that similarity from control points: a file of lines
+    /// `model_x model_y model_z world_x world_y world_z`, at least three not on one line.
+    #[arg(long, value_name = "FILE")]
+    control_points: Option<PathBuf>,
 }
 
 /// Parameters of ball pivoting and greedy projection (MeshLab's and PCL's names).
@@ -399,6 +412,35 @@ fn run(cli: &Cli) -> Result<(), Error> {
                     a.max_atlas
                 )));
             }
+            use citytile::texture::similarity::Similarity;
+            let similarity = match (&a.similarity[..], &a.control_points) {
+                ([], None) => None,
+                (&[sc, qw, qx, qy, qz, tx, ty, tz], None) => {
+                    let qn = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+                    let valid = sc > 0.0
+                        && sc.is_finite()
+                        && qn > 1e-9
+                        && qn.is_finite()
+                        && [tx, ty, tz].iter().all(|v| v.is_finite());
+                    if !valid {
+                        return Err(Error::Input(
+                            "--similarity: give a positive scale, a non-zero quaternion and a \
+                             finite translation"
+                                .into(),
+                        ));
+                    }
+                    Some(Similarity::new(sc, [qw, qx, qy, qz], [tx, ty, tz]))
+                }
+                ([], Some(f)) => {
+                    let (m, w) = citytile::texture::run::read_control_points(f)?;
+                    Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(f, e))?)
+                }
+                _ => {
+                    return Err(Error::Input(
+                        "--similarity takes eight numbers: S,QW,QX,QY,QZ,TX,TY,TZ".into(),
+                    ))
+                }
+            };
             let job = citytile::texture::run::TextureJob {
                 mesh: a.mesh.clone(),
                 model: a.model.clone(),
@@ -408,6 +450,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
                 smooth: a.smooth,
                 level: !a.no_levelling,
                 max_atlas: a.max_atlas,
+                similarity,
             };
             let r = citytile::texture::run::texture_mesh(&job)?;
             if g.json {

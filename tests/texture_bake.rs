@@ -13,6 +13,7 @@ use citytile::texture::atlas::{bake, bake_levelled, sample, AtlasOptions, Textur
 use citytile::texture::camera::{Camera, Model};
 use citytile::texture::levelling::{estimate_levels, Level, LevelOptions};
 use citytile::texture::render::{hit_position, psnr, render, Hit};
+use citytile::texture::similarity::Similarity;
 use citytile::texture::views::{
     candidates, look_at, seam_edges, select_views, smooth_choice, SelectOptions, View,
 };
@@ -540,6 +541,11 @@ fn smoothing_the_view_choice_cuts_seams() {
 /// Writes the scene as a user would bring it: the reconstruction as PLY, the eight images as
 /// PNG (one as JPEG) and a COLMAP text model of their cameras.
 fn write_inputs(dir: &Path, s: &Scene) {
+    write_inputs_in(dir, s, None);
+}
+
+/// [`write_inputs`], the COLMAP model in the frame that `to_world` takes to the mesh's.
+fn write_inputs_in(dir: &Path, s: &Scene, to_world: Option<&Similarity>) {
     let mut ply = Vec::new();
     citytile::mesh::ply::write(&mut ply, &s.mesh, "reconstruction").unwrap();
     std::fs::write(dir.join("mesh.ply"), ply).unwrap();
@@ -559,8 +565,23 @@ fn write_inputs(dir: &Path, s: &Scene) {
             v.camera.width,
             v.camera.height
         );
-        let q = v.pose.to_quaternion();
-        let t = v.pose.t;
+        // The model pose whose world pose is the view's: R_m = R_w R, t_m = (t_w + R_w t) / s.
+        let pose = match to_world {
+            None => v.pose,
+            Some(sim) => {
+                let (rw, r) = (&v.pose.r, &sim.rotation);
+                let rm: [[f64; 3]; 3] = std::array::from_fn(|i| {
+                    std::array::from_fn(|j| (0..3).map(|k| rw[i][k] * r[k][j]).sum())
+                });
+                let t = std::array::from_fn(|i| {
+                    (v.pose.t[i] + (0..3).map(|k| rw[i][k] * sim.translation[k]).sum::<f64>())
+                        / sim.scale
+                });
+                citytile::texture::camera::Pose { r: rm, t }
+            }
+        };
+        let q = pose.to_quaternion();
+        let t = pose.t;
         // Image ids in reverse, so model order (by id) differs from file order.
         let name = if i == 3 {
             format!("view{i}.jpg")
@@ -676,6 +697,100 @@ fn texture_command_textures_a_mesh_from_a_colmap_model() {
         std::fs::read(dir.path().join("city.glb")).unwrap(),
         four_glb
     );
+}
+
+/// A model made in another frame (scaled, rotated, moved) textures the mesh the same, placed
+/// by `--similarity` or by control points; bad control points are clear errors.
+#[test]
+fn a_model_in_another_frame_is_placed_by_a_similarity() {
+    let s = scene();
+    let sim = Similarity::new(0.37, [0.9, 0.1, -0.3, 0.2], [-12.0, 40.0, 3.0]);
+    let base = [
+        "--json", "texture", "--mesh", "mesh.ply", "--model", "sparse", "--images", "images",
+        "--out", "city.glb",
+    ];
+    let plain_dir = tempfile::tempdir().unwrap();
+    write_inputs(plain_dir.path(), s);
+    let out = citytile_cmd(plain_dir.path(), &base);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let plain: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+
+    let dir = tempfile::tempdir().unwrap();
+    write_inputs_in(dir.path(), s, Some(&sim));
+    // Control points: four world points and where they are in the model's frame.
+    let inv = |w: [f64; 3]| -> [f64; 3] {
+        let d: [f64; 3] = std::array::from_fn(|i| w[i] - sim.translation[i]);
+        std::array::from_fn(|j| (0..3).map(|i| sim.rotation[i][j] * d[i]).sum::<f64>() / sim.scale)
+    };
+    let mut cp = String::from("# model x y z, world x y z\n");
+    for w in [
+        [-50.0, -50.0, 0.0],
+        [50.0, -40.0, 2.0],
+        [-30.0, 45.0, 20.0],
+        [20.0, 10.0, 32.0],
+    ] {
+        let m = inv(w);
+        cp += &format!("{} {} {}, {} {} {}\n", m[0], m[1], m[2], w[0], w[1], w[2]);
+    }
+    std::fs::write(dir.path().join("control.txt"), cp).unwrap();
+    let summary = |args: &[&str]| -> serde_json::Value {
+        let out = citytile_cmd(dir.path(), args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["summary"].clone()
+    };
+    let q = sim.rotation;
+    let qq = citytile::texture::camera::Pose { r: q, t: [0.0; 3] }.to_quaternion();
+    let given = format!(
+        "{},{},{},{},{},{},{},{}",
+        sim.scale,
+        qq[0],
+        qq[1],
+        qq[2],
+        qq[3],
+        sim.translation[0],
+        sim.translation[1],
+        sim.translation[2]
+    );
+    let mut with_sim = base.to_vec();
+    with_sim.extend(["--similarity", &given]);
+    let mut with_cp = base.to_vec();
+    with_cp.extend(["--control-points", "control.txt"]);
+    for r in [summary(&with_sim), summary(&with_cp)] {
+        let p = &plain["summary"];
+        assert_eq!(r["views"], p["views"]);
+        let (a, b) = (
+            r["textured_faces"].as_f64().unwrap(),
+            p["textured_faces"].as_f64().unwrap(),
+        );
+        assert!((a - b).abs() <= 0.001 * b, "{a} vs {b} textured faces");
+        assert_eq!(r["atlas"][0], p["atlas"][0]);
+    }
+    // The model really is in another frame.
+    let images_txt = |d: &Path| std::fs::read_to_string(d.join("sparse/images.txt")).unwrap();
+    assert_ne!(images_txt(dir.path()), images_txt(plain_dir.path()));
+    // Two points, and a malformed line: errors naming the file (and the line).
+    std::fs::write(dir.path().join("two.txt"), "0 0 0 1 1 1\n1 0 0 2 1 1\n").unwrap();
+    let mut two = base[1..].to_vec();
+    two.extend(["--control-points", "two.txt"]);
+    let out = citytile_cmd(dir.path(), &two);
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("two.txt") && e.contains("at least three"), "{e}");
+    std::fs::write(dir.path().join("bad.txt"), "0 0 0 1 1 1\n1 0 zero 2 1 1\n").unwrap();
+    let mut bad = base[1..].to_vec();
+    bad.extend(["--control-points", "bad.txt"]);
+    let out = citytile_cmd(dir.path(), &bad);
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(e.contains("bad.txt:2"), "{e}");
 }
 
 fn validate(path: &Path) {

@@ -10,4 +10,5 @@ pub mod colmap;
 pub mod levelling;
 pub mod render;
 pub mod run;
+pub mod similarity;
 pub mod views;

@@ -5,6 +5,7 @@
 use super::atlas::{bake_levelled, AtlasOptions};
 use super::colmap::read_model;
 use super::levelling::{estimate_levels, Level, LevelOptions};
+use super::similarity::Similarity;
 use super::views::{candidates, select_views, smooth_choice, SelectOptions, View};
 use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
@@ -29,6 +30,8 @@ pub struct TextureJob {
     pub level: bool,
     /// Largest atlas side.
     pub max_atlas: u32,
+    /// Places the model in the mesh's frame (`None`: it is in it already).
+    pub similarity: Option<Similarity>,
 }
 
 /// What a texturing did.
@@ -77,7 +80,9 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
                 im.name.clone(),
                 View {
                     camera: model.cameras[&im.camera].clone(),
-                    pose: im.pose,
+                    pose: job
+                        .similarity
+                        .map_or(im.pose, |s| s.pose_to_world(&im.pose)),
                 },
             )
         })
@@ -204,4 +209,36 @@ fn load_image(path: &Path, v: &View) -> Result<image::RgbImage> {
         ));
     }
     Ok(img)
+}
+
+/// Control points: model positions and the world positions they map to, pair by pair.
+pub type ControlPoints = (Vec<[f64; 3]>, Vec<[f64; 3]>);
+
+/// Reads control points: one pair a line, `model_x model_y model_z world_x world_y world_z`
+/// (spaces or commas), `#` comments; errors name the file and line.
+pub fn read_control_points(path: &Path) -> Result<ControlPoints> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    let (mut m, mut w) = (Vec::new(), Vec::new());
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|t| !t.is_empty())
+            .map(|t| t.parse::<f64>().ok().filter(|x| x.is_finite()))
+            .collect::<Option<Vec<f64>>>()
+            .filter(|v| v.len() == 6)
+            .ok_or_else(|| {
+                Error::input_at(
+                    path,
+                    i + 1,
+                    "give six numbers: model x y z, then world x y z",
+                )
+            })?;
+        m.push([v[0], v[1], v[2]]);
+        w.push([v[3], v[4], v[5]]);
+    }
+    Ok((m, w))
 }
