@@ -23,24 +23,9 @@ use std::path::Path;
 #[allow(dead_code)]
 mod city;
 
-/// Adds a rectangle `o + a·u + b·v` split into `nu × nv` quads, facing `u × v`.
+/// A rectangle split into quads (`city::quads`), into `m`.
 fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
-    let base = m.vertices.len() as u32;
-    for j in 0..=nv {
-        for i in 0..=nu {
-            let (a, b) = (i as f64 / nu as f64, j as f64 / nv as f64);
-            m.vertices
-                .push(std::array::from_fn(|k| o[k] + a * u[k] + b * v[k]));
-        }
-    }
-    let w = nu as u32 + 1;
-    for j in 0..nv as u32 {
-        for i in 0..nu as u32 {
-            let p = base + j * w + i;
-            m.faces.push([p, p + 1, p + w + 1]);
-            m.faces.push([p, p + w + 1, p + w]);
-        }
-    }
+    city::quads(&mut m.vertices, &mut m.faces, o, u, v, nu, nv);
 }
 
 /// Buildings: (x0, y0, width, depth, height).
@@ -793,8 +778,14 @@ fn a_model_in_another_frame_is_placed_by_a_similarity() {
     assert!(e.contains("bad.txt:2"), "{e}");
 }
 
+/// The Khronos glTF validator (npm `gltf-validator`) finds no error and no warning.
 fn validate(path: &Path) {
     let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
+    assert!(
+        web.join("node_modules/gltf-validator").is_dir(),
+        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
+        web.display()
+    );
     let out = std::process::Command::new("node")
         .arg(web.join("validate_gltf.mjs"))
         .arg(path)
@@ -882,30 +873,5 @@ fn glb_passes_the_validator(t: &Textured) {
     let back = image::load_from_memory(bytes).unwrap().to_rgb8();
     assert_eq!(back, t.atlas);
 
-    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
-    assert!(
-        web.join("node_modules/gltf-validator").is_dir(),
-        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
-        web.display()
-    );
-    let out = std::process::Command::new("node")
-        .arg(web.join("validate_gltf.mjs"))
-        .arg(&path)
-        .output()
-        .expect("node runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_str(
-        String::from_utf8(out.stdout)
-            .unwrap()
-            .lines()
-            .next()
-            .unwrap(),
-    )
-    .unwrap();
-    assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
-    assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
+    validate(&path);
 }

@@ -7,24 +7,13 @@ use citytile::mesh::Mesh;
 use citytile::texture::camera::{Camera, Model};
 use citytile::texture::views::{look_at, select_views, SelectOptions, View};
 
-/// Adds an axis-aligned rectangle split into 1 m quads, facing `normal`'s side.
+#[path = "../tools/src/city.rs"]
+#[allow(dead_code)]
+mod city;
+
+/// A rectangle split into quads (`city::quads`), into `m`.
 fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
-    let base = m.vertices.len() as u32;
-    for j in 0..=nv {
-        for i in 0..=nu {
-            let (a, b) = (i as f64 / nu as f64, j as f64 / nv as f64);
-            m.vertices
-                .push(std::array::from_fn(|k| o[k] + a * u[k] + b * v[k]));
-        }
-    }
-    let w = nu as u32 + 1;
-    for j in 0..nv as u32 {
-        for i in 0..nu as u32 {
-            let p = base + j * w + i;
-            m.faces.push([p, p + 1, p + w + 1]);
-            m.faces.push([p, p + w + 1, p + w]);
-        }
-    }
+    city::quads(&mut m.vertices, &mut m.faces, o, u, v, nu, nv);
 }
 
 fn scene() -> Mesh {

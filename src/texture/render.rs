@@ -38,39 +38,15 @@ pub fn visible_faces(mesh: &Mesh, view: &View) -> Vec<Option<Hit>> {
         ) else {
             continue;
         };
-        let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-        if area.abs() < 1e-12 {
-            continue;
-        }
-        let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0) as usize;
-        let x1 = (a[0].max(b[0]).max(c[0]).ceil().max(0.0) as usize).min(w);
-        let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0) as usize;
-        let y1 = (a[1].max(b[1]).max(c[1]).ceil().max(0.0) as usize).min(h);
-        let inv = [1.0 / a[2], 1.0 / b[2], 1.0 / c[2]];
-        for y in y0..y1 {
-            let py = y as f64 + 0.5;
-            for x in x0..x1 {
-                let px = x as f64 + 0.5;
-                // Screen-space weights, then perspective-correct ones: w_i / z_i renormalised.
-                let wa = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) / area;
-                let wb = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) / area;
-                let wc = 1.0 - wa - wb;
-                if wa < 0.0 || wb < 0.0 || wc < 0.0 {
-                    continue;
-                }
-                let q = [wa * inv[0], wb * inv[1], wc * inv[2]];
-                let s = q[0] + q[1] + q[2];
-                let d = (1.0 / s) as f32;
-                let k = y * w + x;
-                if d < depth[k] {
-                    depth[k] = d;
-                    hits[k] = Some(Hit {
-                        face: fi as u32,
-                        bary: q.map(|v| v / s),
-                    });
-                }
+        raster(w, h, a, b, c, |k, d, bary| {
+            if d < depth[k] {
+                depth[k] = d;
+                hits[k] = Some(Hit {
+                    face: fi as u32,
+                    bary,
+                });
             }
-        }
+        });
     }
     hits
 }
@@ -94,6 +70,45 @@ pub fn render(
     )
     .expect("size");
     (img, hits.iter().map(Option::is_some).collect())
+}
+
+/// Calls `f(pixel index, camera depth, perspective-correct corner weights)` for every pixel
+/// of a `w × h` image whose centre (half-integer coordinates) lies in the triangle given by
+/// its corners' pixel coordinates and camera depths; depth from `1/z` interpolated linearly
+/// in the image.
+pub(crate) fn raster(
+    w: usize,
+    h: usize,
+    a: [f64; 3],
+    b: [f64; 3],
+    c: [f64; 3],
+    mut f: impl FnMut(usize, f32, [f64; 3]),
+) {
+    let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+    if area.abs() < 1e-12 {
+        return;
+    }
+    let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0) as usize;
+    let x1 = (a[0].max(b[0]).max(c[0]).ceil().max(0.0) as usize).min(w);
+    let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0) as usize;
+    let y1 = (a[1].max(b[1]).max(c[1]).ceil().max(0.0) as usize).min(h);
+    let inv = [1.0 / a[2], 1.0 / b[2], 1.0 / c[2]];
+    for y in y0..y1 {
+        let py = y as f64 + 0.5;
+        for x in x0..x1 {
+            let px = x as f64 + 0.5;
+            // Screen-space weights, then perspective-correct ones: w_i / z_i renormalised.
+            let wa = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) / area;
+            let wb = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) / area;
+            let wc = 1.0 - wa - wb;
+            if wa < 0.0 || wb < 0.0 || wc < 0.0 {
+                continue;
+            }
+            let q = [wa * inv[0], wb * inv[1], wc * inv[2]];
+            let s = q[0] + q[1] + q[2];
+            f(y * w + x, (1.0 / s) as f32, q.map(|v| v / s));
+        }
+    }
 }
 
 /// The world position of a hit on `mesh`.

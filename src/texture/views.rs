@@ -99,54 +99,36 @@ impl DepthBuffer {
     }
 }
 
-/// Fills one triangle (buffer pixel coordinates and camera depth) into `z`, pixel centres at
-/// half-integers, depth from `1/z` interpolated linearly in the image.
+/// Fills one triangle (buffer pixel coordinates and camera depth) into `z`.
 fn raster(z: &mut [f32], w: usize, h: usize, a: [f64; 3], b: [f64; 3], c: [f64; 3]) {
-    let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
-    if area.abs() < 1e-12 {
-        return;
-    }
-    let x0 = a[0].min(b[0]).min(c[0]).floor().max(0.0) as usize;
-    let x1 = (a[0].max(b[0]).max(c[0]).ceil().max(0.0) as usize).min(w);
-    let y0 = a[1].min(b[1]).min(c[1]).floor().max(0.0) as usize;
-    let y1 = (a[1].max(b[1]).max(c[1]).ceil().max(0.0) as usize).min(h);
-    let (ia, ib, ic) = (1.0 / a[2], 1.0 / b[2], 1.0 / c[2]);
-    for y in y0..y1 {
-        let py = y as f64 + 0.5;
-        for x in x0..x1 {
-            let px = x as f64 + 0.5;
-            let wa = ((b[0] - px) * (c[1] - py) - (b[1] - py) * (c[0] - px)) / area;
-            let wb = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) / area;
-            let wc = 1.0 - wa - wb;
-            if wa < 0.0 || wb < 0.0 || wc < 0.0 {
-                continue;
-            }
-            let d = (1.0 / (wa * ia + wb * ib + wc * ic)) as f32;
-            let k = y * w + x;
-            if d < z[k] {
-                z[k] = d;
-            }
+    super::render::raster(w, h, a, b, c, |k, d, _| {
+        if d < z[k] {
+            z[k] = d;
         }
-    }
+    });
 }
 
 /// The view each face takes (`None`: no view sees it), in face order: among its candidates
 /// ([`candidates`]) the one in which it projects to the largest area.
 pub fn select_views(mesh: &Mesh, views: &[View], opts: &SelectOptions) -> Vec<Option<u32>> {
     candidates(mesh, views, opts)
-        .into_iter()
-        .map(|c| {
-            c.iter()
-                .fold(None, |best: Option<(u32, f64)>, &(v, a)| {
-                    if best.is_none_or(|(_, b)| a > b) {
-                        Some((v, a))
-                    } else {
-                        best
-                    }
-                })
-                .map(|b| b.0)
-        })
+        .iter()
+        .map(|c| best_view(c))
         .collect()
+}
+
+/// The candidate with the largest projected area (the first of equals).
+pub fn best_view(candidates: &[(u32, f64)]) -> Option<u32> {
+    candidates
+        .iter()
+        .fold(None, |best: Option<(u32, f64)>, &(v, a)| {
+            if best.is_none_or(|(_, b)| a > b) {
+                Some((v, a))
+            } else {
+                best
+            }
+        })
+        .map(|b| b.0)
 }
 
 /// Per face, the views that see it (inside the image, facing the camera within `max_angle`,

@@ -412,3 +412,31 @@ impl City {
         (v, f)
     }
 }
+
+/// Adds a rectangle `o + a·u + b·v` (a, b in 0..1) split into `nu × nv` quads of two
+/// triangles each, facing `u × v`, to a triangle list.
+pub fn quads(
+    vertices: &mut Vec<[f64; 3]>,
+    faces: &mut Vec<[u32; 3]>,
+    o: [f64; 3],
+    u: [f64; 3],
+    v: [f64; 3],
+    nu: usize,
+    nv: usize,
+) {
+    let base = vertices.len() as u32;
+    for j in 0..=nv {
+        for i in 0..=nu {
+            let (a, b) = (i as f64 / nu as f64, j as f64 / nv as f64);
+            vertices.push(std::array::from_fn(|k| o[k] + a * u[k] + b * v[k]));
+        }
+    }
+    let w = nu as u32 + 1;
+    for j in 0..nv as u32 {
+        for i in 0..nu as u32 {
+            let p = base + j * w + i;
+            faces.push([p, p + 1, p + w + 1]);
+            faces.push([p, p + w + 1, p + w]);
+        }
+    }
+}

@@ -10,26 +10,11 @@ use citytile::texture::atlas::{bake_levelled, AtlasOptions};
 use citytile::texture::camera::{Camera, Model};
 use citytile::texture::levelling::{estimate_levels, LevelOptions};
 use citytile::texture::render::{hit_position, render};
-use citytile::texture::views::{candidates, look_at, SelectOptions, View};
+use citytile::texture::views::{best_view, candidates, look_at, SelectOptions, View};
 use std::time::Instant;
 
 fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
-    let base = m.vertices.len() as u32;
-    for j in 0..=nv {
-        for i in 0..=nu {
-            let (a, b) = (i as f64 / nu as f64, j as f64 / nv as f64);
-            m.vertices
-                .push(std::array::from_fn(|k| o[k] + a * u[k] + b * v[k]));
-        }
-    }
-    let w = nu as u32 + 1;
-    for j in 0..nv as u32 {
-        for i in 0..nu as u32 {
-            let p = base + j * w + i;
-            m.faces.push([p, p + 1, p + w + 1]);
-            m.faces.push([p, p + w + 1, p + w]);
-        }
-    }
+    citytile_tools::city::quads(&mut m.vertices, &mut m.faces, o, u, v, nu, nv);
 }
 
 /// Ground of 320 m in 0.4 m quads and a 6 × 6 grid of boxes (roofs and walls in 1 m quads).
@@ -128,20 +113,7 @@ fn run(n: usize) {
     let t = Instant::now();
     let cands = candidates(&mesh, &vs, &SelectOptions::default());
     let t_cand = t.elapsed().as_secs_f64();
-    let choice: Vec<Option<u32>> = cands
-        .iter()
-        .map(|c| {
-            c.iter()
-                .fold(None, |b: Option<(u32, f64)>, &(v, a)| {
-                    if b.is_none_or(|(_, x)| a > x) {
-                        Some((v, a))
-                    } else {
-                        b
-                    }
-                })
-                .map(|b| b.0)
-        })
-        .collect();
+    let choice: Vec<Option<u32>> = cands.iter().map(|c| best_view(c)).collect();
     let t = Instant::now();
     let levels = estimate_levels(&mesh, &vs, &images, &cands, &LevelOptions::default());
     let t_level = t.elapsed().as_secs_f64();
