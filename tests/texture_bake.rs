@@ -51,33 +51,8 @@ fn truth() -> Mesh {
     );
     for b in BUILDINGS {
         let [x, y, w, d, h] = b;
-        let (nw, nd, nh) = (w as usize, d as usize, h as usize);
-        quads(&mut m, [x, y, h], [w, 0.0, 0.0], [0.0, d, 0.0], nw, nd);
-        quads(&mut m, [x, y, 0.0], [w, 0.0, 0.0], [0.0, 0.0, h], nw, nh);
-        quads(
-            &mut m,
-            [x + w, y, 0.0],
-            [0.0, d, 0.0],
-            [0.0, 0.0, h],
-            nd,
-            nh,
-        );
-        quads(
-            &mut m,
-            [x + w, y + d, 0.0],
-            [-w, 0.0, 0.0],
-            [0.0, 0.0, h],
-            nw,
-            nh,
-        );
-        quads(
-            &mut m,
-            [x, y + d, 0.0],
-            [0.0, -d, 0.0],
-            [0.0, 0.0, h],
-            nd,
-            nh,
-        );
+        let cells = [w as usize, d as usize, h as usize];
+        city::box_surface(&mut m.vertices, &mut m.faces, [x, y], [w, d, h], cells);
     }
     m
 }

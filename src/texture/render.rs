@@ -20,24 +20,9 @@ pub struct Hit {
 /// centres at half-integers; faces are drawn from both sides.
 pub fn visible_faces(mesh: &Mesh, view: &View) -> Vec<Option<Hit>> {
     let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-    let proj: Vec<Option<[f64; 3]>> = mesh
-        .vertices
-        .par_iter()
-        .map(|v| {
-            let c = view.pose.to_camera(*v);
-            view.camera.model.project(c).map(|p| [p[0], p[1], c[2]])
-        })
-        .collect();
     let mut depth = vec![f32::INFINITY; w * h];
     let mut hits: Vec<Option<Hit>> = vec![None; w * h];
-    for (fi, f) in mesh.faces.iter().enumerate() {
-        let (Some(a), Some(b), Some(c)) = (
-            proj[f[0] as usize],
-            proj[f[1] as usize],
-            proj[f[2] as usize],
-        ) else {
-            continue;
-        };
+    for_each_projected_face(mesh, view, 1.0, |fi, [a, b, c]| {
         raster(w, h, a, b, c, |k, d, bary| {
             if d < depth[k] {
                 depth[k] = d;
@@ -47,8 +32,38 @@ pub fn visible_faces(mesh: &Mesh, view: &View) -> Vec<Option<Hit>> {
                 });
             }
         });
-    }
+    });
     hits
+}
+
+/// Calls `f(face index, corners)` for every face of `mesh` in front of `view`'s camera, in
+/// face order, each corner as (pixel x, pixel y) × `scale` and camera depth.
+pub(crate) fn for_each_projected_face(
+    mesh: &Mesh,
+    view: &View,
+    scale: f64,
+    mut f: impl FnMut(usize, [[f64; 3]; 3]),
+) {
+    let proj: Vec<Option<[f64; 3]>> = mesh
+        .vertices
+        .par_iter()
+        .map(|v| {
+            let c = view.pose.to_camera(*v);
+            view.camera
+                .model
+                .project(c)
+                .map(|p| [p[0] * scale, p[1] * scale, c[2]])
+        })
+        .collect();
+    for (fi, t) in mesh.faces.iter().enumerate() {
+        if let (Some(a), Some(b), Some(c)) = (
+            proj[t[0] as usize],
+            proj[t[1] as usize],
+            proj[t[2] as usize],
+        ) {
+            f(fi, [a, b, c]);
+        }
+    }
 }
 
 /// Renders `mesh` from `view`: each visible pixel coloured by `shade(hit)`, background black.

@@ -60,27 +60,9 @@ impl DepthBuffer {
         let width = ((f64::from(view.camera.width) * scale).ceil() as usize).max(1);
         let height = ((f64::from(view.camera.height) * scale).ceil() as usize).max(1);
         let mut z = vec![f32::INFINITY; width * height];
-        let proj: Vec<Option<[f64; 3]>> = mesh
-            .vertices
-            .par_iter()
-            .map(|v| {
-                let c = view.pose.to_camera(*v);
-                view.camera
-                    .model
-                    .project(c)
-                    .map(|p| [p[0] * scale, p[1] * scale, c[2]])
-            })
-            .collect();
-        for f in &mesh.faces {
-            let (Some(a), Some(b), Some(c)) = (
-                proj[f[0] as usize],
-                proj[f[1] as usize],
-                proj[f[2] as usize],
-            ) else {
-                continue;
-            };
+        super::render::for_each_projected_face(mesh, view, scale, |_, [a, b, c]| {
             raster(&mut z, width, height, a, b, c);
-        }
+        });
         DepthBuffer {
             width,
             height,

@@ -440,3 +440,29 @@ pub fn quads(
         }
     }
 }
+
+/// Adds a box's roof and four walls (no floor: it stands on the ground) to a triangle list:
+/// corner `(x, y, 0)`, `size` = (width, depth, height), `cells` quads along each, facing out.
+pub fn box_surface(
+    vertices: &mut Vec<[f64; 3]>,
+    faces: &mut Vec<[u32; 3]>,
+    corner: [f64; 2],
+    size: [f64; 3],
+    cells: [usize; 3],
+) {
+    let ([x, y], [w, d, h], [nw, nd, nh]) = (corner, size, cells);
+    let (v, f) = (vertices, faces);
+    quads(v, f, [x, y, h], [w, 0.0, 0.0], [0.0, d, 0.0], nw, nd);
+    quads(v, f, [x, y, 0.0], [w, 0.0, 0.0], [0.0, 0.0, h], nw, nh);
+    quads(v, f, [x + w, y, 0.0], [0.0, d, 0.0], [0.0, 0.0, h], nd, nh);
+    quads(
+        v,
+        f,
+        [x + w, y + d, 0.0],
+        [-w, 0.0, 0.0],
+        [0.0, 0.0, h],
+        nw,
+        nh,
+    );
+    quads(v, f, [x, y + d, 0.0], [0.0, -d, 0.0], [0.0, 0.0, h], nd, nh);
+}

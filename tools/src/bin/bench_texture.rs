@@ -32,32 +32,12 @@ fn city() -> Mesh {
         for j in 0..6 {
             let (x, y) = (-140.0 + 48.0 * i as f64, -140.0 + 48.0 * j as f64);
             let (w, d, h) = (20.0, 16.0, 8.0 + 5.0 * ((i * 7 + j * 3) % 6) as f64);
-            let (nw, nd, nh) = (20, 16, h as usize);
-            quads(&mut m, [x, y, h], [w, 0.0, 0.0], [0.0, d, 0.0], nw, nd);
-            quads(&mut m, [x, y, 0.0], [w, 0.0, 0.0], [0.0, 0.0, h], nw, nh);
-            quads(
-                &mut m,
-                [x + w, y, 0.0],
-                [0.0, d, 0.0],
-                [0.0, 0.0, h],
-                nd,
-                nh,
-            );
-            quads(
-                &mut m,
-                [x + w, y + d, 0.0],
-                [-w, 0.0, 0.0],
-                [0.0, 0.0, h],
-                nw,
-                nh,
-            );
-            quads(
-                &mut m,
-                [x, y + d, 0.0],
-                [0.0, -d, 0.0],
-                [0.0, 0.0, h],
-                nd,
-                nh,
+            citytile_tools::city::box_surface(
+                &mut m.vertices,
+                &mut m.faces,
+                [x, y],
+                [w, d, h],
+                [20, 16, h as usize],
             );
         }
     }
