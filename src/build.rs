@@ -1,5 +1,5 @@
 //! `citytile build` and its scale-out form: runs the stages in order (ingest → mesh → LOD →
-//! 3D Tiles and publish), holds the build folder's lock, and writes `report.json`.
+//! 3D Tiles, textured when `[texture]` is set, and publish), holds the build folder's lock, and writes `report.json`.
 //!
 //! A build can be spread over many jobs: `build --shard K/N` ingests (the first shard to get
 //! the chunk store's lock does it, the others wait and find it up to date) and solves the
@@ -172,12 +172,25 @@ fn stages(
             ));
         }
     }
-    std::fs::create_dir_all(&plan.out_dir).map_err(|e| Error::io("create", &plan.out_dir, e))?;
-    let _lock = lock_build(&plan.out_dir, matches!(mode, Mode::Shard(_)))?;
     let shard = match mode {
         Mode::Shard(s) => Some(s),
         _ => None,
     };
+    // `[texture]` is read (model, images) before any work, so its mistakes cost no solve.
+    let texturer = match shard {
+        Some(_) => None,
+        None => {
+            let b = plan.shape.bounds();
+            let centre = [
+                0.5 * (b.min[0] + b.max[0]),
+                0.5 * (b.min[1] + b.max[1]),
+                0.0,
+            ];
+            crate::texture::nodes::NodeTexturer::from_region(region, centre)?
+        }
+    };
+    std::fs::create_dir_all(&plan.out_dir).map_err(|e| Error::io("create", &plan.out_dir, e))?;
+    let _lock = lock_build(&plan.out_dir, shard.is_some())?;
     let opts = IngestOptions {
         wait: shard.is_some(),
         ..ingest_opts.clone()
@@ -227,6 +240,7 @@ fn stages(
             quantize: out.quantize,
             keep_versions,
         },
+        texturer,
         pb,
     )?);
     if let Some(url) = &out.publish {

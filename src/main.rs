@@ -415,22 +415,10 @@ fn run(cli: &Cli) -> Result<(), Error> {
             use citytile::texture::similarity::Similarity;
             let similarity = match (&a.similarity[..], &a.control_points) {
                 ([], None) => None,
-                (&[sc, qw, qx, qy, qz, tx, ty, tz], None) => {
-                    let qn = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
-                    let valid = sc > 0.0
-                        && sc.is_finite()
-                        && qn > 1e-9
-                        && qn.is_finite()
-                        && [tx, ty, tz].iter().all(|v| v.is_finite());
-                    if !valid {
-                        return Err(Error::Input(
-                            "--similarity: give a positive scale, a non-zero quaternion and a \
-                             finite translation"
-                                .into(),
-                        ));
-                    }
-                    Some(Similarity::new(sc, [qw, qx, qy, qz], [tx, ty, tz]))
-                }
+                (v, None) if v.len() == 8 => Some(
+                    Similarity::from_values(v)
+                        .map_err(|e| Error::Input(format!("--similarity: {e}")))?,
+                ),
                 ([], Some(f)) => {
                     let (m, w) = citytile::texture::run::read_control_points(f)?;
                     Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(f, e))?)

@@ -16,6 +16,7 @@ use crate::ingest::store::remove_stale_temporaries;
 use crate::lod::{stem, LodIndex, LodNode};
 use crate::mesh::ply;
 use crate::plan::Plan;
+use crate::texture::nodes::NodeTexturer;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -34,12 +35,31 @@ pub struct TilesSummary {
     pub glb_written: usize,
     /// Their total size (bytes).
     pub glb_bytes: u64,
+    /// Texturing (`[texture]`), when on.
+    pub texture: Option<TextureSummary>,
     /// `asset.tilesetVersion`.
     pub tileset_version: String,
     /// Publishing: version switch and retention.
     pub publish: crate::publish::PublishSummary,
     /// Wall time (s).
     pub seconds: f64,
+}
+
+/// What texturing did in this stage.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct TextureSummary {
+    /// Views used.
+    pub views: usize,
+    /// GLBs written by this run with a texture.
+    pub nodes_textured: usize,
+    /// GLBs written by this run that no view sees (vertex colours).
+    pub nodes_untextured: usize,
+    /// Faces of the textured GLBs written by this run, and those that took a view.
+    pub faces: usize,
+    /// See `faces`.
+    pub faces_textured: usize,
+    /// Per view: the region's colour gain and offset per channel.
+    pub levels: Vec<([f64; 3], [f64; 3])>,
 }
 
 /// `[output]` settings of this stage.
@@ -135,7 +155,12 @@ pub fn enu_to_ecef(crs: &str, origin: [f64; 3]) -> Result<[f64; 16]> {
 }
 
 /// Writes the tileset and the GLBs from `lod/index.json`.
-pub fn write_tiles(plan: &Plan, opts: &TilesOptions, pb: &ProgressBar) -> Result<TilesSummary> {
+pub fn write_tiles(
+    plan: &Plan,
+    opts: &TilesOptions,
+    mut texture: Option<NodeTexturer>,
+    pb: &ProgressBar,
+) -> Result<TilesSummary> {
     let quantize = opts.quantize;
     let t = std::time::Instant::now();
     let li = plan.out_dir.join("lod/index.json");
@@ -166,13 +191,22 @@ pub fn write_tiles(plan: &Plan, opts: &TilesOptions, pb: &ProgressBar) -> Result
         boxes.insert(n.key, b);
     }
 
+    if let Some(t) = &mut texture {
+        pb.set_message("levelling the images' colours");
+        t.estimate_levels(&read_roots(plan, &index)?)?;
+    }
+    let texture_digest = texture.as_ref().map(NodeTexturer::digest);
     let tiles_dir = plan.out_dir.join("tiles");
     std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
     remove_stale_temporaries(&tiles_dir)?;
     remove_stale_temporaries(&plan.out_dir)?;
     pb.set_length(index.nodes.len() as u64);
     pb.set_position(0);
-    pb.set_message("writing GLB tiles");
+    pb.set_message(if texture.is_some() {
+        "texturing and writing GLB tiles"
+    } else {
+        "writing GLB tiles"
+    });
     // Quantization step per level: the power of two of metres at which half a level-L node's
     // footprint (tile size × 2^L) and half the world grid's height fit 16 bits around the
     // node's centre (content stays inside its footprint). One step per level, so neighbours on
@@ -196,52 +230,108 @@ pub fn write_tiles(plan: &Plan, opts: &TilesOptions, pb: &ProgressBar) -> Result
         .map(|n| {
             let c = boxes[&n.key].centre();
             let q = quanta.get(&n.key.level);
-            let text = format!(
+            let mut text = format!(
                 "{} {origin:?} {c:?} {z_range:?} {q:?} {}",
                 n.digest,
                 env!("CARGO_PKG_VERSION")
             );
+            // A textured node also depends on the images and on its neighbours (occluders).
+            if let Some(d) = &texture_digest {
+                text += &format!(" texture {d}");
+                for k in same_level_neighbours(&by_key, n.key) {
+                    text += &format!(" {}", by_key[&k].digest);
+                }
+            }
             let h = blake3::hash(text.as_bytes()).to_hex()[..16].to_string();
             (n.key, format!("{}-{h}.glb", stem(&n.key)))
         })
         .collect();
-    let sizes: Vec<Result<(u64, bool)>> = index
+    let written: Vec<Result<(u64, Option<Written>)>> = index
         .nodes
         .par_iter()
         .map(|n| {
             let out = tiles_dir.join(&file_of[&n.key]);
             if let Ok(m) = std::fs::metadata(&out) {
                 pb.inc(1);
-                return Ok((m.len(), false));
+                return Ok((m.len(), None));
             }
-            let path = plan.out_dir.join(&n.file);
-            let mut m = std::fs::File::open(&path)
-                .and_then(ply::read)
-                .map_err(|e| {
-                    Error::Resumable(format!("{}: {e}; run the build again", path.display()))
-                })?;
-            for v in &mut m.vertices {
-                for a in 0..3 {
-                    v[a] -= origin[a];
+            let m = read_node(plan, n)?;
+            let tex = match &texture {
+                Some(t) => {
+                    let occluders = skirt_occluders(plan, &by_key, n)?;
+                    // A parent's footprint holds several tiles: fewer texels per pixel.
+                    let area = (n.max[0] - n.min[0]) * (n.max[1] - n.min[1]);
+                    let scale = if n.key.level == 0 {
+                        1.0
+                    } else {
+                        (plan.grid.tile_size.powi(2) / area.max(1.0))
+                            .sqrt()
+                            .min(1.0)
+                    };
+                    t.texture(&m, &occluders, scale)?
                 }
-            }
+                None => None,
+            };
+            let local = |mut m: crate::mesh::Mesh| {
+                for v in &mut m.vertices {
+                    for a in 0..3 {
+                        v[a] -= origin[a];
+                    }
+                }
+                m
+            };
             let c = boxes[&n.key].centre();
             let zr = z_range.map(|z| z - origin[2]);
-            let bytes =
-                glb::write_glb(&m, c, zr, quanta.get(&n.key.level).copied()).ok_or_else(|| {
-                    Error::Internal(format!("node {}: does not fit 16 bits", stem(&n.key)))
-                })?;
+            let q = quanta.get(&n.key.level).copied();
+            let w = Written {
+                faces: m.faces.len(),
+                faces_textured: tex.as_ref().map_or(0, |t| t.textured_faces),
+                textured: tex.is_some(),
+            };
+            let bytes = match tex {
+                None => glb::write_glb(&local(m), c, zr, q),
+                Some(t) => glb::write_glb_with(
+                    &local(t.textured.mesh),
+                    c,
+                    zr,
+                    q,
+                    Some(&glb::GlbTexture {
+                        uv: &t.textured.uv,
+                        textured: &t.textured.textured,
+                        image: &t.image,
+                        mime: t.mime,
+                    }),
+                ),
+            }
+            .ok_or_else(|| {
+                Error::Internal(format!("node {}: does not fit 16 bits", stem(&n.key)))
+            })?;
             tiling::atomic::write_atomic(&out, &bytes).map_err(|e| Error::io("write", &out, e))?;
             pb.inc(1);
-            Ok((bytes.len() as u64, true))
+            Ok((bytes.len() as u64, Some(w)))
         })
         .collect();
     let mut glb_bytes = 0;
     let mut glb_written = 0;
-    for s in sizes {
-        let (n, written) = s?;
+    let mut tex_summary = texture.as_ref().map(|t| TextureSummary {
+        views: t.view_count(),
+        levels: t.levels().iter().map(|l| (l.gain, l.offset)).collect(),
+        ..TextureSummary::default()
+    });
+    for s in written {
+        let (n, w) = s?;
         glb_bytes += n;
-        glb_written += usize::from(written);
+        let Some(w) = w else { continue };
+        glb_written += 1;
+        if let Some(t) = &mut tex_summary {
+            if w.textured {
+                t.nodes_textured += 1;
+                t.faces += w.faces;
+                t.faces_textured += w.faces_textured;
+            } else {
+                t.nodes_untextured += 1;
+            }
+        }
     }
 
     let version = {
@@ -350,10 +440,92 @@ pub fn write_tiles(plan: &Plan, opts: &TilesOptions, pb: &ProgressBar) -> Result
         glb_files: index.nodes.len(),
         glb_written,
         glb_bytes,
+        texture: tex_summary,
         publish,
         tileset_version: version,
         seconds: t.elapsed().as_secs_f64(),
     })
+}
+
+/// What writing one GLB did.
+struct Written {
+    faces: usize,
+    faces_textured: usize,
+    textured: bool,
+}
+
+/// A node's mesh (world coordinates).
+fn read_node(plan: &Plan, n: &LodNode) -> Result<crate::mesh::Mesh> {
+    let path = plan.out_dir.join(&n.file);
+    std::fs::File::open(&path)
+        .and_then(ply::read)
+        .map_err(|e| Error::Resumable(format!("{}: {e}; run the build again", path.display())))
+}
+
+/// The LOD roots' meshes, merged (what the region's colour levels are estimated on).
+fn read_roots(plan: &Plan, index: &LodIndex) -> Result<crate::mesh::Mesh> {
+    let mut all = crate::mesh::Mesh::default();
+    for k in &index.roots {
+        let n = index
+            .nodes
+            .iter()
+            .find(|n| n.key == *k)
+            .ok_or_else(|| Error::Internal(format!("LOD root {} has no node", stem(k))))?;
+        all.append(&read_node(plan, n)?);
+    }
+    Ok(all)
+}
+
+/// The nodes of `k`'s level that touch it (up to eight), in key order.
+fn same_level_neighbours<'a>(
+    by_key: &'a HashMap<QuadKey, &LodNode>,
+    k: QuadKey,
+) -> impl Iterator<Item = QuadKey> + 'a {
+    (-1..=1)
+        .flat_map(move |dj| (-1..=1).map(move |di| (di, dj)))
+        .filter(|&d| d != (0, 0))
+        .map(move |(di, dj)| QuadKey {
+            level: k.level,
+            i: k.i + di,
+            j: k.j + dj,
+        })
+        .filter(|n| by_key.contains_key(n))
+}
+
+/// The neighbours' faces within a skirt of node `n` (the tiling skirt, at least 4 m, grown
+/// with the node's footprint over a tile's): what can hide `n`'s faces from a camera across
+/// its border.
+fn skirt_occluders(
+    plan: &Plan,
+    by_key: &HashMap<QuadKey, &LodNode>,
+    n: &LodNode,
+) -> Result<crate::mesh::Mesh> {
+    let side = (n.max[0] - n.min[0]).max(n.max[1] - n.min[1]);
+    let reach = plan.grid.skirt.max(4.0) * (side / plan.grid.tile_size).max(1.0);
+    let (lo, hi) = (
+        [n.min[0] - reach, n.min[1] - reach],
+        [n.max[0] + reach, n.max[1] + reach],
+    );
+    let mut all = crate::mesh::Mesh::default();
+    for k in same_level_neighbours(by_key, n.key) {
+        let mut m = read_node(plan, by_key[&k])?;
+        let near = |p: &[f64; 3]| p[0] >= lo[0] && p[0] <= hi[0] && p[1] >= lo[1] && p[1] <= hi[1];
+        let vertices = std::mem::take(&mut m.vertices);
+        let faces: Vec<[u32; 3]> = m
+            .faces
+            .iter()
+            .filter(|f| f.iter().any(|&v| near(&vertices[v as usize])))
+            .copied()
+            .collect();
+        m = crate::mesh::Mesh {
+            vertices,
+            faces,
+            density: None,
+        };
+        m.compact();
+        all.append(&m);
+    }
+    Ok(all)
 }
 
 /// Removes files with extension `ext` in `dir` whose names are not in `keep` (nodes of an

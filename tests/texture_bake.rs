@@ -10,177 +10,21 @@
 use citytile::mesh::Mesh;
 use citytile::reconstruct::{reconstruct, Resolution, Settings};
 use citytile::texture::atlas::{bake, bake_levelled, sample, AtlasOptions, Textured};
-use citytile::texture::camera::{Camera, Model};
 use citytile::texture::levelling::{estimate_levels, Level, LevelOptions};
-use citytile::texture::render::{hit_position, psnr, render, Hit};
+use citytile::texture::render::{psnr, render, Hit};
 use citytile::texture::similarity::Similarity;
 use citytile::texture::views::{
-    candidates, look_at, seam_edges, select_views, smooth_choice, SelectOptions, View,
+    candidates, seam_edges, select_views, smooth_choice, SelectOptions, View,
 };
 use std::path::Path;
 
 #[path = "../tools/src/city.rs"]
 #[allow(dead_code)]
 mod city;
-
-/// A rectangle split into quads (`city::quads`), into `m`.
-fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
-    city::quads(&mut m.vertices, &mut m.faces, o, u, v, nu, nv);
-}
-
-/// Buildings: (x0, y0, width, depth, height).
-const BUILDINGS: [[f64; 5]; 6] = [
-    [-30.0, -28.0, 16.0, 12.0, 24.0],
-    [4.0, -30.0, 14.0, 18.0, 10.0],
-    [-34.0, 8.0, 12.0, 22.0, 14.0],
-    [-6.0, 2.0, 10.0, 10.0, 32.0],
-    [14.0, 6.0, 20.0, 12.0, 8.0],
-    [18.0, 26.0, 12.0, 10.0, 18.0],
-];
-
-/// The exact surface: a 100 m ground with the buildings' roofs and walls on it (1 m quads).
-fn truth() -> Mesh {
-    let mut m = Mesh::default();
-    quads(
-        &mut m,
-        [-50.0, -50.0, 0.0],
-        [100.0, 0.0, 0.0],
-        [0.0, 100.0, 0.0],
-        100,
-        100,
-    );
-    for b in BUILDINGS {
-        let [x, y, w, d, h] = b;
-        let cells = [w as usize, d as usize, h as usize];
-        city::box_surface(&mut m.vertices, &mut m.faces, [x, y], [w, d, h], cells);
-    }
-    m
-}
-
-/// The procedural colour of the surface at `p`: 1.5 m blocks of flat colour (like paving,
-/// roof tiles, road markings) with sharp edges, over a smooth 10 m shading. The blocks' edges
-/// are sharper than the reconstruction's vertices (about 0.3 m apart) can carry and wider
-/// than the images' 0.13–0.2 m pixels.
-fn colour(p: [f64; 3]) -> [u8; 3] {
-    let cell = p.map(|c| (c / 1.5).floor() as i64);
-    let mut h = (cell[0] * 73_856_093) ^ (cell[1] * 19_349_663) ^ (cell[2] * 83_492_791);
-    h = h.wrapping_mul(0x5851_f42d_4c95_7f2d);
-    let block = [(h >> 40) & 255, (h >> 24) & 255, (h >> 8) & 255].map(|v| v as f64 / 255.0);
-    let shade = 0.75 + 0.25 * (0.6 * p[0] + 0.4 * p[2]).sin() * (0.5 * p[1]).cos();
-    block.map(|v| ((0.15 + 0.8 * v) * shade * 255.0).round().clamp(0.0, 255.0) as u8)
-}
-
-fn view(eye: [f64; 3]) -> View {
-    scaled_view(eye, 1)
-}
-
-/// The view from `eye` with `s` times the pixels per side.
-fn scaled_view(eye: [f64; 3], s: u32) -> View {
-    let k = f64::from(s);
-    View {
-        camera: Camera {
-            model: Model::SimpleRadial {
-                f: 1200.0 * k,
-                cx: 512.0 * k,
-                cy: 384.0 * k,
-                k: -0.02,
-            },
-            width: 1024 * s,
-            height: 768 * s,
-        },
-        pose: look_at(eye, [0.0, 0.0, 5.0], [0.0, 0.0, 1.0]),
-    }
-}
-
-/// What a camera at `eye` records of the exact surface: the procedural colour averaged over
-/// each pixel (3 × 3 samples, as a lens and sensor integrate), and which pixels show it.
-fn photograph(exact: &Mesh, eye: [f64; 3]) -> (image::RgbImage, Vec<bool>) {
-    const S: u32 = 3;
-    let (fine, fine_mask) = render(exact, &scaled_view(eye, S), |h| {
-        colour(hit_position(exact, h))
-    });
-    let (w, h) = (fine.width() / S, fine.height() / S);
-    let mut img = image::RgbImage::new(w, h);
-    let mut mask = vec![false; (w * h) as usize];
-    for y in 0..h {
-        for x in 0..w {
-            let mut sum = [0u32; 3];
-            let mut hits = 0;
-            for j in 0..S {
-                for i in 0..S {
-                    let (fx, fy) = (x * S + i, y * S + j);
-                    let p = fine.get_pixel(fx, fy);
-                    for c in 0..3 {
-                        sum[c] += u32::from(p[c]);
-                    }
-                    hits += u32::from(fine_mask[(fy * fine.width() + fx) as usize]);
-                }
-            }
-            img.put_pixel(
-                x,
-                y,
-                image::Rgb(sum.map(|v| ((v + S * S / 2) / (S * S)) as u8)),
-            );
-            // Pixels wholly on the surface (edge pixels mix in the background).
-            mask[(y * w + x) as usize] = hits == S * S;
-        }
-    }
-    (img, mask)
-}
-
-/// Camera centres of the eight views on a circular orbit (radius 110 m, 100 m up).
-fn orbit_eyes() -> Vec<[f64; 3]> {
-    (0..8)
-        .map(|i| {
-            let a = i as f64 * std::f64::consts::TAU / 8.0;
-            [110.0 * a.cos(), 110.0 * a.sin(), 100.0]
-        })
-        .collect()
-}
-
-/// A camera centre between two orbit positions, lower: not used for texturing.
-fn held_out_eye() -> [f64; 3] {
-    let a = 1.5 * std::f64::consts::TAU / 8.0;
-    [95.0 * a.cos(), 95.0 * a.sin(), 80.0]
-}
-
-fn held_out() -> View {
-    view(held_out_eye())
-}
-
-/// Points sampled on the exact surface (4 per m², deterministic), with exact normals.
-fn samples(m: &Mesh) -> (Vec<[f64; 3]>, Vec<[f32; 3]>) {
-    let mut rng = city::Rng(7);
-    let (mut p, mut n) = (Vec::new(), Vec::new());
-    for f in &m.faces {
-        let [a, b, c] = f.map(|i| m.vertices[i as usize]);
-        let u: [f64; 3] = std::array::from_fn(|k| b[k] - a[k]);
-        let v: [f64; 3] = std::array::from_fn(|k| c[k] - a[k]);
-        let cr = citytile::mesh::cross(u, v);
-        let area = 0.5 * (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
-        let count = (4.0 * area + rng.uniform()).floor() as usize;
-        for _ in 0..count {
-            let (mut s, mut t) = (rng.uniform(), rng.uniform());
-            if s + t > 1.0 {
-                (s, t) = (1.0 - s, 1.0 - t);
-            }
-            let q: [f64; 3] = std::array::from_fn(|k| a[k] + s * u[k] + t * v[k]);
-            // The ground under a building is inside it: no sensor sees it.
-            let under = BUILDINGS.iter().any(|b| {
-                q[2] < 1e-9
-                    && q[0] > b[0]
-                    && q[0] < b[0] + b[2]
-                    && q[1] > b[1]
-                    && q[1] < b[1] + b[3]
-            });
-            if !under {
-                p.push(q);
-                n.push(cr.map(|c| (c / (2.0 * area)) as f32));
-            }
-        }
-    }
-    (p, n)
-}
+#[path = "../tools/src/texture_scene.rs"]
+#[allow(dead_code)]
+mod texture_scene;
+use texture_scene::{colour, held_out, held_out_eye, orbit_eyes, photograph, samples, truth, view};
 
 fn reconstruction(exact: &Mesh) -> Mesh {
     let (p, n) = samples(exact);
@@ -509,62 +353,7 @@ fn write_inputs_in(dir: &Path, s: &Scene, to_world: Option<&Similarity>) {
     let mut ply = Vec::new();
     citytile::mesh::ply::write(&mut ply, &s.mesh, "reconstruction").unwrap();
     std::fs::write(dir.join("mesh.ply"), ply).unwrap();
-    let model = dir.join("sparse");
-    let images = dir.join("images");
-    std::fs::create_dir_all(&model).unwrap();
-    std::fs::create_dir_all(&images).unwrap();
-    let mut cams = String::from("# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n");
-    let mut imgs = String::from("# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n");
-    for (i, (v, img)) in s.views.iter().zip(&s.images).enumerate() {
-        let Model::SimpleRadial { f, cx, cy, k } = v.camera.model else {
-            unreachable!()
-        };
-        cams += &format!(
-            "{} SIMPLE_RADIAL {} {} {f} {cx} {cy} {k}\n",
-            i + 1,
-            v.camera.width,
-            v.camera.height
-        );
-        // The model pose whose world pose is the view's: R_m = R_w R, t_m = (t_w + R_w t) / s.
-        let pose = match to_world {
-            None => v.pose,
-            Some(sim) => {
-                let (rw, r) = (&v.pose.r, &sim.rotation);
-                let rm: [[f64; 3]; 3] = std::array::from_fn(|i| {
-                    std::array::from_fn(|j| (0..3).map(|k| rw[i][k] * r[k][j]).sum())
-                });
-                let t = std::array::from_fn(|i| {
-                    (v.pose.t[i] + (0..3).map(|k| rw[i][k] * sim.translation[k]).sum::<f64>())
-                        / sim.scale
-                });
-                citytile::texture::camera::Pose { r: rm, t }
-            }
-        };
-        let q = pose.to_quaternion();
-        let t = pose.t;
-        // Image ids in reverse, so model order (by id) differs from file order.
-        let name = if i == 3 {
-            format!("view{i}.jpg")
-        } else {
-            format!("view{i}.png")
-        };
-        imgs += &format!(
-            "{} {} {} {} {} {} {} {} {} {name}\n\n",
-            8 - i,
-            q[0],
-            q[1],
-            q[2],
-            q[3],
-            t[0],
-            t[1],
-            t[2],
-            i + 1
-        );
-        img.save(images.join(&name)).unwrap();
-    }
-    std::fs::write(model.join("cameras.txt"), cams).unwrap();
-    std::fs::write(model.join("images.txt"), imgs).unwrap();
-    std::fs::write(model.join("points3D.txt"), "# none\n").unwrap();
+    texture_scene::write_colmap(dir, &s.views, &s.images, to_world);
 }
 
 fn citytile_cmd(dir: &Path, args: &[&str]) -> std::process::Output {
@@ -800,7 +589,10 @@ fn crops_shrink_to_fit_a_small_atlas() {
         &views,
         &images,
         &choice,
-        &AtlasOptions { max_size: 1024 },
+        &AtlasOptions {
+            max_size: 1024,
+            ..AtlasOptions::default()
+        },
     );
     assert_eq!(big.scale, 1.0);
     assert!(small.scale < 0.75, "scale {}", small.scale);
@@ -849,4 +641,33 @@ fn glb_passes_the_validator(t: &Textured) {
     assert_eq!(back, t.atlas);
 
     validate(&path);
+}
+
+/// Images as TIFF, 8 and 16 bits (16-bit channels scaled to 8), decode to the same pixels as
+/// the PNG; a truncated TIFF is an error naming the file.
+#[test]
+fn tiff_images_decode_like_png() {
+    let s = scene();
+    let dir = tempfile::tempdir().unwrap();
+    let img = &s.images[0];
+    let v = &s.views[0];
+    let p8 = dir.path().join("view0.tif");
+    img.save(&p8).unwrap();
+    let wide: image::ImageBuffer<image::Rgb<u16>, Vec<u16>> =
+        image::ImageBuffer::from_fn(img.width(), img.height(), |x, y| {
+            image::Rgb(img.get_pixel(x, y).0.map(|c| u16::from(c) * 257))
+        });
+    let p16 = dir.path().join("view0_16.tif");
+    wide.save(&p16).unwrap();
+    for p in [&p8, &p16] {
+        let got = citytile::texture::pipeline::load_image(p, v).unwrap();
+        assert!(got == *img, "{} decodes differently", p.display());
+    }
+    let bytes = std::fs::read(&p16).unwrap();
+    let cut = dir.path().join("cut.tif");
+    std::fs::write(&cut, &bytes[..bytes.len() / 3]).unwrap();
+    let e = citytile::texture::pipeline::load_image(&cut, v)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cut.tif") && e.contains("cannot decode"), "{e}");
 }

@@ -34,6 +34,61 @@ pub struct RegionFile {
     /// `[lod]`: the level-of-detail pyramid over the tiles.
     #[serde(default)]
     pub lod: LodSection,
+    /// `[texture]`: texture every node from posed aerial images. Absent: vertex colours.
+    pub texture: Option<TextureSection>,
+}
+
+/// `[texture]`: photo texture for every tile and LOD node from posed images (a COLMAP text
+/// model of them) in the working CRS, or placed in it by `similarity` or `control_points`.
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct TextureSection {
+    /// Folder with COLMAP's `cameras.txt` and `images.txt`, relative to the region file.
+    pub model: Spanned<String>,
+    /// Folder the model's image names are relative to (JPEG, PNG or TIFF, 8 or 16 bits).
+    pub images: Spanned<String>,
+    /// Use this many views, evenly spaced in azimuth around the region (the paper uses
+    /// eight). Default: all.
+    pub views: Option<Spanned<usize>>,
+    /// Weight of smoothing the per-face view choice so neighbours share a view (fewer seams;
+    /// 0: off). Default 2.
+    #[serde(default = "default_smooth")]
+    pub smooth: Spanned<f64>,
+    /// Level colours between views (a gain and offset per view and channel, estimated once
+    /// for the region). Default true.
+    #[serde(default = "default_true")]
+    pub level: bool,
+    /// Largest atlas side (texels), 64–4096. Default 4096.
+    #[serde(default = "default_max_atlas")]
+    pub max_atlas: Spanned<u32>,
+    /// Atlas encoding: `"jpeg"` or `"png"`. Default `"jpeg"`.
+    #[serde(default = "default_atlas_format")]
+    pub format: Spanned<String>,
+    /// JPEG quality, 1–100. Default 90.
+    #[serde(default = "default_jpeg_quality")]
+    pub jpeg_quality: Spanned<u8>,
+    /// The model's frame to the working CRS: `[scale, qw, qx, qy, qz, tx, ty, tz]`
+    /// (world = scale · R(q) · model + t). Default: the model is in the working CRS.
+    pub similarity: Option<Spanned<Vec<f64>>>,
+    /// File of control points, one per line: `model_x model_y model_z world_x world_y
+    /// world_z` (at least three, not collinear); the similarity is estimated from them.
+    pub control_points: Option<Spanned<String>>,
+}
+
+fn default_smooth() -> Spanned<f64> {
+    Spanned::new(0..0, 2.0)
+}
+fn default_true() -> bool {
+    true
+}
+fn default_max_atlas() -> Spanned<u32> {
+    Spanned::new(0..0, 4096)
+}
+fn default_atlas_format() -> Spanned<String> {
+    Spanned::new(0..0, "jpeg".to_string())
+}
+fn default_jpeg_quality() -> Spanned<u8> {
+    Spanned::new(0..0, 90)
 }
 
 /// `[lod]`: the quadtree of simplified meshes above the full-resolution tiles.

@@ -219,6 +219,23 @@ impl Mesh {
         0.5 * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
     }
 
+    /// Appends `other`'s vertices and faces (no welding; densities are dropped unless both
+    /// have them).
+    pub fn append(&mut self, other: &Mesh) {
+        let base = u32::try_from(self.vertices.len()).expect("fewer than 2³² vertices");
+        self.density = match (self.density.take(), &other.density) {
+            (Some(mut a), Some(b)) => {
+                a.extend_from_slice(b);
+                Some(a)
+            }
+            (None, Some(b)) if self.vertices.is_empty() => Some(b.clone()),
+            _ => None,
+        };
+        self.vertices.extend_from_slice(&other.vertices);
+        self.faces
+            .extend(other.faces.iter().map(|f| f.map(|v| v + base)));
+    }
+
     /// Drops unreferenced vertices, renumbering in the original order.
     pub fn compact(&mut self) {
         let mut map = vec![u32::MAX; self.vertices.len()];

@@ -6,7 +6,8 @@
 //! the bounding box of its projected vertices, grown by [`PAD`] texels so bilinear filtering
 //! never reads a neighbour's texels. Crops are packed on shelves, tallest first; if they do not
 //! fit the largest texture, every crop is scaled down by the same factor (fewer texels per
-//! pixel everywhere, as a coarser LOD level would have). Faces no view sees take a white patch
+//! pixel everywhere, as a coarser LOD level would have; LOD parents start below one texel per
+//! pixel, [`AtlasOptions::max_scale`]). Faces no view sees take a white patch
 //! and keep their vertex colour (glTF multiplies `COLOR_0` with the base colour texture).
 
 use super::levelling::Level;
@@ -21,11 +22,17 @@ pub const PAD: u32 = 2;
 pub struct AtlasOptions {
     /// Largest atlas side (texels); the cap is 4096.
     pub max_size: u32,
+    /// Most texels per image pixel: 1 for full resolution, less for a LOD parent (its faces
+    /// cover more ground with the same budget).
+    pub max_scale: f64,
 }
 
 impl Default for AtlasOptions {
     fn default() -> AtlasOptions {
-        AtlasOptions { max_size: 4096 }
+        AtlasOptions {
+            max_size: 4096,
+            max_scale: 1.0,
+        }
     }
 }
 
@@ -94,7 +101,7 @@ pub fn bake_levelled(
         v.push([4, 4]); // the white patch
         v
     };
-    let mut scale = 1.0;
+    let mut scale = opts.max_scale.clamp(1e-3, 1.0);
     let (places, size) = loop {
         let s = sizes(scale);
         if let Some(p) = shelf_pack(&s, opts.max_size) {

@@ -156,6 +156,60 @@ pub struct Camera {
     pub height: u32,
 }
 
+impl Camera {
+    /// The camera of the `w`×`h` crop whose top-left pixel is (x0, y0) of this camera's image:
+    /// the principal point moves by the offset (distortion acts before the intrinsics, so it
+    /// is unchanged) and pixel (x, y) of the crop is pixel (x0 + x, y0 + y) of the image.
+    pub fn cropped(&self, x0: u32, y0: u32, w: u32, h: u32) -> Camera {
+        let (dx, dy) = (f64::from(x0), f64::from(y0));
+        let mut model = self.model.clone();
+        match &mut model {
+            Model::SimplePinhole { cx, cy, .. }
+            | Model::Pinhole { cx, cy, .. }
+            | Model::SimpleRadial { cx, cy, .. }
+            | Model::Radial { cx, cy, .. }
+            | Model::OpenCv { cx, cy, .. } => {
+                *cx -= dx;
+                *cy -= dy;
+            }
+        }
+        Camera {
+            model,
+            width: w,
+            height: h,
+        }
+    }
+
+    /// The camera of this image resized to `w`×`h`: focal lengths and principal point scale
+    /// with the image (pixel corners stay corners), distortion is unchanged.
+    pub fn resized(&self, w: u32, h: u32) -> Camera {
+        let sx = f64::from(w) / f64::from(self.width);
+        let sy = f64::from(h) / f64::from(self.height);
+        let s = 0.5 * (sx + sy);
+        let mut model = self.model.clone();
+        match &mut model {
+            Model::SimplePinhole { f, cx, cy }
+            | Model::SimpleRadial { f, cx, cy, .. }
+            | Model::Radial { f, cx, cy, .. } => {
+                *f *= s;
+                *cx *= sx;
+                *cy *= sy;
+            }
+            Model::Pinhole { fx, fy, cx, cy } | Model::OpenCv { fx, fy, cx, cy, .. } => {
+                *fx *= sx;
+                *fy *= sy;
+                *cx *= sx;
+                *cy *= sy;
+            }
+        }
+        Camera {
+            model,
+            width: w,
+            height: h,
+        }
+    }
+}
+
 /// World-to-camera rigid motion.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
@@ -305,6 +359,39 @@ mod tests {
                     assert!((p.r[i][j] - back.r[i][j]).abs() < 1e-12, "{q:?}");
                 }
             }
+        }
+    }
+
+    /// A point lands at the same image pixel through a crop's camera (offset by the crop's
+    /// corner) and at proportional pixels through a resized camera, for every model.
+    #[test]
+    fn crops_and_resizes_move_pixels_as_the_image_does() {
+        let p = [0.3, -0.2, 2.5];
+        for (name, params) in [
+            ("SIMPLE_PINHOLE", vec![1000.0, 500.0, 400.0]),
+            ("PINHOLE", vec![1000.0, 1010.0, 500.0, 400.0]),
+            ("SIMPLE_RADIAL", vec![1000.0, 500.0, 400.0, -0.03]),
+            ("RADIAL", vec![1000.0, 500.0, 400.0, -0.03, 0.01]),
+            (
+                "OPENCV",
+                vec![1000.0, 1010.0, 500.0, 400.0, 0.1, 0.01, 0.001, -0.002],
+            ),
+        ] {
+            let cam = Camera {
+                model: Model::from_colmap(name, &params).unwrap(),
+                width: 1000,
+                height: 800,
+            };
+            let full = cam.model.project(p).unwrap();
+            let crop = cam.cropped(120, 70, 300, 200);
+            assert_eq!((crop.width, crop.height), (300, 200));
+            let c = crop.model.project(p).unwrap();
+            assert!((c[0] + 120.0 - full[0]).abs() < 1e-9, "{name}");
+            assert!((c[1] + 70.0 - full[1]).abs() < 1e-9, "{name}");
+            let half = cam.resized(500, 400);
+            let h = half.model.project(p).unwrap();
+            assert!((2.0 * h[0] - full[0]).abs() < 1e-9, "{name}");
+            assert!((2.0 * h[1] - full[1]).abs() < 1e-9, "{name}");
         }
     }
 }

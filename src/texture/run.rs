@@ -2,12 +2,13 @@
 //! texturing steps in order: views (all, or n evenly spaced around the mesh), candidates with
 //! depth test, choice (optionally smoothed), colour levelling, atlas, GLB.
 
-use super::atlas::{bake_levelled, AtlasOptions};
+use super::atlas::AtlasOptions;
 use super::colmap::read_model;
-use super::levelling::{estimate_levels, Level, LevelOptions};
+use super::pipeline::{evenly_spaced, load_image, texture_faces, AtlasFormat, Levels, Method};
 use super::similarity::Similarity;
-use super::views::{candidates, select_views, smooth_choice, SelectOptions, View};
+use super::views::View;
 use crate::error::{Error, Result};
+use crate::mesh::Mesh;
 use std::path::{Path, PathBuf};
 
 /// What to texture and how.
@@ -98,32 +99,27 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
         images.push(load_image(&job.images.join(name), v)?);
     }
     let views: Vec<View> = all.iter().map(|(_, v)| v.clone()).collect();
-    let opts = SelectOptions::default();
-    let cands = candidates(&mesh, &views, &opts);
-    let mut choice = select_views(&mesh, &views, &opts);
-    if job.smooth > 0.0 {
-        choice = smooth_choice(&mesh, &cands, &choice, job.smooth, 8);
-    }
-    let levels = if job.level {
-        estimate_levels(&mesh, &views, &images, &cands, &LevelOptions::default())
-    } else {
-        vec![Level::default(); views.len()]
-    };
-    let tex = bake_levelled(
+    let out = texture_faces(
         &mesh,
+        &Mesh::default(),
         &views,
         &images,
-        &choice,
-        &levels,
-        &AtlasOptions {
-            max_size: job.max_atlas,
+        if job.level {
+            Levels::Estimate
+        } else {
+            Levels::None
+        },
+        &Method {
+            smooth: job.smooth,
+            atlas: AtlasOptions {
+                max_size: job.max_atlas,
+                ..AtlasOptions::default()
+            },
         },
     );
     drop(images);
-    let mut png = Vec::new();
-    tex.atlas
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .map_err(|e| Error::Internal(format!("encoding the atlas: {e}")))?;
+    let tex = &out.textured;
+    let (png, mime) = AtlasFormat::Png.encode(&tex.atlas)?;
     let span = [lo[2], hi[2]];
     let glb = crate::glb::write_glb_with(
         &tex.mesh,
@@ -134,81 +130,21 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
             uv: &tex.uv,
             textured: &tex.textured,
             image: &png,
-            mime: "image/png",
+            mime,
         }),
     )
     .ok_or_else(|| Error::Internal("GLB positions do not fit".into()))?;
     tiling::atomic::write_atomic(&job.out, &glb).map_err(|e| Error::io("write", &job.out, e))?;
     Ok(TextureSummary {
         faces: mesh.faces.len(),
-        textured_faces: choice.iter().filter(|c| c.is_some()).count(),
+        textured_faces: out.textured_faces,
         views: all.into_iter().map(|(n, _)| n).collect(),
         atlas: [tex.atlas.width(), tex.atlas.height()],
         atlas_scale: tex.scale,
-        levels: levels.iter().map(|l| (l.gain, l.offset)).collect(),
+        levels: out.levels.iter().map(|l| (l.gain, l.offset)).collect(),
         bytes: glb.len(),
         seconds: t.elapsed().as_secs_f64(),
     })
-}
-
-/// `n` views evenly spaced in azimuth around `centre`: for each of n directions (starting at
-/// the first view's azimuth), the view nearest to it not yet taken; model order kept.
-fn evenly_spaced(all: Vec<(String, View)>, n: usize, centre: [f64; 3]) -> Vec<(String, View)> {
-    if n >= all.len() {
-        return all;
-    }
-    let az: Vec<f64> = all
-        .iter()
-        .map(|(_, v)| {
-            let c = v.pose.centre();
-            (c[1] - centre[1]).atan2(c[0] - centre[0])
-        })
-        .collect();
-    let gap = |a: f64, b: f64| {
-        let d = (a - b).rem_euclid(std::f64::consts::TAU);
-        d.min(std::f64::consts::TAU - d)
-    };
-    let mut taken = vec![false; all.len()];
-    for k in 0..n {
-        let want = az[0] + k as f64 * std::f64::consts::TAU / n as f64;
-        let best = (0..all.len())
-            .filter(|&i| !taken[i])
-            .min_by(|&i, &j| gap(az[i], want).total_cmp(&gap(az[j], want)))
-            .expect("more views than asked");
-        taken[best] = true;
-    }
-    all.into_iter()
-        .zip(taken)
-        .filter_map(|(v, t)| t.then_some(v))
-        .collect()
-}
-
-/// Decodes one image (PNG or JPEG, 8 or 16 bits: 16-bit channels are scaled to 8) and checks
-/// it has its camera's size.
-fn load_image(path: &Path, v: &View) -> Result<image::RgbImage> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io("read", path, e))?;
-    let img = image::load_from_memory(&bytes)
-        .map_err(|e| {
-            Error::input(
-                path,
-                format!("cannot decode the image ({e}); give PNG or JPEG"),
-            )
-        })?
-        .to_rgb8();
-    if (img.width(), img.height()) != (v.camera.width, v.camera.height) {
-        return Err(Error::input(
-            path,
-            format!(
-                "the image is {}×{} but its camera in cameras.txt is {}×{}; give the images \
-                 the model was made from (undistorted ones with an undistorted model)",
-                img.width(),
-                img.height(),
-                v.camera.width,
-                v.camera.height
-            ),
-        ));
-    }
-    Ok(img)
 }
 
 /// Control points: model positions and the world positions they map to, pair by pair.

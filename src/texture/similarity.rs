@@ -27,6 +27,29 @@ impl Similarity {
         }
     }
 
+    /// From the eight numbers `scale, qw, qx, qy, qz, tx, ty, tz`, checked: a positive
+    /// finite scale, a non-zero quaternion and a finite translation.
+    pub fn from_values(v: &[f64]) -> Result<Similarity, String> {
+        let &[sc, qw, qx, qy, qz, tx, ty, tz] = v else {
+            return Err(format!(
+                "a similarity takes eight numbers (scale, qw, qx, qy, qz, tx, ty, tz), not {}",
+                v.len()
+            ));
+        };
+        let qn = (qw * qw + qx * qx + qy * qy + qz * qz).sqrt();
+        let valid = sc > 0.0
+            && sc.is_finite()
+            && qn > 1e-9
+            && qn.is_finite()
+            && [tx, ty, tz].iter().all(|v| v.is_finite());
+        if !valid {
+            return Err(
+                "give a positive scale, a non-zero quaternion and a finite translation".into(),
+            );
+        }
+        Ok(Similarity::new(sc, [qw, qx, qy, qz], [tx, ty, tz]))
+    }
+
     /// A model point in the world.
     pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
         let r = &self.rotation;

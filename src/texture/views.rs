@@ -57,12 +57,19 @@ pub struct DepthBuffer {
 impl DepthBuffer {
     /// Renders `mesh` from `view`.
     pub fn render(mesh: &Mesh, view: &View, scale: f64) -> DepthBuffer {
+        DepthBuffer::render_all(&[mesh], view, scale)
+    }
+
+    /// Renders every mesh of `meshes` into one buffer (a tile and its neighbours' skirts).
+    pub fn render_all(meshes: &[&Mesh], view: &View, scale: f64) -> DepthBuffer {
         let width = ((f64::from(view.camera.width) * scale).ceil() as usize).max(1);
         let height = ((f64::from(view.camera.height) * scale).ceil() as usize).max(1);
         let mut z = vec![f32::INFINITY; width * height];
-        super::render::for_each_projected_face(mesh, view, scale, |_, [a, b, c]| {
-            raster(&mut z, width, height, a, b, c);
-        });
+        for mesh in meshes {
+            super::render::for_each_projected_face(mesh, view, scale, |_, [a, b, c]| {
+                raster(&mut z, width, height, a, b, c);
+            });
+        }
         DepthBuffer {
             width,
             height,
@@ -116,11 +123,22 @@ pub fn best_view(candidates: &[(u32, f64)]) -> Option<u32> {
 /// Per face, the views that see it (inside the image, facing the camera within `max_angle`,
 /// not occluded when `occlusion` is on) with its projected area there (px²), in view order.
 pub fn candidates(mesh: &Mesh, views: &[View], opts: &SelectOptions) -> Vec<Vec<(u32, f64)>> {
+    candidates_among(mesh, &Mesh::default(), views, opts)
+}
+
+/// [`candidates`] for the faces of `mesh`, with `occluders` (surface around it that is not
+/// textured here, such as the neighbouring tiles' skirts) in the depth buffers too.
+pub fn candidates_among(
+    mesh: &Mesh,
+    occluders: &Mesh,
+    views: &[View],
+    opts: &SelectOptions,
+) -> Vec<Vec<(u32, f64)>> {
     let buffers: Vec<Option<DepthBuffer>> = views
         .par_iter()
         .map(|v| {
             opts.occlusion
-                .then(|| DepthBuffer::render(mesh, v, opts.buffer_scale))
+                .then(|| DepthBuffer::render_all(&[mesh, occluders], v, opts.buffer_scale))
         })
         .collect();
     let centres: Vec<[f64; 3]> = views.iter().map(|v| v.pose.centre()).collect();

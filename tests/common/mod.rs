@@ -230,3 +230,33 @@ pub fn boundary_edges(m: &citytile::mesh::Mesh) -> Vec<[u32; 2]> {
         .map(|(e, _)| e)
         .collect()
 }
+
+/// The Khronos glTF validator (npm `gltf-validator`, `tools/web/validate_gltf.mjs`) finds no
+/// error and no warning in any of `files` (one node run for all).
+#[allow(dead_code)]
+pub fn validate_glbs(files: &[&Path]) {
+    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
+    assert!(
+        web.join("node_modules/gltf-validator").is_dir(),
+        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
+        web.display()
+    );
+    let out = Command::new("node")
+        .arg(web.join("validate_gltf.mjs"))
+        .args(files)
+        .output()
+        .expect("node runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), files.len(), "{text}");
+    for l in lines {
+        let r: serde_json::Value = serde_json::from_str(l).unwrap();
+        assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
+        assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
+    }
+}

@@ -2,6 +2,7 @@
 
 pub mod city;
 pub mod scale;
+pub mod texture_scene;
 
 use std::path::Path;
 

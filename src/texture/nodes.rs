@@ -1,0 +1,297 @@
+//! The build's texturing (`[texture]` in region.toml): every LOD node's mesh textured from the
+//! region's posed images as its GLB is written.
+//!
+//! Images are read when a node needs them and only the part the node's mesh projects into is
+//! kept (the camera of a crop is the image's with its principal point moved), so a node holds
+//! crops, not whole images, and the region's images are never all decoded at once. The depth
+//! buffers hold the node's mesh and its neighbours' surface within a skirt of it, so a face
+//! hidden by a building across a tile border takes no view that cannot see it. Colour levels
+//! are estimated once for the region (from the LOD roots, on images downsized to at most
+//! [`LEVELLING_SIDE`] pixels), so neighbouring tiles level alike and no seam opens at tile
+//! borders; they are rounded (gain to 1/256, offset to ¼ of a grey level) so a small change of
+//! the city elsewhere rarely changes them and the textured nodes' bytes. A LOD parent gets a
+//! downsampled atlas: at most √(tile area / its footprint) texels per image pixel, so every
+//! node, like its triangle budget, holds about one tile's worth of texels.
+
+use super::atlas::{AtlasOptions, Textured};
+use super::camera::Camera;
+use super::colmap::read_model;
+use super::levelling::{estimate_levels, Level, LevelOptions};
+use super::pipeline::{evenly_spaced, load_image, texture_faces, AtlasFormat, Levels, Method};
+use super::similarity::Similarity;
+use super::views::{candidates, SelectOptions, View};
+use crate::config::Region;
+use crate::error::{Error, Result};
+use crate::mesh::Mesh;
+use std::path::PathBuf;
+
+/// Longest side of the downsized images the region's colour levels are estimated on.
+pub const LEVELLING_SIDE: u32 = 1024;
+
+/// Pixels kept around the part of an image a node projects into.
+const CROP_PAD: f64 = 8.0;
+
+/// The region's texturing inputs and settings, read once per build.
+pub struct NodeTexturer {
+    views: Vec<(PathBuf, View)>,
+    smooth: f64,
+    level: bool,
+    max_atlas: u32,
+    format: AtlasFormat,
+    levels: Option<Vec<Level>>,
+    inputs: String,
+}
+
+/// One node's texture.
+pub struct NodeTexture {
+    /// Mesh (a vertex per chart corner), UVs and atlas.
+    pub textured: Textured,
+    /// The atlas, encoded.
+    pub image: Vec<u8>,
+    /// Its media type.
+    pub mime: &'static str,
+    /// Faces that took a view.
+    pub textured_faces: usize,
+}
+
+impl NodeTexturer {
+    /// Reads `[texture]`: the settings, the model (placed in the working CRS) and a digest of
+    /// every used image's bytes. `None` without a `[texture]` section.
+    pub fn from_region(region: &Region, region_centre: [f64; 3]) -> Result<Option<NodeTexturer>> {
+        let Some(t) = &region.file.texture else {
+            return Ok(None);
+        };
+        let smooth = *t.smooth.get_ref();
+        if !(smooth.is_finite() && smooth >= 0.0) {
+            return Err(region.error_at(&t.smooth, "[texture] smooth: give a weight ≥ 0"));
+        }
+        let max_atlas = *t.max_atlas.get_ref();
+        if !(64..=4096).contains(&max_atlas) {
+            return Err(region.error_at(
+                &t.max_atlas,
+                "[texture] max_atlas: give a side from 64 to 4096 texels",
+            ));
+        }
+        let format = match t.format.get_ref().as_str() {
+            "png" => AtlasFormat::Png,
+            "jpeg" | "jpg" => {
+                let q = *t.jpeg_quality.get_ref();
+                if !(1..=100).contains(&q) {
+                    return Err(region.error_at(
+                        &t.jpeg_quality,
+                        "[texture] jpeg_quality: give a quality from 1 to 100",
+                    ));
+                }
+                AtlasFormat::Jpeg(q)
+            }
+            other => {
+                return Err(region.error_at(
+                    &t.format,
+                    format!("[texture] format `{other}`: use \"jpeg\" or \"png\""),
+                ))
+            }
+        };
+        let similarity = match (&t.similarity, &t.control_points) {
+            (Some(s), Some(_)) => {
+                return Err(
+                    region.error_at(s, "[texture]: give similarity or control_points, not both")
+                )
+            }
+            (Some(s), None) => Some(
+                Similarity::from_values(s.get_ref())
+                    .map_err(|e| region.error_at(s, format!("[texture] similarity: {e}")))?,
+            ),
+            (None, Some(f)) => {
+                let path = region.resolve(f.get_ref());
+                let (m, w) = super::run::read_control_points(&path)?;
+                Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(&path, e))?)
+            }
+            (None, None) => None,
+        };
+        let model_dir = region.resolve(t.model.get_ref());
+        let images_dir = region.resolve(t.images.get_ref());
+        let model = read_model(&model_dir)?;
+        if model.images.is_empty() {
+            return Err(Error::input(
+                &model_dir.join("images.txt"),
+                "the model has no images; [texture] needs at least one",
+            ));
+        }
+        let mut views: Vec<(PathBuf, View)> = model
+            .images
+            .values()
+            .map(|im| {
+                let pose = similarity.map_or(im.pose, |s| s.pose_to_world(&im.pose));
+                let camera = model.cameras[&im.camera].clone();
+                (images_dir.join(&im.name), View { camera, pose })
+            })
+            .collect();
+        if let Some(n) = &t.views {
+            if *n.get_ref() == 0 {
+                return Err(region.error_at(n, "[texture] views: give at least one view"));
+            }
+            views = evenly_spaced(views, *n.get_ref(), region_centre);
+        }
+        // What the textures are made from: settings, cameras and every used image's bytes.
+        let mut h = blake3::Hasher::new();
+        h.update(format!("{smooth} {} {max_atlas} {format:?}", t.level).as_bytes());
+        for (path, v) in &views {
+            let bytes = std::fs::read(path).map_err(|e| match e.kind() {
+                std::io::ErrorKind::NotFound => Error::input(
+                    path,
+                    "the model names this image but it is missing; put every image of \
+                     images.txt in [texture] images",
+                ),
+                _ => Error::io("read", path, e),
+            })?;
+            h.update(format!("{:?} {:?} {:?}", v.camera, v.pose.r, v.pose.t).as_bytes());
+            h.update(blake3::hash(&bytes).as_bytes());
+        }
+        Ok(Some(NodeTexturer {
+            views,
+            smooth,
+            level: t.level,
+            max_atlas,
+            format,
+            levels: None,
+            inputs: h.finalize().to_hex().to_string(),
+        }))
+    }
+
+    /// Views used.
+    pub fn view_count(&self) -> usize {
+        self.views.len()
+    }
+
+    /// Estimates the region's colour levels from `tops` (the LOD roots' meshes, world
+    /// coordinates) on downsized images, rounded. Off (`level = false`): identity.
+    pub fn estimate_levels(&mut self, tops: &Mesh) -> Result<()> {
+        if !self.level || tops.faces.is_empty() {
+            self.levels = Some(vec![Level::default(); self.views.len()]);
+            return Ok(());
+        }
+        let mut views = Vec::with_capacity(self.views.len());
+        let mut images = Vec::with_capacity(self.views.len());
+        for (path, v) in &self.views {
+            let img = load_image(path, v)?;
+            let s = f64::from(LEVELLING_SIDE) / f64::from(img.width().max(img.height()));
+            let (w, h) = if s < 1.0 {
+                (
+                    ((f64::from(img.width()) * s).round() as u32).max(1),
+                    ((f64::from(img.height()) * s).round() as u32).max(1),
+                )
+            } else {
+                (img.width(), img.height())
+            };
+            let small = image::imageops::resize(&img, w, h, image::imageops::FilterType::Triangle);
+            views.push(View {
+                camera: v.camera.resized(w, h),
+                pose: v.pose,
+            });
+            images.push(small);
+        }
+        let cands = candidates(tops, &views, &SelectOptions::default());
+        let levels = estimate_levels(tops, &views, &images, &cands, &LevelOptions::default());
+        self.levels = Some(
+            levels
+                .into_iter()
+                .map(|l| Level {
+                    gain: l.gain.map(|g| (g * 256.0).round() / 256.0),
+                    offset: l.offset.map(|o| (o * 4.0).round() / 4.0),
+                })
+                .collect(),
+        );
+        Ok(())
+    }
+
+    /// The region's levels (after [`Self::estimate_levels`]).
+    pub fn levels(&self) -> &[Level] {
+        self.levels.as_deref().unwrap_or(&[])
+    }
+
+    /// What every node's texture depends on besides its own mesh and neighbours: settings,
+    /// cameras, images and levels (part of each GLB's name).
+    pub fn digest(&self) -> String {
+        let mut h = blake3::Hasher::new();
+        h.update(self.inputs.as_bytes());
+        for l in self.levels() {
+            h.update(format!("{:?} {:?}", l.gain, l.offset).as_bytes());
+        }
+        h.finalize().to_hex()[..16].to_string()
+    }
+
+    /// Textures one node's `mesh` (world coordinates) with at most `max_scale` atlas texels per
+    /// image pixel, with `occluders` (its neighbours' surface near it) in the depth buffers.
+    /// `None` when no view sees any face.
+    pub fn texture(
+        &self,
+        mesh: &Mesh,
+        occluders: &Mesh,
+        max_scale: f64,
+    ) -> Result<Option<NodeTexture>> {
+        let mut views = Vec::new();
+        let mut images = Vec::new();
+        let mut levels = Vec::new();
+        for (vi, (path, v)) in self.views.iter().enumerate() {
+            let Some([x0, y0, x1, y1]) = footprint(mesh, v) else {
+                continue;
+            };
+            let img = load_image(path, v)?;
+            let crop = image::imageops::crop_imm(&img, x0, y0, x1 - x0, y1 - y0).to_image();
+            drop(img);
+            views.push(View {
+                camera: v.camera.cropped(x0, y0, x1 - x0, y1 - y0),
+                pose: v.pose,
+            });
+            images.push(crop);
+            levels.push(self.levels().get(vi).copied().unwrap_or_default());
+        }
+        if views.is_empty() {
+            return Ok(None);
+        }
+        let out = texture_faces(
+            mesh,
+            occluders,
+            &views,
+            &images,
+            Levels::Given(&levels),
+            &Method {
+                smooth: self.smooth,
+                atlas: AtlasOptions {
+                    max_size: self.max_atlas,
+                    max_scale,
+                },
+            },
+        );
+        if out.textured_faces == 0 {
+            return Ok(None);
+        }
+        let (image, mime) = self.format.encode(&out.textured.atlas)?;
+        Ok(Some(NodeTexture {
+            textured: out.textured,
+            image,
+            mime,
+            textured_faces: out.textured_faces,
+        }))
+    }
+}
+
+/// The pixel rectangle `[x0, y0, x1, y1)` of `v`'s image that `mesh`'s vertices in front of
+/// the camera project into, grown by [`CROP_PAD`] and clipped to the image; `None` if empty.
+fn footprint(mesh: &Mesh, v: &View) -> Option<[u32; 4]> {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in &mesh.vertices {
+        if let Some(q) = v.camera.model.project(v.pose.to_camera(*p)) {
+            for a in 0..2 {
+                lo[a] = lo[a].min(q[a]);
+                hi[a] = hi[a].max(q[a]);
+            }
+        }
+    }
+    let Camera { width, height, .. } = v.camera;
+    let x0 = (lo[0] - CROP_PAD).floor().max(0.0);
+    let y0 = (lo[1] - CROP_PAD).floor().max(0.0);
+    let x1 = (hi[0] + CROP_PAD).ceil().min(f64::from(width));
+    let y1 = (hi[1] + CROP_PAD).ceil().min(f64::from(height));
+    (x1 > x0 && y1 > y0).then_some([x0 as u32, y0 as u32, x1 as u32, y1 as u32])
+}

@@ -1,0 +1,158 @@
+//! The texturing steps shared by `citytile texture` and the build's texturing of every LOD
+//! node, once the views and their images are loaded: candidates with the depth test, the
+//! choice (optionally smoothed), colour levels, the atlas and its encoding.
+
+use super::atlas::{bake_levelled, AtlasOptions, Textured};
+use super::levelling::{estimate_levels, Level, LevelOptions};
+use super::views::{best_view, candidates_among, smooth_choice, SelectOptions, View};
+use crate::error::{Error, Result};
+use crate::mesh::Mesh;
+use std::path::Path;
+
+/// How the faces are textured.
+#[derive(Clone, Copy, Debug)]
+pub struct Method {
+    /// Weight of choice smoothing (0: off).
+    pub smooth: f64,
+    /// Atlas size and resolution.
+    pub atlas: AtlasOptions,
+}
+
+/// Colour levels: estimated from this mesh, given (the build estimates them once for the whole
+/// region), or none (identity).
+pub enum Levels<'a> {
+    /// Estimate from the faces of this mesh that several views see.
+    Estimate,
+    /// One per view.
+    Given(&'a [Level]),
+    /// Identity.
+    None,
+}
+
+/// A textured mesh, the levels used and how many faces took a view.
+pub struct Outcome {
+    /// Mesh, UVs and atlas.
+    pub textured: Textured,
+    /// Per view.
+    pub levels: Vec<Level>,
+    /// Faces that took a view.
+    pub textured_faces: usize,
+}
+
+/// Textures `mesh` from `views` (`images` one per view), with `occluders` in the depth buffers.
+pub fn texture_faces(
+    mesh: &Mesh,
+    occluders: &Mesh,
+    views: &[View],
+    images: &[image::RgbImage],
+    levels: Levels,
+    method: &Method,
+) -> Outcome {
+    let opts = SelectOptions::default();
+    let cands = candidates_among(mesh, occluders, views, &opts);
+    let mut choice: Vec<Option<u32>> = cands.iter().map(|c| best_view(c)).collect();
+    if method.smooth > 0.0 {
+        choice = smooth_choice(mesh, &cands, &choice, method.smooth, 8);
+    }
+    let levels = match levels {
+        Levels::Estimate => estimate_levels(mesh, views, images, &cands, &LevelOptions::default()),
+        Levels::Given(l) => l.to_vec(),
+        Levels::None => vec![Level::default(); views.len()],
+    };
+    let textured = bake_levelled(mesh, views, images, &choice, &levels, &method.atlas);
+    Outcome {
+        textured,
+        levels,
+        textured_faces: choice.iter().filter(|c| c.is_some()).count(),
+    }
+}
+
+/// How an atlas is stored in the GLB.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub enum AtlasFormat {
+    /// Lossless; large for photographs.
+    Png,
+    /// Lossy, at this quality (1–100).
+    Jpeg(u8),
+}
+
+impl AtlasFormat {
+    /// The encoded atlas and its media type.
+    pub fn encode(self, img: &image::RgbImage) -> Result<(Vec<u8>, &'static str)> {
+        let mut out = Vec::new();
+        let mime = match self {
+            AtlasFormat::Png => {
+                img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+                    .map_err(|e| Error::Internal(format!("encoding the atlas: {e}")))?;
+                "image/png"
+            }
+            AtlasFormat::Jpeg(q) => {
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, q)
+                    .encode_image(img)
+                    .map_err(|e| Error::Internal(format!("encoding the atlas: {e}")))?;
+                "image/jpeg"
+            }
+        };
+        Ok((out, mime))
+    }
+}
+
+/// Decodes one image (PNG, JPEG or TIFF, 8 or 16 bits: 16-bit channels are scaled to 8) and
+/// checks it has its camera's size.
+pub fn load_image(path: &Path, v: &View) -> Result<image::RgbImage> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io("read", path, e))?;
+    let img = image::load_from_memory(&bytes)
+        .map_err(|e| {
+            Error::input(
+                path,
+                format!("cannot decode the image ({e}); give PNG, JPEG or TIFF"),
+            )
+        })?
+        .to_rgb8();
+    if (img.width(), img.height()) != (v.camera.width, v.camera.height) {
+        return Err(Error::input(
+            path,
+            format!(
+                "the image is {}×{} but its camera in cameras.txt is {}×{}; give the images \
+                 the model was made from (undistorted ones with an undistorted model)",
+                img.width(),
+                img.height(),
+                v.camera.width,
+                v.camera.height
+            ),
+        ));
+    }
+    Ok(img)
+}
+
+/// `n` views evenly spaced in azimuth around `centre`: for each of n directions (starting at
+/// the first view's azimuth), the view nearest to it not yet taken; model order kept.
+pub fn evenly_spaced<T>(all: Vec<(T, View)>, n: usize, centre: [f64; 3]) -> Vec<(T, View)> {
+    if n >= all.len() {
+        return all;
+    }
+    let az: Vec<f64> = all
+        .iter()
+        .map(|(_, v)| {
+            let c = v.pose.centre();
+            (c[1] - centre[1]).atan2(c[0] - centre[0])
+        })
+        .collect();
+    let gap = |a: f64, b: f64| {
+        let d = (a - b).rem_euclid(std::f64::consts::TAU);
+        d.min(std::f64::consts::TAU - d)
+    };
+    let mut taken = vec![false; all.len()];
+    for k in 0..n {
+        let want = az[0] + k as f64 * std::f64::consts::TAU / n as f64;
+        let best = (0..all.len())
+            .filter(|&i| !taken[i])
+            .min_by(|&i, &j| gap(az[i], want).total_cmp(&gap(az[j], want)))
+            .expect("more views than asked");
+        taken[best] = true;
+    }
+    all.into_iter()
+        .zip(taken)
+        .filter_map(|(v, t)| t.then_some(v))
+        .collect()
+}

@@ -1,0 +1,452 @@
+//! `citytile build` with `[texture]`, on the synthetic textured scene of
+//! `tools/src/texture_scene.rs` (the scene `gen_texture_scene` writes): the exact surface
+//! sampled as a point cloud in EPSG:2154, cut into 2 × 2 tiles of 50 m through the buildings,
+//! eight photographs on an orbit with their COLMAP model in the scene's own frame (placed by
+//! `[texture] similarity`). Every LOD node's GLB is textured; the leaves, read back from their
+//! GLBs and rendered from the held-out view, match the ground-truth photograph; the GLBs pass
+//! the Khronos validator and CesiumJS draws the textured city; rebuilds are byte-identical and
+//! reuse every GLB; bad `[texture]` settings are clear errors before any work.
+
+mod common;
+
+#[path = "../tools/src/city.rs"]
+#[allow(dead_code)]
+mod city;
+#[path = "../tools/src/texture_scene.rs"]
+#[allow(dead_code)]
+mod texture_scene;
+
+use citytile::mesh::Mesh;
+use citytile::texture::atlas::bilinear;
+use citytile::texture::render::{psnr, render};
+use serde_json::Value;
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+use texture_scene::{held_out, held_out_eye, orbit_eyes, photograph, truth, view, REGION_OFFSET};
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The scene written and built once: its folder and the build's JSON report.
+struct Built {
+    dir: tempfile::TempDir,
+    report: Value,
+}
+
+fn write_scene(dir: &Path) {
+    let exact = truth();
+    let eyes = orbit_eyes();
+    let views: Vec<_> = eyes.iter().map(|&e| view(e)).collect();
+    let images: Vec<_> = eyes.iter().map(|&e| photograph(&exact, e).0).collect();
+    texture_scene::write_region(dir, &views, &images, &exact);
+}
+
+fn built() -> &'static Built {
+    static B: std::sync::OnceLock<Built> = std::sync::OnceLock::new();
+    B.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        write_scene(dir.path());
+        let out = common::ok(dir.path(), &["--json", "--quiet", "build", "region.toml"]);
+        Built {
+            dir,
+            report: serde_json::from_str(&out).unwrap(),
+        }
+    })
+}
+
+/// A GLB read back: its mesh in the working CRS, per-vertex UV and `COLOR_0`, its atlas.
+struct TexturedGlb {
+    mesh: Mesh,
+    uv: Vec<[f32; 2]>,
+    colour: Vec<[u8; 3]>,
+    atlas: image::RgbImage,
+    mime: String,
+}
+
+/// Reads a GLB of the build: glTF is Y-up around the node's translation, (x, y, z) glTF is
+/// (x, −z, y) in the local east/north/up frame at `origin` (the glTF index's frame origin).
+fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
+    let bytes = std::fs::read(path).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let node = g.nodes().next().unwrap();
+    let t = node.transform().decomposed().0.map(f64::from);
+    let prim = node.mesh().unwrap().primitives().next().unwrap();
+    let r = prim.reader(|_| Some(blob));
+    let vertices: Vec<[f64; 3]> = r
+        .read_positions()
+        .unwrap()
+        .map(|p| {
+            let q = [0, 1, 2].map(|a| f64::from(p[a]) + t[a]);
+            [q[0] + origin[0], -q[2] + origin[1], q[1] + origin[2]]
+        })
+        .collect();
+    let idx: Vec<u32> = r.read_indices().unwrap().into_u32().collect();
+    let uv: Vec<[f32; 2]> = r.read_tex_coords(0).unwrap().into_f32().collect();
+    let colour: Vec<[u8; 3]> = r.read_colors(0).unwrap().into_rgb_u8().collect();
+    let tex = prim
+        .material()
+        .pbr_metallic_roughness()
+        .base_color_texture()
+        .expect("a textured node has a base colour texture");
+    let gltf::image::Source::View { view, mime_type } = tex.texture().source().source() else {
+        panic!("the atlas is embedded in the GLB");
+    };
+    let s = view.offset();
+    let atlas = image::load_from_memory(&blob[s..s + view.length()])
+        .unwrap()
+        .to_rgb8();
+    TexturedGlb {
+        mesh: Mesh {
+            vertices,
+            faces: idx.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            density: None,
+        },
+        uv,
+        colour,
+        atlas,
+        mime: mime_type.to_string(),
+    }
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+/// The build's GLBs by level, read back (scene frame: the region offset taken off).
+fn glbs(build: &Path) -> Vec<(u64, PathBuf, TexturedGlb)> {
+    let index = json(&build.join("gltf/index.json"));
+    let origin: Vec<f64> = index["frame_origin_crs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let shift = [0, 1, 2].map(|a| origin[a] - REGION_OFFSET[a]);
+    index["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| {
+            let path = build.join("gltf").join(n["file"].as_str().unwrap());
+            (
+                n["level"].as_u64().unwrap(),
+                path.clone(),
+                read_glb(&path, shift),
+            )
+        })
+        .collect()
+}
+
+/// Renders the given GLBs together from the held-out view: base colour texture (bilinear)
+/// times `COLOR_0`, as glTF defines it.
+fn render_held_out(parts: &[&TexturedGlb]) -> (image::RgbImage, Vec<bool>) {
+    let mut mesh = Mesh::default();
+    // Per face of the merged mesh: (part, face in part).
+    let mut owner = Vec::new();
+    for (k, p) in parts.iter().enumerate() {
+        mesh.append(&p.mesh);
+        owner.extend((0..p.mesh.faces.len()).map(|f| (k, f)));
+    }
+    render(&mesh, &held_out(), |h| {
+        let (k, f) = owner[h.face as usize];
+        let p = parts[k];
+        let tri = p.mesh.faces[f];
+        let (mut u, mut v, mut c) = (0.0, 0.0, [0.0; 3]);
+        for (&w, &vi) in h.bary.iter().zip(&tri) {
+            let vi = vi as usize;
+            u += w * f64::from(p.uv[vi][0]);
+            v += w * f64::from(p.uv[vi][1]);
+            for (a, cc) in c.iter_mut().enumerate() {
+                *cc += w * f64::from(p.colour[vi][a]);
+            }
+        }
+        let t = bilinear(
+            &p.atlas,
+            u * f64::from(p.atlas.width()),
+            v * f64::from(p.atlas.height()),
+        );
+        std::array::from_fn(|a| (f64::from(t[a]) * c[a] / 255.0).round() as u8)
+    })
+}
+
+/// Every node of the pyramid is textured (JPEG atlas), nearly every face takes a view, the
+/// levels are near identity (the photographs share one lighting), parents' atlases hold fewer
+/// texels per square metre than the leaves', and all GLBs pass the Khronos validator.
+#[test]
+fn build_textures_every_node() {
+    let _s = serial();
+    let b = built();
+    let t = &b.report["tiles"];
+    let tex = &t["texture"];
+    assert_eq!(tex["views"].as_u64(), Some(8), "{tex}");
+    assert_eq!(tex["nodes_textured"], t["glb_files"], "{tex}");
+    assert_eq!(tex["nodes_untextured"].as_u64(), Some(0), "{tex}");
+    let share = tex["faces_textured"].as_f64().unwrap() / tex["faces"].as_f64().unwrap();
+    // Measured 0.99: the faces no view sees are the ground in narrow gaps between walls.
+    assert!(share > 0.97, "textured share {share}");
+    for l in tex["levels"].as_array().unwrap() {
+        for c in 0..3 {
+            let (g, o) = (l[0][c].as_f64().unwrap(), l[1][c].as_f64().unwrap());
+            assert!((g - 1.0).abs() < 0.03 && o.abs() < 3.0, "level {l}");
+        }
+    }
+    let build = b.dir.path().join("build");
+    let all = glbs(&build);
+    assert_eq!(all.len() as u64, t["glb_files"].as_u64().unwrap());
+    assert!(all.iter().any(|g| g.0 == 0) && all.iter().any(|g| g.0 > 0));
+    // Texels per m² of surface.
+    let density = |g: &TexturedGlb| {
+        let area: f64 = g.mesh.faces.iter().map(|f| g.mesh.face_area(f)).sum();
+        f64::from(g.atlas.width() * g.atlas.height()) / area
+    };
+    let leaf = all
+        .iter()
+        .filter(|g| g.0 == 0)
+        .map(|g| density(&g.2))
+        .fold(f64::INFINITY, f64::min);
+    let top = all.iter().max_by_key(|g| g.0).unwrap();
+    for (_, path, g) in &all {
+        assert_eq!(g.mime, "image/jpeg", "{}", path.display());
+        assert!(g.atlas.width() <= 4096 && g.atlas.height() <= 4096);
+        assert!(g.uv.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
+    }
+    // The root covers the four tiles with about one tile's texels.
+    let ratio = density(&top.2) / leaf;
+    eprintln!("root/leaf texel density {ratio:.3}");
+    assert!(ratio < 0.5, "root/leaf texel density {ratio}");
+    let files: Vec<&Path> = all.iter().map(|g| g.1.as_path()).collect();
+    common::validate_glbs(&files);
+}
+
+/// Measured on this project's machine (held-out PSNR against the ground-truth photograph):
+/// the four leaves 20.41 dB, against 20.55 dB for the same surface meshed and textured as one
+/// untiled mesh in `texture_bake`: tile borders, crops and region-wide levels cost 0.1 dB. The
+/// LOD root (the four tiles simplified to 131,072 faces, half the texels per image pixel)
+/// 20.47 dB: at the held-out view's 0.15–0.2 m pixels neither loss shows. Bounds keep 0.8–1 dB
+/// of margin.
+#[test]
+fn leaves_match_the_held_out_photograph() {
+    let _s = serial();
+    let b = built();
+    let all = glbs(&b.dir.path().join("build"));
+    let (truth_img, truth_mask) = photograph(&truth(), held_out_eye());
+    let score = |name: &str, parts: Vec<&TexturedGlb>| {
+        let (img, mask) = render_held_out(&parts);
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
+        std::fs::create_dir_all(&dir).unwrap();
+        img.save(dir.join(format!("{name}.png"))).unwrap();
+        let both: Vec<bool> = mask
+            .iter()
+            .zip(&truth_mask)
+            .map(|(a, b)| *a && *b)
+            .collect();
+        let shown = both.iter().filter(|&&m| m).count();
+        assert!(shown > 300_000, "{name} shows {shown} px");
+        psnr(&truth_img, &img, &both)
+    };
+    let leaves = score(
+        "leaves",
+        all.iter().filter(|g| g.0 == 0).map(|g| &g.2).collect(),
+    );
+    let top_level = all.iter().map(|g| g.0).max().unwrap();
+    let root = score(
+        "root",
+        all.iter()
+            .filter(|g| g.0 == top_level)
+            .map(|g| &g.2)
+            .collect(),
+    );
+    eprintln!("held-out PSNR: leaves {leaves:.2} dB, root {root:.2} dB");
+    assert!(leaves > 19.6, "leaves {leaves:.2} dB");
+    assert!(root > 19.5, "root {root:.2} dB");
+}
+
+/// A second build reuses every GLB and changes no byte; a build with one thread in a copy
+/// of the scene gives the same GLBs, byte for byte; a changed image re-textures (new GLB
+/// names), since the textures depend on it.
+#[test]
+fn textured_builds_are_deterministic_and_incremental() {
+    let _s = serial();
+    let b = built();
+    let build = b.dir.path().join("build");
+    let before = common::snapshot(&build.join("tiles"));
+    let out = common::ok(b.dir.path(), &["--json", "--quiet", "build", "region.toml"]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        r["tiles"]["glb_written"].as_u64(),
+        Some(0),
+        "{}",
+        r["tiles"]
+    );
+    common::assert_same(&common::snapshot(&build.join("tiles")), &before);
+
+    let copy = tempfile::tempdir().unwrap();
+    write_scene(copy.path());
+    common::ok(
+        copy.path(),
+        &["--quiet", "--threads", "1", "build", "region.toml"],
+    );
+    common::assert_same(&common::snapshot(&copy.path().join("build/tiles")), &before);
+
+    // One image changed: every node is textured again, under new names.
+    let img = copy.path().join("images/view2.png");
+    let mut px = image::open(&img).unwrap().to_rgb8();
+    for p in px.pixels_mut().take(5000) {
+        *p = image::Rgb([255, 0, 0]);
+    }
+    px.save(&img).unwrap();
+    let out = common::ok(copy.path(), &["--json", "--quiet", "build", "region.toml"]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(r["tiles"]["glb_written"], r["tiles"]["glb_files"]);
+    assert_eq!(
+        r["tiles_built"].as_u64(),
+        Some(0),
+        "no tile is solved again"
+    );
+}
+
+/// Bad `[texture]` settings and inputs: errors naming the file and place, before any stage
+/// runs (the failed run's report is all it writes).
+#[test]
+fn bad_texture_settings_are_clear_errors() {
+    let _s = serial();
+    let dir = tempfile::tempdir().unwrap();
+    write_scene(dir.path());
+    let region = std::fs::read_to_string(dir.path().join("region.toml")).unwrap();
+    let cases: [(&str, &str, &[&str]); 5] = [
+        (
+            "images = \"images\"",
+            "images = \"images\"\nformat = \"gif\"",
+            &["region.toml:", "format `gif`", "\"jpeg\" or \"png\""],
+        ),
+        (
+            "images = \"images\"",
+            "images = \"images\"\nmax_atlas = 10000",
+            &["region.toml:", "max_atlas", "64 to 4096"],
+        ),
+        (
+            "images = \"images\"",
+            "images = \"images\"\natlas_size = 2048",
+            &["region.toml:", "atlas_size", "max_atlas"],
+        ),
+        (
+            "similarity = [1.0, 1.0,",
+            "similarity = [0.0, 1.0,",
+            &["region.toml:", "similarity", "positive scale"],
+        ),
+        (
+            "model = \"sparse\"",
+            "model = \"nowhere\"",
+            &["nowhere", "cameras.txt"],
+        ),
+    ];
+    for (from, to, want) in cases {
+        assert!(region.contains(from), "{from}");
+        std::fs::write(dir.path().join("region.toml"), region.replacen(from, to, 1)).unwrap();
+        let e = common::bad_input(dir.path(), &["build", "region.toml"]);
+        for w in want {
+            assert!(e.contains(w), "{to}: want `{w}` in: {e}");
+        }
+        // The failed run's report only: no chunk store, no mesh.
+        assert!(
+            !dir.path().join("build/chunks").exists(),
+            "{to}: work began"
+        );
+        let report = json(&dir.path().join("build/report.json"));
+        assert_eq!(report["status"], "failed");
+    }
+    // A missing image: named, with what to do.
+    std::fs::write(dir.path().join("region.toml"), &region).unwrap();
+    std::fs::remove_file(dir.path().join("images/view5.png")).unwrap();
+    let e = common::bad_input(dir.path(), &["build", "region.toml"]);
+    assert!(
+        e.contains("view5.png") && e.contains("missing"),
+        "missing image: {e}"
+    );
+}
+
+/// CesiumJS (npm `cesium`) in headless Chromium streams the textured build through `citytile
+/// serve`: every tile loads, none fails, the city covers the view, and it shows the
+/// photographs' colours: measured, the scene's blocks of flat colour fill all 12 hue bins,
+/// where an untextured build's height-and-normal shading fills 3 (the Montpellier screenshot
+/// of `tiles3d.rs`). Screenshot in `target/test-artifacts/texture_build/`.
+#[test]
+fn cesium_draws_the_textured_city() {
+    let _s = serial();
+    let b = built();
+    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
+    assert!(
+        web.join("node_modules/cesium/Build/Cesium/Cesium.js")
+            .is_file()
+            && (Path::new("/usr/bin/chromium").is_file() || std::env::var_os("CHROMIUM").is_some()),
+        "CesiumJS or Chromium is missing; run `bash tools/setup.sh --tests`"
+    );
+    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_citytile"))
+        .args(["--json", "serve", "--port", "0"])
+        .arg(b.dir.path().join("build"))
+        .arg("--cesium")
+        .arg(web.join("node_modules/cesium/Build/Cesium"))
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = serde_json::from_str::<Value>(&line).unwrap()["url"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
+    std::fs::create_dir_all(&dir).unwrap();
+    let shot = dir.join("cesium-textured.png");
+    let out = std::process::Command::new("node")
+        .arg(web.join("browser_test.mjs"))
+        .arg(&url)
+        .arg(&shot)
+        .output()
+        .expect("node runs");
+    let _ = server.kill();
+    let _ = server.wait();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["ready"], true, "{r}");
+    assert_eq!(r["failed"].as_u64(), Some(0), "{r}");
+    assert!(r["error"].is_null(), "{r}");
+    assert!(r["requests_failed"].as_array().unwrap().is_empty(), "{r}");
+    assert!(r["city_pixels"].as_f64().unwrap() > 0.05, "{r}");
+    let hues = hue_spread(&image::open(&shot).unwrap().to_rgb8());
+    eprintln!("hue bins holding ≥ 1% of the coloured pixels: {hues}");
+    assert!(hues >= 9, "the city shows {hues} of 12 hue bins: {r}");
+}
+
+/// Of 12 hue bins, how many hold at least 1% of the screenshot's saturated pixels.
+fn hue_spread(img: &image::RgbImage) -> usize {
+    let mut bins = [0usize; 12];
+    let mut n = 0;
+    for p in img.pixels() {
+        let [r, g, b] = p.0.map(|c| f64::from(c) / 255.0);
+        let (mx, mn) = (r.max(g).max(b), r.min(g).min(b));
+        if mx - mn < 0.15 || mx < 0.15 {
+            continue;
+        }
+        let d = mx - mn;
+        let h = if mx == r {
+            ((g - b) / d).rem_euclid(6.0)
+        } else if mx == g {
+            (b - r) / d + 2.0
+        } else {
+            (r - g) / d + 4.0
+        };
+        bins[((h / 6.0 * 12.0) as usize).min(11)] += 1;
+        n += 1;
+    }
+    bins.iter().filter(|&&c| c * 100 >= n.max(1)).count()
+}
