@@ -187,9 +187,13 @@ struct TextureArgs {
     #[arg(long, value_name = "MESH")]
     mesh: PathBuf,
     /// Folder of the COLMAP text model (cameras.txt, images.txt, points3D.txt).
-    #[arg(long, value_name = "DIR")]
-    model: PathBuf,
-    /// Folder the model's image names are relative to (PNG or JPEG).
+    #[arg(long, value_name = "DIR", required_unless_present = "cameras")]
+    model: Option<PathBuf>,
+    /// Instead of --model: a JSON or CSV file of cameras (projection matrices, or intrinsics
+    /// with position and omega/phi/kappa); see the README.
+    #[arg(long, value_name = "FILE", conflicts_with = "model")]
+    cameras: Option<PathBuf>,
+    /// Folder the model's image names are relative to (PNG, JPEG or TIFF).
     #[arg(long, value_name = "DIR")]
     images: PathBuf,
     /// Output GLB.
@@ -431,7 +435,11 @@ fn run(cli: &Cli) -> Result<(), Error> {
             };
             let job = citytile::texture::run::TextureJob {
                 mesh: a.mesh.clone(),
-                model: a.model.clone(),
+                cameras: match (&a.model, &a.cameras) {
+                    (Some(m), _) => citytile::texture::pipeline::CameraSource::Colmap(m.clone()),
+                    (None, Some(f)) => citytile::texture::pipeline::CameraSource::File(f.clone()),
+                    (None, None) => unreachable!("clap requires --model or --cameras"),
+                },
                 images: a.images.clone(),
                 out: a.out.clone(),
                 views: a.views,

@@ -308,6 +308,68 @@ fn textured_builds_are_deterministic_and_incremental() {
     );
 }
 
+/// The same cameras as a CSV of intrinsics, projection centres and omega/phi/kappa in the
+/// working CRS (`[texture] cameras`, no similarity): the same textures as from the COLMAP
+/// model, to within rounding (held-out PSNR within 0.05 dB).
+#[test]
+fn omega_phi_kappa_cameras_texture_like_the_colmap_model() {
+    let _s = serial();
+    let b = built();
+    let dir = tempfile::tempdir().unwrap();
+    write_scene(dir.path());
+    let mut csv = String::from(
+        "# the scene's cameras in EPSG:2154\nimage,width,height,fx,fy,cx,cy,k1,x,y,z,omega,phi,kappa\n",
+    );
+    let shift =
+        citytile::texture::similarity::Similarity::new(1.0, [1.0, 0.0, 0.0, 0.0], REGION_OFFSET);
+    let names = texture_scene::image_names();
+    for (eye, name) in orbit_eyes().into_iter().zip(&names) {
+        let v = view(eye);
+        let citytile::texture::camera::Model::SimpleRadial { f, cx, cy, k } = v.camera.model else {
+            unreachable!()
+        };
+        let (c, o, p, kk) =
+            citytile::texture::orientations::opk_from_pose(&shift.pose_to_world(&v.pose));
+        csv += &format!(
+            "{name},{},{},{f},{f},{cx},{cy},{k},{},{},{},{o},{p},{kk}\n",
+            v.camera.width, v.camera.height, c[0], c[1], c[2]
+        );
+    }
+    std::fs::write(dir.path().join("cameras.csv"), csv).unwrap();
+    let region = std::fs::read_to_string(dir.path().join("region.toml")).unwrap();
+    let region: String = region
+        .lines()
+        .filter(|l| !l.starts_with("similarity") && !l.starts_with("model"))
+        .map(|l| format!("{l}\n"))
+        .collect::<String>()
+        .replace(
+            "images = \"images\"",
+            "cameras = \"cameras.csv\"\nimages = \"images\"",
+        );
+    std::fs::write(dir.path().join("region.toml"), region).unwrap();
+    common::ok(dir.path(), &["--quiet", "build", "region.toml"]);
+    let (truth_img, truth_mask) = photograph(&truth(), held_out_eye());
+    let score = |build: &Path| {
+        let all = glbs(build);
+        let leaves: Vec<&TexturedGlb> = all.iter().filter(|g| g.0 == 0).map(|g| &g.2).collect();
+        let (img, mask) = render_held_out(&leaves);
+        let both: Vec<bool> = mask
+            .iter()
+            .zip(&truth_mask)
+            .map(|(a, b)| *a && *b)
+            .collect();
+        psnr(&truth_img, &img, &both)
+    };
+    let (colmap, opk) = (
+        score(&b.dir.path().join("build")),
+        score(&dir.path().join("build")),
+    );
+    eprintln!(
+        "held-out PSNR of the leaves: COLMAP model {colmap:.3} dB, omega/phi/kappa CSV {opk:.3} dB"
+    );
+    assert!((colmap - opk).abs() < 0.05, "{colmap} vs {opk}");
+}
+
 /// Bad `[texture]` settings and inputs: errors naming the file and place, before any stage
 /// runs (the failed run's report is all it writes).
 #[test]
@@ -316,7 +378,17 @@ fn bad_texture_settings_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     write_scene(dir.path());
     let region = std::fs::read_to_string(dir.path().join("region.toml")).unwrap();
-    let cases: [(&str, &str, &[&str]); 5] = [
+    let cases: [(&str, &str, &[&str]); 7] = [
+        (
+            "model = \"sparse\"",
+            "",
+            &["region.toml:", "needs the cameras", "`model`", "`cameras`"],
+        ),
+        (
+            "model = \"sparse\"",
+            "model = \"sparse\"\ncameras = \"cams.csv\"",
+            &["region.toml:", "model or cameras, not both"],
+        ),
         (
             "images = \"images\"",
             "images = \"images\"\nformat = \"gif\"",

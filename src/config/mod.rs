@@ -44,7 +44,10 @@ pub struct RegionFile {
 #[serde(deny_unknown_fields)]
 pub struct TextureSection {
     /// Folder with COLMAP's `cameras.txt` and `images.txt`, relative to the region file.
-    pub model: Spanned<String>,
+    pub model: Option<Spanned<String>>,
+    /// Instead of `model`: a JSON or CSV file of cameras in the working CRS, each a 3×4
+    /// projection matrix or intrinsics with a position and omega, phi, kappa.
+    pub cameras: Option<Spanned<String>>,
     /// Folder the model's image names are relative to (JPEG, PNG or TIFF, 8 or 16 bits).
     pub images: Spanned<String>,
     /// Use this many views, evenly spaced in azimuth around the region (the paper uses

@@ -9,6 +9,7 @@ pub mod camera;
 pub mod colmap;
 pub mod levelling;
 pub mod nodes;
+pub mod orientations;
 pub mod pipeline;
 pub mod render;
 pub mod run;

@@ -15,9 +15,10 @@
 
 use super::atlas::{AtlasOptions, Textured};
 use super::camera::Camera;
-use super::colmap::read_model;
 use super::levelling::{estimate_levels, Level, LevelOptions};
-use super::pipeline::{evenly_spaced, load_image, texture_faces, AtlasFormat, Levels, Method};
+use super::pipeline::{
+    evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
+};
 use super::similarity::Similarity;
 use super::views::{candidates, SelectOptions, View};
 use crate::config::Region;
@@ -108,22 +109,28 @@ impl NodeTexturer {
             }
             (None, None) => None,
         };
-        let model_dir = region.resolve(t.model.get_ref());
         let images_dir = region.resolve(t.images.get_ref());
-        let model = read_model(&model_dir)?;
-        if model.images.is_empty() {
-            return Err(Error::input(
-                &model_dir.join("images.txt"),
-                "the model has no images; [texture] needs at least one",
-            ));
-        }
-        let mut views: Vec<(PathBuf, View)> = model
-            .images
-            .values()
-            .map(|im| {
-                let pose = similarity.map_or(im.pose, |s| s.pose_to_world(&im.pose));
-                let camera = model.cameras[&im.camera].clone();
-                (images_dir.join(&im.name), View { camera, pose })
+        // (image name, view in the source's frame), in the source's order.
+        let source = match (&t.model, &t.cameras) {
+            (Some(m), None) => CameraSource::Colmap(region.resolve(m.get_ref())),
+            (None, Some(c)) => CameraSource::File(region.resolve(c.get_ref())),
+            (Some(m), Some(_)) => {
+                return Err(region.error_at(m, "[texture]: give model or cameras, not both"))
+            }
+            (None, None) => {
+                return Err(region.error_at(
+                    &t.images,
+                    "[texture] needs the cameras: `model` (a COLMAP text model folder) or \
+                     `cameras` (a JSON or CSV file)",
+                ))
+            }
+        };
+        let posed = source.read()?;
+        let mut views: Vec<(PathBuf, View)> = posed
+            .into_iter()
+            .map(|(name, v)| {
+                let pose = similarity.map_or(v.pose, |s| s.pose_to_world(&v.pose));
+                (images_dir.join(name), View { pose, ..v })
             })
             .collect();
         if let Some(n) = &t.views {

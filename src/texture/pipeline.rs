@@ -7,7 +7,47 @@ use super::levelling::{estimate_levels, Level, LevelOptions};
 use super::views::{best_view, candidates_among, smooth_choice, SelectOptions, View};
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// Where the posed cameras come from.
+#[derive(Clone, Debug)]
+pub enum CameraSource {
+    /// A COLMAP text model folder (`cameras.txt`, `images.txt`, `points3D.txt`).
+    Colmap(PathBuf),
+    /// A JSON or CSV file of projection matrices or omega/phi/kappa orientations
+    /// ([`super::orientations`]).
+    File(PathBuf),
+}
+
+impl CameraSource {
+    /// Every posed image: its name (relative to the image folder) and view, in the source's
+    /// order (COLMAP's: by image id). Errors when there is none.
+    pub fn read(&self) -> Result<Vec<(String, View)>> {
+        let (views, path) = match self {
+            CameraSource::Colmap(dir) => {
+                let model = super::colmap::read_model(dir)?;
+                let views = model
+                    .images
+                    .values()
+                    .map(|im| {
+                        let camera = model.cameras[&im.camera].clone();
+                        let pose = im.pose;
+                        (im.name.clone(), View { camera, pose })
+                    })
+                    .collect();
+                (views, dir.join("images.txt"))
+            }
+            CameraSource::File(f) => (super::orientations::read_orientations(f)?, f.clone()),
+        };
+        if views.is_empty() {
+            return Err(Error::input(
+                &path,
+                "no images: texturing needs at least one",
+            ));
+        }
+        Ok(views)
+    }
+}
 
 /// How the faces are textured.
 #[derive(Clone, Copy, Debug)]

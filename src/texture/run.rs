@@ -1,10 +1,12 @@
-//! `citytile texture`: one mesh textured from a COLMAP model's posed images into a GLB, the
+//! `citytile texture`: one mesh textured from posed images (a COLMAP model or a JSON/CSV file of
+//! cameras) into a GLB, the
 //! texturing steps in order: views (all, or n evenly spaced around the mesh), candidates with
 //! depth test, choice (optionally smoothed), colour levelling, atlas, GLB.
 
 use super::atlas::AtlasOptions;
-use super::colmap::read_model;
-use super::pipeline::{evenly_spaced, load_image, texture_faces, AtlasFormat, Levels, Method};
+use super::pipeline::{
+    evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
+};
 use super::similarity::Similarity;
 use super::views::View;
 use crate::error::{Error, Result};
@@ -16,8 +18,8 @@ use std::path::{Path, PathBuf};
 pub struct TextureJob {
     /// The mesh (PLY, or GLB/tileset as `eval` reads them), in the cameras' frame.
     pub mesh: PathBuf,
-    /// Folder with COLMAP's `cameras.txt`, `images.txt`, `points3D.txt`.
-    pub model: PathBuf,
+    /// The posed cameras (in the model's frame).
+    pub cameras: CameraSource,
     /// Folder the model's image names are relative to.
     pub images: PathBuf,
     /// Output GLB.
@@ -63,29 +65,16 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
     if mesh.faces.is_empty() {
         return Err(Error::input(&job.mesh, "the mesh has no faces to texture"));
     }
-    let model = read_model(&job.model)?;
-    if model.images.is_empty() {
-        return Err(Error::input(
-            &job.model.join("images.txt"),
-            "the model has no images",
-        ));
-    }
     let (lo, hi) = mesh.bounds();
     let centre: [f64; 3] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
-    // (name, view) in model order, then the n evenly spaced by azimuth if asked.
-    let mut all: Vec<(String, View)> = model
-        .images
-        .values()
-        .map(|im| {
-            (
-                im.name.clone(),
-                View {
-                    camera: model.cameras[&im.camera].clone(),
-                    pose: job
-                        .similarity
-                        .map_or(im.pose, |s| s.pose_to_world(&im.pose)),
-                },
-            )
+    // (name, view) in the source's order, then the n evenly spaced by azimuth if asked.
+    let mut all: Vec<(String, View)> = job
+        .cameras
+        .read()?
+        .into_iter()
+        .map(|(name, v)| {
+            let pose = job.similarity.map_or(v.pose, |s| s.pose_to_world(&v.pose));
+            (name, View { pose, ..v })
         })
         .collect();
     if let Some(n) = job.views {

@@ -167,6 +167,19 @@ pub fn samples(m: &Mesh) -> (Vec<[f64; 3]>, Vec<[f32; 3]>) {
     (p, n)
 }
 
+/// The image files' names, in orbit order: PNG, the fourth JPEG.
+pub fn image_names() -> Vec<String> {
+    (0..8)
+        .map(|i| {
+            if i == 3 {
+                format!("view{i}.jpg")
+            } else {
+                format!("view{i}.png")
+            }
+        })
+        .collect()
+}
+
 /// Writes `views` and their `images` as a user brings them: the images in `dir/images` (PNG,
 /// the fourth as JPEG) and a COLMAP text model of their cameras in `dir/sparse`, in the frame
 /// that `to_world` takes to the views' (`None`: the views' own). Image ids run backwards so
@@ -177,6 +190,7 @@ pub fn write_colmap(
     images: &[image::RgbImage],
     to_world: Option<&Similarity>,
 ) {
+    let names = image_names();
     let model = dir.join("sparse");
     let image_dir = dir.join("images");
     std::fs::create_dir_all(&model).unwrap();
@@ -210,12 +224,7 @@ pub fn write_colmap(
         };
         let q = pose.to_quaternion();
         let t = pose.t;
-        // Image ids in reverse, so model order (by id) differs from file order.
-        let name = if i == 3 {
-            format!("view{i}.jpg")
-        } else {
-            format!("view{i}.png")
-        };
+        let name = &names[i];
         imgs += &format!(
             "{} {} {} {} {} {} {} {} {} {name}\n\n",
             8 - i,
@@ -228,7 +237,7 @@ pub fn write_colmap(
             t[2],
             i + 1
         );
-        img.save(image_dir.join(&name)).unwrap();
+        img.save(image_dir.join(name)).unwrap();
     }
     std::fs::write(model.join("cameras.txt"), cams).unwrap();
     std::fs::write(model.join("images.txt"), imgs).unwrap();
