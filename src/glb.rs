@@ -37,6 +37,9 @@ pub struct GlbTexture<'a> {
     pub image: &'a [u8],
     /// Its media type: `image/png` or `image/jpeg`.
     pub mime: &'a str,
+    /// Per vertex, when given: the `COLOR_0` of an untextured vertex (the point cloud's
+    /// colour); `None` entries, or no list, keep the shading by normal and height.
+    pub colours: Option<&'a [Option<[u8; 3]>]>,
 }
 
 /// [`write_glb`], with a base colour texture if given (glTF 2.0 §3.9.2: the material's base
@@ -86,8 +89,13 @@ pub fn write_glb_with(
         .zip(&normals)
         .enumerate()
         .map(|(i, (v, nz))| {
-            if texture.is_some_and(|t| t.textured[i]) {
-                return [255; 4];
+            if let Some(t) = texture {
+                if t.textured[i] {
+                    return [255; 4];
+                }
+                if let Some([r, g, b]) = t.colours.and_then(|c| c[i]) {
+                    return [r, g, b, 255];
+                }
             }
             let h = ((v[2] - z_range[0]) / span).clamp(0.0, 1.0);
             let shade = 0.55 + 0.45 * nz[2].abs();

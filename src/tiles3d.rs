@@ -16,6 +16,7 @@ use crate::ingest::store::remove_stale_temporaries;
 use crate::lod::{stem, LodIndex, LodNode};
 use crate::mesh::ply;
 use crate::plan::Plan;
+use crate::texture::cloud_colour::cloud_colours;
 use crate::texture::nodes::NodeTexturer;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -196,6 +197,17 @@ pub fn write_tiles(
         t.estimate_levels(&read_roots(plan, &index)?)?;
     }
     let texture_digest = texture.as_ref().map(NodeTexturer::digest);
+    // The chunk store's tiles, for the colours of faces no view sees.
+    let manifest = match &texture {
+        Some(_) => Some(
+            tiling::Manifest::load(&plan.store_dir().join("manifest.json")).map_err(|e| {
+                Error::Resumable(format!(
+                    "the chunk store's manifest: {e}; run the build again"
+                ))
+            })?,
+        ),
+        None => None,
+    };
     let tiles_dir = plan.out_dir.join("tiles");
     std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
     remove_stale_temporaries(&tiles_dir)?;
@@ -272,6 +284,14 @@ pub fn write_tiles(
                 }
                 None => None,
             };
+            // Faces no view sees keep the point cloud's colour.
+            let colours = match (&tex, &manifest) {
+                (Some(t), Some(mf)) if t.textured.textured.iter().any(|x| !x) => {
+                    let want: Vec<bool> = t.textured.textured.iter().map(|x| !x).collect();
+                    Some(cloud_colours(plan, mf, &t.textured.mesh.vertices, &want)?)
+                }
+                _ => None,
+            };
             let local = |mut m: crate::mesh::Mesh| {
                 for v in &mut m.vertices {
                     for a in 0..3 {
@@ -300,6 +320,7 @@ pub fn write_tiles(
                         textured: &t.textured.textured,
                         image: &t.image,
                         mime: t.mime,
+                        colours: colours.as_deref(),
                     }),
                 ),
             }

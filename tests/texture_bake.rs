@@ -613,6 +613,7 @@ fn glb_passes_the_validator(t: &Textured) {
         textured: &t.textured,
         image: &png,
         mime: "image/png",
+        colours: None,
     };
     let glb =
         citytile::glb::write_glb_with(&t.mesh, [0.0, 0.0, 10.0], [0.0, 30.0], None, Some(&texture))

@@ -219,13 +219,42 @@ fn build_textures_every_node() {
     assert!(ratio < 0.5, "root/leaf texel density {ratio}");
     let files: Vec<&Path> = all.iter().map(|g| g.1.as_path()).collect();
     common::validate_glbs(&files);
+
+    // Faces no view sees keep the cloud's colour: an untextured vertex's COLOR_0 (not white)
+    // is the colour of the nearest sample.
+    let (samples, _) = texture_scene::samples(&truth());
+    let mut untextured = 0;
+    for (_, path, g) in all.iter().filter(|g| g.0 == 0) {
+        for (v, c) in g.mesh.vertices.iter().zip(&g.colour) {
+            if *c == [255; 3] {
+                continue;
+            }
+            untextured += 1;
+            let nearest = samples
+                .iter()
+                .min_by(|a, b| dist2(a, v).total_cmp(&dist2(b, v)))
+                .unwrap();
+            assert_eq!(
+                *c,
+                texture_scene::colour(*nearest),
+                "{}: vertex {v:?}",
+                path.display()
+            );
+        }
+    }
+    eprintln!("untextured leaf vertices coloured from the cloud: {untextured}");
+    assert!(untextured > 0, "some faces are seen by no view");
+}
+
+fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
 }
 
 /// Measured on this project's machine (held-out PSNR against the ground-truth photograph):
-/// the four leaves 20.41 dB, against 20.55 dB for the same surface meshed and textured as one
+/// the four leaves 20.43 dB, against 20.55 dB for the same surface meshed and textured as one
 /// untiled mesh in `texture_bake`: tile borders, crops and region-wide levels cost 0.1 dB. The
 /// LOD root (the four tiles simplified to 131,072 faces, half the texels per image pixel)
-/// 20.47 dB: at the held-out view's 0.15–0.2 m pixels neither loss shows. Bounds keep 0.8–1 dB
+/// 20.49 dB: at the held-out view's 0.15–0.2 m pixels neither loss shows. Bounds keep 0.8–1 dB
 /// of margin.
 #[test]
 fn leaves_match_the_held_out_photograph() {

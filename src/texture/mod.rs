@@ -6,6 +6,7 @@
 
 pub mod atlas;
 pub mod camera;
+pub mod cloud_colour;
 pub mod colmap;
 pub mod levelling;
 pub mod nodes;

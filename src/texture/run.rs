@@ -120,6 +120,7 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
             textured: &tex.textured,
             image: &png,
             mime,
+            colours: None,
         }),
     )
     .ok_or_else(|| Error::Internal("GLB positions do not fit".into()))?;

@@ -250,7 +250,7 @@ pub fn write_colmap(
 pub const REGION_OFFSET: [f64; 3] = [770_000.0, 6_280_000.0, 40.0];
 
 /// Writes the scene as a region to build: `points.ply` (the exact surface sampled with
-/// exact normals, in the working CRS), the images and a COLMAP model in the scene's own frame
+/// exact normals and its colour, in the working CRS), the images and a COLMAP model in the scene's own frame
 /// (placed by `[texture] similarity`), and `region.toml` with 50 m tiles.
 pub fn write_region(dir: &Path, views: &[View], images: &[image::RgbImage], exact: &Mesh) {
     std::fs::create_dir_all(dir).unwrap();
@@ -258,19 +258,23 @@ pub fn write_region(dir: &Path, views: &[View], images: &[image::RgbImage], exac
     let mut ply = format!(
         "ply\nformat ascii 1.0\nelement vertex {}\nproperty double x\nproperty double y\n\
          property double z\nproperty float nx\nproperty float ny\nproperty float nz\n\
-         end_header\n",
+         property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
         p.len()
     );
     let o = REGION_OFFSET;
     for (q, n) in p.iter().zip(&n) {
+        let c = colour(*q);
         ply += &format!(
-            "{} {} {} {} {} {}\n",
+            "{} {} {} {} {} {} {} {} {}\n",
             q[0] + o[0],
             q[1] + o[1],
             q[2] + o[2],
             n[0],
             n[1],
-            n[2]
+            n[2],
+            c[0],
+            c[1],
+            c[2]
         );
     }
     std::fs::write(dir.join("points.ply"), ply).unwrap();

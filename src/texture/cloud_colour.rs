@@ -1,0 +1,68 @@
+//! Colours from the point cloud for the vertices no view textures: each takes the colour of the
+//! nearest stored point that has one, in the tile (core and skirt) under it.
+
+use crate::error::{Error, Result};
+use crate::normals::PointTree;
+use crate::plan::Plan;
+use std::collections::BTreeMap;
+use tiling::chunk::{ChunkFile, FLAG_HAS_RGB};
+use tiling::TileKey;
+
+/// Per vertex of `vertices` (world coordinates) with `want` set: the 8-bit colour of the
+/// nearest coloured point of its tile's chunk (`None` where that tile has no coloured point,
+/// no chunk, or the vertex is not wanted). Tiles are read one at a time, in key order.
+pub fn cloud_colours(
+    plan: &Plan,
+    manifest: &tiling::Manifest,
+    vertices: &[[f64; 3]],
+    want: &[bool],
+) -> Result<Vec<Option<[u8; 3]>>> {
+    let mut out = vec![None; vertices.len()];
+    let stored: std::collections::BTreeSet<TileKey> =
+        manifest.tiles.iter().map(|t| t.key).collect();
+    let mut by_tile: BTreeMap<TileKey, Vec<usize>> = BTreeMap::new();
+    for (i, v) in vertices.iter().enumerate() {
+        if !want[i] {
+            continue;
+        }
+        // The tile under it, or (on the region's outer edge, where that tile has no points)
+        // a stored tile whose skirt holds it.
+        let own = plan.grid.key_of(v[0], v[1]);
+        let key = if stored.contains(&own) {
+            Some(own)
+        } else {
+            stored.iter().copied().find(|k| {
+                let b = plan.grid.skirt_bounds(*k);
+                v[0] >= b.min[0] && v[0] <= b.max[0] && v[1] >= b.min[1] && v[1] <= b.max[1]
+            })
+        };
+        if let Some(k) = key {
+            by_tile.entry(k).or_default().push(i);
+        }
+    }
+    for (key, idx) in by_tile {
+        let Some(entry) = manifest.tiles.iter().find(|t| t.key == key) else {
+            continue;
+        };
+        let path = plan.store_dir().join("tiles").join(&entry.file);
+        let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
+        let coloured: Vec<&tiling::chunk::PointRecord> = chunk
+            .records()
+            .iter()
+            .filter(|r| r.flags & FLAG_HAS_RGB != 0 && r.pos.iter().all(|c| c.is_finite()))
+            .collect();
+        if coloured.is_empty() {
+            continue;
+        }
+        let pos: Vec<[f32; 3]> = coloured.iter().map(|r| r.pos).collect();
+        let tree = PointTree::new(&pos);
+        let o = chunk.header().origin;
+        for i in idx {
+            let q: [f32; 3] = std::array::from_fn(|a| (vertices[i][a] - o[a]) as f32);
+            if let Some((k, _)) = tree.nearest_one(&q) {
+                out[i] = Some(coloured[k as usize].rgb.map(|c| (c >> 8) as u8));
+            }
+        }
+    }
+    Ok(out)
+}
