@@ -43,6 +43,19 @@ pub struct NodeTexturer {
     inputs: String,
 }
 
+/// How nodes are textured (`[texture]`'s settings).
+#[derive(Clone, Copy, Debug)]
+pub struct Settings {
+    /// Weight of choice smoothing (0: off).
+    pub smooth: f64,
+    /// Level colours between views.
+    pub level: bool,
+    /// Largest atlas side.
+    pub max_atlas: u32,
+    /// Atlas encoding.
+    pub format: AtlasFormat,
+}
+
 /// One node's texture.
 pub struct NodeTexture {
     /// Mesh (a vertex per chart corner), UVs and atlas.
@@ -139,30 +152,51 @@ impl NodeTexturer {
             }
             views = evenly_spaced(views, *n.get_ref(), region_centre);
         }
+        NodeTexturer::new(
+            views,
+            Settings {
+                smooth,
+                level: t.level,
+                max_atlas,
+                format,
+            },
+        )
+        .map(Some)
+    }
+
+    /// A texturer for `views` (image file and view, in the working CRS) with `settings`;
+    /// reads every image once for the digest (a missing one is an error naming it).
+    pub fn new(views: Vec<(PathBuf, View)>, settings: Settings) -> Result<NodeTexturer> {
+        let Settings {
+            smooth,
+            level,
+            max_atlas,
+            format,
+        } = settings;
         // What the textures are made from: settings, cameras and every used image's bytes.
         let mut h = blake3::Hasher::new();
-        h.update(format!("{smooth} {} {max_atlas} {format:?}", t.level).as_bytes());
+        h.update(format!("{smooth} {level} {max_atlas} {format:?}").as_bytes());
         for (path, v) in &views {
             let bytes = std::fs::read(path).map_err(|e| match e.kind() {
                 std::io::ErrorKind::NotFound => Error::input(
                     path,
-                    "the model names this image but it is missing; put every image of \
-                     images.txt in [texture] images",
+                    "the cameras name this image but it is missing; put every image they name \
+                     in [texture] images",
                 ),
                 _ => Error::io("read", path, e),
             })?;
             h.update(format!("{:?} {:?} {:?}", v.camera, v.pose.r, v.pose.t).as_bytes());
             h.update(blake3::hash(&bytes).as_bytes());
         }
-        Ok(Some(NodeTexturer {
+        Ok(NodeTexturer {
             views,
             smooth,
-            level: t.level,
+            level,
             max_atlas,
             format,
             levels: None,
             inputs: h.finalize().to_hex().to_string(),
-        }))
+        })
     }
 
     /// Views used.

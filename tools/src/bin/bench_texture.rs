@@ -3,7 +3,13 @@
 //! peak RSS of texturing it (candidate views with depth buffers, view selection, colour
 //! levelling, atlas), each view count in its own process so peak RSS is its own.
 //!
-//! Run: `cargo run --release -p citytile-tools --bin bench_texture` (no data written).
+//! Then the same as `build` textures a node: the images as JPEG files (quality 90, written once
+//! to a temporary folder), read per view, cropped to what the tile projects into, region
+//! levels on images downsized to 1024 px, the atlas encoded as JPEG; peak RSS from before the
+//! first image is read.
+//!
+//! Run: `cargo run --release -p citytile-tools --bin bench_texture` (the JPEGs go to the
+//! system's temporary folder and are removed).
 
 use citytile::mesh::Mesh;
 use citytile::texture::atlas::{bake_levelled, AtlasOptions};
@@ -125,8 +131,72 @@ fn run(n: usize) {
     );
 }
 
+/// One measurement of the build's path (child process): `n` of the 16 JPEGs in `dir`.
+/// With `quarter`, the tile is the city's south-west quarter (the same images): what a tile of a
+/// city larger than the images' footprint is like.
+fn run_files(n: usize, dir: &std::path::Path, quarter: bool) -> anyhow::Result<()> {
+    use citytile::texture::nodes::{NodeTexturer, Settings};
+    use citytile::texture::pipeline::AtlasFormat;
+    let mut mesh = city();
+    if quarter {
+        let v = mesh.vertices.clone();
+        mesh.retain_faces(|_, f| {
+            f.iter()
+                .all(|&i| v[i as usize][0] < 0.0 && v[i as usize][1] < 0.0)
+        });
+    }
+    let all = views(16);
+    let step = 16 / n;
+    let posed: Vec<(std::path::PathBuf, View)> = (0..16)
+        .step_by(step)
+        .map(|i| (dir.join(format!("view{i:02}.jpg")), all[i].clone()))
+        .collect();
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+    let rss_start = citytile::ingest::run::peak_rss_bytes().unwrap_or(0);
+    let t = Instant::now();
+    let mut tx = NodeTexturer::new(
+        posed,
+        Settings {
+            smooth: 0.0,
+            level: true,
+            max_atlas: 4096,
+            format: AtlasFormat::Jpeg(90),
+        },
+    )?;
+    let t_digest = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    tx.estimate_levels(&mesh)?;
+    let t_level = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let out = tx
+        .texture(&mesh, &Mesh::default(), 1.0)?
+        .ok_or_else(|| anyhow::anyhow!("no view sees the tile"))?;
+    let t_tex = t.elapsed().as_secs_f64();
+    println!(
+        "{}",
+        serde_json::json!({
+            "views": n,
+            "faces": mesh.faces.len(),
+            "digest_s": t_digest,
+            "levels_s": t_level,
+            "texture_s": t_tex,
+            "total_s": t_digest + t_level + t_tex,
+            "atlas": [out.textured.atlas.width(), out.textured.atlas.height()],
+            "atlas_bytes": out.image.len(),
+            "rss_start": rss_start,
+            "peak_rss": citytile::ingest::run::peak_rss_bytes().unwrap_or(0),
+        })
+    );
+    Ok(())
+}
+
 fn main() -> anyhow::Result<()> {
-    if let Some(n) = std::env::args().nth(1) {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() == 4 && (args[1] == "files" || args[1] == "files-quarter") {
+        let dir = std::path::Path::new(&args[3]);
+        return run_files(args[2].parse()?, dir, args[1] == "files-quarter");
+    }
+    if let Some(n) = args.get(1) {
         run(n.parse()?);
         return Ok(());
     }
@@ -145,6 +215,7 @@ fn main() -> anyhow::Result<()> {
         "at start MB"
     );
     let mut first: Option<(f64, f64)> = None;
+    let mut in_memory_peak: Vec<(usize, f64)> = Vec::new();
     for n in [2usize, 4, 8, 16] {
         let out = std::process::Command::new(std::env::current_exe()?)
             .arg(n.to_string())
@@ -172,9 +243,78 @@ fn main() -> anyhow::Result<()> {
         if n == 8 {
             first = Some((f("texturing_s"), mb("peak_rss")));
         }
+        in_memory_peak.push((n, mb("peak_rss")));
     }
     if let Some((t, r)) = first {
         println!("\n8 views of 4000×3000 on the 1.3M-face tile: {t:.1} s, peak RSS {r:.0} MB");
+    }
+
+    // The build's path: JPEG files read per view and cropped.
+    let dir = std::env::temp_dir().join(format!("citytile-bench-texture-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mesh = city();
+    for (i, v) in views(16).iter().enumerate() {
+        let img = render(&mesh, v, |h| colour(hit_position(&mesh, h))).0;
+        let f = std::fs::File::create(dir.join(format!("view{i:02}.jpg")))?;
+        image::codecs::jpeg::JpegEncoder::new_with_quality(std::io::BufWriter::new(f), 90)
+            .encode_image(&img)?;
+    }
+    drop(mesh);
+    println!("\nAs `build` textures a node: JPEG files (q 90) read one at a time and cropped,");
+    println!("levels on 1024 px copies, JPEG atlas; peak RSS from before the first read\n");
+    let mut rows = Vec::new();
+    for mode in ["files", "files-quarter"] {
+        for n in [2usize, 4, 8, 16] {
+            let out = std::process::Command::new(std::env::current_exe()?)
+                .arg(mode)
+                .arg(n.to_string())
+                .arg(&dir)
+                .output()?;
+            anyhow::ensure!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            rows.push((
+                mode,
+                n,
+                serde_json::from_slice::<serde_json::Value>(&out.stdout)?,
+            ));
+        }
+    }
+    std::fs::remove_dir_all(&dir)?;
+    println!(
+        "{:>8} {:>5} {:>9} {:>9} {:>9} {:>9} {:>11} {:>12} {:>13} {:>9}",
+        "tile",
+        "views",
+        "faces",
+        "total s",
+        "levels s",
+        "atlas s",
+        "atlas",
+        "peak RSS MB",
+        "at start MB",
+        "vs above"
+    );
+    for (mode, n, v) in rows {
+        let f = |k: &str| v[k].as_f64().unwrap_or(0.0);
+        let mem = in_memory_peak
+            .iter()
+            .find(|m| m.0 == n)
+            .map_or(f64::NAN, |m| m.1);
+        println!(
+            "{:>8} {:>5} {:>9} {:>9.2} {:>9.2} {:>9.2} {:>11} {:>12.0} {:>13.0} {:>9.2}",
+            if mode == "files" { "whole" } else { "quarter" },
+            n,
+            v["faces"],
+            f("total_s"),
+            f("levels_s"),
+            f("texture_s"),
+            format!("{}×{}", v["atlas"][0], v["atlas"][1]),
+            f("peak_rss") / 1e6,
+            f("rss_start") / 1e6,
+            f("peak_rss") / 1e6 / mem
+        );
     }
     Ok(())
 }
