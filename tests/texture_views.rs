@@ -157,3 +157,59 @@ fn hidden_faces_never_take_the_view_that_cannot_see_them() {
     let top = ground..ground + 200;
     assert!(with[top].iter().all(|v| *v == Some(0)));
 }
+
+/// The same scene cut at x = 6 m into a tile (the ground east of the tower) and its neighbour
+/// (the rest, the tower among it), as a build textures one tile: with the neighbour's surface
+/// in the depth buffers (`candidates_among`), no tile face the tower hides from the west view
+/// takes it; with the tile alone, nothing hides them and they all do.
+#[test]
+fn a_neighbouring_tile_hides_what_it_hides() {
+    use citytile::texture::views::{best_view, candidates_among};
+    let m = scene();
+    let camera = Camera {
+        model: Model::from_colmap("SIMPLE_PINHOLE", &[1000.0, 1000.0, 750.0]).unwrap(),
+        width: 2000,
+        height: 1500,
+    };
+    let (west, east) = ([-30.0, 0.0, 60.0], [80.0, 0.0, 30.0]);
+    let views = vec![
+        View {
+            camera: camera.clone(),
+            pose: look_at(west, [5.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        },
+        View {
+            camera,
+            pose: look_at(east, [10.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+        },
+    ];
+    let centroid = |f: &[u32; 3]| -> [f64; 3] {
+        std::array::from_fn(|k| f.iter().map(|&v| m.vertices[v as usize][k]).sum::<f64>() / 3.0)
+    };
+    let ground = 80 * 80 * 2;
+    let (mut tile, mut neighbour) = (m.clone(), m.clone());
+    let east_ground = |i: usize, f: &[u32; 3]| i < ground && centroid(f)[0] > 6.0;
+    tile.retain_faces(|i, f| east_ground(i, f));
+    neighbour.retain_faces(|i, f| !east_ground(i, f));
+    let choose = |occluders: &Mesh| -> Vec<Option<u32>> {
+        candidates_among(&tile, occluders, &views, &SelectOptions::default())
+            .iter()
+            .map(|c| best_view(c))
+            .collect()
+    };
+    let (with, alone) = (choose(&neighbour), choose(&Mesh::default()));
+    let (mut hidden, mut wrong, mut alone_west) = (0, 0, 0);
+    for (i, f) in tile.faces.iter().enumerate() {
+        let g: [f64; 3] = std::array::from_fn(|k| {
+            f.iter().map(|&v| tile.vertices[v as usize][k]).sum::<f64>() / 3.0
+        });
+        if blocked(west, g, 0.3) && !blocked(east, g, -0.3) {
+            hidden += 1;
+            wrong += usize::from(with[i] != Some(1));
+            alone_west += usize::from(alone[i] == Some(0));
+        }
+    }
+    eprintln!("{hidden} tile faces hidden from the west by the neighbour's tower: {wrong} take it with the neighbour's skirt, {alone_west} without");
+    assert!(hidden > 100, "{hidden}");
+    assert_eq!(wrong, 0, "of {hidden}");
+    assert!(alone_west * 10 >= hidden * 9, "{alone_west} of {hidden}");
+}
