@@ -61,6 +61,20 @@ pub fn colmap(data: &[u8]) {
     let _ = citytile::texture::colmap::read_model(dir);
 }
 
+/// A camera file (`[texture] cameras`): the first byte picks JSON (even) or CSV (odd), the
+/// rest is the file.
+pub fn cameras(data: &[u8]) {
+    let Some((&kind, rest)) = data.split_first() else {
+        return;
+    };
+    let name = if kind.is_multiple_of(2) {
+        "cameras.json"
+    } else {
+        "cameras.csv"
+    };
+    let _ = citytile::texture::orientations::read_orientations(&scratch(name, rest));
+}
+
 /// region.toml: the schema, then the `[mesh]` and `[lod]` settings.
 pub fn region(data: &[u8]) {
     let text = String::from_utf8_lossy(data).into_owned();

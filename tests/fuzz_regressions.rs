@@ -59,6 +59,11 @@ fn colmap_inputs() {
 }
 
 #[test]
+fn cameras_inputs() {
+    replay("cameras", harness::cameras);
+}
+
+#[test]
 fn region_inputs() {
     replay("region", harness::region);
 }
@@ -84,7 +89,20 @@ fn seeds_are_valid_inputs() {
         let cloud = citytile::ingest::read_cloud(&root.join("ply").join(name)).unwrap();
         assert!(cloud.points.len() >= 2, "{name}");
     }
-    for name in ["bbox.toml", "full.toml", "montpellier.toml"] {
+    for name in ["json_matrix", "json_opk", "csv_opk", "csv_matrix"] {
+        let data = std::fs::read(root.join("cameras").join(name)).unwrap();
+        let ext = if data[0].is_multiple_of(2) {
+            "json"
+        } else {
+            "csv"
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(format!("c.{ext}"));
+        std::fs::write(&p, &data[1..]).unwrap();
+        let views = citytile::texture::orientations::read_orientations(&p).unwrap();
+        assert_eq!(views.len(), 2, "{name}");
+    }
+    for name in ["bbox.toml", "full.toml", "montpellier.toml", "texture.toml"] {
         let p = root.join("region").join(name);
         let text = std::fs::read_to_string(&p).unwrap();
         let region = citytile::config::load_str(&p, text).unwrap();

@@ -116,12 +116,63 @@ fn main() -> anyhow::Result<()> {
         .concat(),
     )?;
 
+    let d = corpus("cameras");
+    let p = "[[1000, 0, -500, -7.7e8], [0, -1000, -400, 6.28e9], [0, 0, -1, 150]]";
+    for (name, kind, text) in [
+        (
+            "json_matrix",
+            0u8,
+            format!(
+                "{{\"cameras\": [{{\"image\": \"a.jpg\", \"width\": 1000, \"height\": 800, \
+                 \"projection\": {p}}}, {{\"image\": \"b.jpg\", \"width\": 1000, \
+                 \"height\": 800, \"projection\": {p}}}]}}"
+            ),
+        ),
+        (
+            "json_opk",
+            2,
+            "{\"cameras\": [{\"image\": \"a.jpg\", \"width\": 1000, \"height\": 800, \"fx\": 1000, \
+             \"fy\": 1000, \"cx\": 500, \"cy\": 400, \"k1\": -0.01, \"position\": [770000, 6280000, 150], \
+             \"omega\": 1.5, \"phi\": -2, \"kappa\": 91}, {\"image\": \"b.jpg\", \"width\": 1000, \
+             \"height\": 800, \"fx\": 1000, \"fy\": 1000, \"cx\": 500, \"cy\": 400, \
+             \"position\": [770050, 6280000, 150], \"omega\": 0, \"phi\": 0, \"kappa\": 0}]}"
+                .to_string(),
+        ),
+        (
+            "csv_opk",
+            1,
+            "# two images\nimage,width,height,fx,fy,cx,cy,k1,k2,p1,p2,x,y,z,omega,phi,kappa\n\
+             a.jpg,1000,800,1000,1000,500,400,-0.01,0.001,0,0,770000,6280000,150,1.5,-2,91\n\
+             b.jpg,1000,800,1000,1000,500,400,0,0,0,0,770050,6280000,150,0,0,0\n"
+                .to_string(),
+        ),
+        (
+            "csv_matrix",
+            3,
+            "image,width,height,p11,p12,p13,p14,p21,p22,p23,p24,p31,p32,p33,p34\n\
+             a.jpg,1000,800,1000,0,-500,-7.7e8,0,-1000,-400,6.28e9,0,0,-1,150\n\
+             b.jpg,1000,800,1000,0,-500,-7.7e8,0,-1000,-400,6.28e9,0,0,-1,150\n"
+                .to_string(),
+        ),
+    ] {
+        let mut bytes = vec![kind];
+        bytes.extend_from_slice(text.as_bytes());
+        std::fs::write(d.join(name), bytes)?;
+    }
+
     let d = corpus("region");
     for (name, text) in [
         (
             "bbox.toml",
             "[region]\nname = \"x\"\ncrs = \"EPSG:2154\"\nbbox = [0, 0, 100, 100]\n\n\
              [[sources]]\npath = \"data/*.laz\"\nclasses = [2, 6]\n\n[tiling]\ntile_size = 100.0\nskirt = 4.0\n",
+        ),
+        (
+            "texture.toml",
+            "[region]\nname = \"x\"\ncrs = \"EPSG:2154\"\n\n[[sources]]\npath = \"a.ply\"\n\
+             crs = \"EPSG:2154\"\n\n[texture]\ncameras = \"cams.csv\"\nimages = \"img\"\nviews = 8\n\
+             smooth = 1.5\nlevel = false\nmax_atlas = 2048\nformat = \"png\"\njpeg_quality = 80\n\
+             similarity = [1.0, 1.0, 0.0, 0.0, 0.0, 770000.0, 6280000.0, 0.0]\n",
         ),
         (
             "full.toml",
