@@ -320,6 +320,9 @@ impl NodeTexturer {
 /// The pixel rectangle `[x0, y0, x1, y1)` of `v`'s image that `mesh`'s vertices in front of
 /// the camera project into, grown by [`CROP_PAD`] and clipped to the image; `None` if empty.
 fn footprint(mesh: &Mesh, v: &View) -> Option<[u32; 4]> {
+    if misses(mesh, v) {
+        return None;
+    }
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in &mesh.vertices {
         if let Some(q) = v.camera.model.project(v.pose.to_camera(*p)) {
@@ -335,4 +338,113 @@ fn footprint(mesh: &Mesh, v: &View) -> Option<[u32; 4]> {
     let x1 = (hi[0] + CROP_PAD).ceil().min(f64::from(width));
     let y1 = (hi[1] + CROP_PAD).ceil().min(f64::from(height));
     (x1 > x0 && y1 > y0).then_some([x0 as u32, y0 as u32, x1 as u32, y1 as u32])
+}
+
+/// Whether `v` surely misses `mesh`, from its bounding box alone (so a survey of hundreds of
+/// images costs eight projections per image and node, not one per vertex): every corner in
+/// behind the camera, or every corner in front and their projections all beyond one side of
+/// the image grown by half its size on every side. A box in front projects inside its corners' convex hull under the
+/// pinhole part of the model; the growth covers lens distortion.
+fn misses(mesh: &Mesh, v: &View) -> bool {
+    let (lo, hi) = mesh.bounds();
+    let (w, h) = (f64::from(v.camera.width), f64::from(v.camera.height));
+    let mut corners = Vec::with_capacity(8);
+    let mut behind = 0;
+    for k in 0..8 {
+        let p = [0, 1, 2].map(|a| if k >> a & 1 == 0 { lo[a] } else { hi[a] });
+        let c = v.pose.to_camera(p);
+        if c[2] <= 0.0 {
+            behind += 1;
+            continue;
+        }
+        match v.camera.model.project(c) {
+            Some(q) if q.iter().all(|c| c.is_finite()) => corners.push(q),
+            _ => return false,
+        }
+    }
+    if behind == 8 {
+        return true;
+    }
+    if behind > 0 {
+        return false;
+    }
+    corners.iter().all(|q| q[0] < -0.5 * w)
+        || corners.iter().all(|q| q[0] > 1.5 * w)
+        || corners.iter().all(|q| q[1] < -0.5 * h)
+        || corners.iter().all(|q| q[1] > 1.5 * h)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::texture::camera::Model;
+    use crate::texture::views::look_at;
+
+    /// Views culled by the bounding box see none of the mesh; a view that sees it is kept; of
+    /// 400 random aerial views, most of those that miss the mesh are culled.
+    #[test]
+    fn culled_views_see_nothing() {
+        let mesh = Mesh {
+            vertices: vec![[0.0, 0.0, 0.0], [40.0, 0.0, 0.0], [0.0, 30.0, 20.0]],
+            faces: vec![[0, 1, 2]],
+            density: None,
+        };
+        let camera = Camera {
+            model: Model::from_colmap("SIMPLE_RADIAL", &[800.0, 400.0, 300.0, -0.05]).unwrap(),
+            width: 800,
+            height: 600,
+        };
+        let mut seed = 9u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut culled, mut unseen) = (0, 0);
+        for _ in 0..400 {
+            // An aerial survey over 2 km: 200–400 m up, looking down up to 45° off nadir.
+            let eye = [
+                -1000.0 + 2000.0 * next(),
+                -1000.0 + 2000.0 * next(),
+                200.0 + 200.0 * next(),
+            ];
+            let off = eye[2] * next();
+            let az = std::f64::consts::TAU * next();
+            let target = [eye[0] + off * az.cos(), eye[1] + off * az.sin(), 0.0];
+            let v = View {
+                camera: camera.clone(),
+                pose: look_at(eye, target, [0.0, 0.0, 1.0]),
+            };
+            // Whether any point of the triangle lands in the image (dense samples).
+            let mut seen = false;
+            for a in 0..=40 {
+                for b in 0..=(40 - a) {
+                    let (a, b) = (f64::from(a) / 40.0, f64::from(b) / 40.0);
+                    let p: [f64; 3] = std::array::from_fn(|k| {
+                        (1.0 - a - b) * mesh.vertices[0][k]
+                            + a * mesh.vertices[1][k]
+                            + b * mesh.vertices[2][k]
+                    });
+                    if let Some(q) = v.camera.model.project(v.pose.to_camera(p)) {
+                        seen |= q[0] >= 0.0 && q[0] <= 800.0 && q[1] >= 0.0 && q[1] <= 600.0;
+                    }
+                }
+            }
+            if misses(&mesh, &v) {
+                assert!(!seen, "a culled view sees the triangle");
+                culled += 1;
+            }
+            unseen += usize::from(!seen);
+        }
+        eprintln!("{culled} of the {unseen} random views that miss the mesh are culled");
+        // Measured 285 of 369: the rest straddle the camera plane or the margin.
+        assert!(culled * 10 > unseen * 7, "{culled} of {unseen} culled");
+        let sees = View {
+            camera,
+            pose: look_at([20.0, 10.0, 200.0], [20.0, 10.0, 0.0], [0.0, 1.0, 0.0]),
+        };
+        assert!(!misses(&mesh, &sees));
+        assert!(footprint(&mesh, &sees).is_some());
+    }
 }
