@@ -194,7 +194,12 @@ pub fn write_tiles(
 
     if let Some(t) = &mut texture {
         pb.set_message("levelling the images' colours");
-        t.estimate_levels(&read_roots(plan, &index)?)?;
+        let roots: Vec<&str> = index
+            .roots
+            .iter()
+            .filter_map(|k| by_key.get(k).map(|n| n.digest.as_str()))
+            .collect();
+        t.estimate_levels(&read_roots(plan, &index)?, &roots.join(" "))?;
     }
     let texture_digest = texture.as_ref().map(NodeTexturer::digest);
     // The chunk store's tiles, for the colours of faces no view sees.

@@ -311,6 +311,10 @@ fn textured_builds_are_deterministic_and_incremental() {
         r["tiles"]
     );
     common::assert_same(&common::snapshot(&build.join("tiles")), &before);
+    // The rebuild took the images' digests and the region's levels from the build's cache.
+    for f in ["texture/image-digests.json", "texture/levels.json"] {
+        assert!(build.join(f).is_file(), "{f}");
+    }
 
     let copy = tempfile::tempdir().unwrap();
     write_scene(copy.path());

@@ -17,7 +17,7 @@ use super::views::View;
 use crate::mesh::Mesh;
 
 /// One view's correction, per channel (red, green, blue).
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Level {
     /// Gain.
     pub gain: [f64; 3],

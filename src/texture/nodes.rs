@@ -41,6 +41,7 @@ pub struct NodeTexturer {
     format: AtlasFormat,
     levels: Option<Vec<Level>>,
     inputs: String,
+    cache: Option<PathBuf>,
 }
 
 /// How nodes are textured (`[texture]`'s settings).
@@ -160,33 +161,48 @@ impl NodeTexturer {
                 max_atlas,
                 format,
             },
+            Some(region.output_dir().join("texture")),
         )
         .map(Some)
     }
 
-    /// A texturer for `views` (image file and view, in the working CRS) with `settings`;
-    /// reads every image once for the digest (a missing one is an error naming it).
-    pub fn new(views: Vec<(PathBuf, View)>, settings: Settings) -> Result<NodeTexturer> {
+    /// A texturer for `views` (image file and view, in the working CRS) with `settings`.
+    /// Every image's content digest goes into the textures' digest; with `cache` (a folder of
+    /// the build) digests and the region's levels are kept there, so a rebuild reads only the
+    /// images that changed.
+    pub fn new(
+        views: Vec<(PathBuf, View)>,
+        settings: Settings,
+        cache: Option<PathBuf>,
+    ) -> Result<NodeTexturer> {
         let Settings {
             smooth,
             level,
             max_atlas,
             format,
         } = settings;
-        // What the textures are made from: settings, cameras and every used image's bytes.
-        let mut h = blake3::Hasher::new();
-        h.update(format!("{smooth} {level} {max_atlas} {format:?}").as_bytes());
-        for (path, v) in &views {
-            let bytes = std::fs::read(path).map_err(|e| match e.kind() {
-                std::io::ErrorKind::NotFound => Error::input(
+        for (path, _) in &views {
+            if !path.is_file() {
+                return Err(Error::input(
                     path,
                     "the cameras name this image but it is missing; put every image they name \
                      in [texture] images",
-                ),
-                _ => Error::io("read", path, e),
-            })?;
-            h.update(format!("{:?} {:?} {:?}", v.camera, v.pose.r, v.pose.t).as_bytes());
-            h.update(blake3::hash(&bytes).as_bytes());
+                ));
+            }
+        }
+        let paths: Vec<&std::path::Path> = views.iter().map(|(p, _)| p.as_path()).collect();
+        let digests = match &cache {
+            Some(dir) => {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io("create", dir, e))?;
+                crate::plan::cached_digests(&paths, &dir.join("image-digests.json"), true)?
+            }
+            None => crate::plan::cached_digests(&paths, std::path::Path::new(""), false)?,
+        };
+        // What the textures are made from: settings, cameras and every used image's bytes.
+        let mut h = blake3::Hasher::new();
+        h.update(format!("{smooth} {level} {max_atlas} {format:?}").as_bytes());
+        for ((_, v), d) in views.iter().zip(&digests) {
+            h.update(format!("{:?} {:?} {:?} {d}", v.camera, v.pose.r, v.pose.t).as_bytes());
         }
         Ok(NodeTexturer {
             views,
@@ -196,6 +212,7 @@ impl NodeTexturer {
             format,
             levels: None,
             inputs: h.finalize().to_hex().to_string(),
+            cache,
         })
     }
 
@@ -206,10 +223,26 @@ impl NodeTexturer {
 
     /// Estimates the region's colour levels from `tops` (the LOD roots' meshes, world
     /// coordinates) on downsized images, rounded. Off (`level = false`): identity.
-    pub fn estimate_levels(&mut self, tops: &Mesh) -> Result<()> {
+    pub fn estimate_levels(&mut self, tops: &Mesh, tops_digest: &str) -> Result<()> {
         if !self.level || tops.faces.is_empty() {
             self.levels = Some(vec![Level::default(); self.views.len()]);
             return Ok(());
+        }
+        // Kept from an earlier build of the same images, cameras, settings and roots.
+        let key = blake3::hash(format!("{} {tops_digest}", self.inputs).as_bytes())
+            .to_hex()
+            .to_string();
+        let cached = self.cache.as_ref().map(|d| d.join("levels.json"));
+        if let Some(path) = &cached {
+            let old: Option<(String, Vec<Level>)> = std::fs::read(path)
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
+            if let Some((k, levels)) = old {
+                if k == key && levels.len() == self.views.len() {
+                    self.levels = Some(levels);
+                    return Ok(());
+                }
+            }
         }
         let mut views = Vec::with_capacity(self.views.len());
         let mut images = Vec::with_capacity(self.views.len());
@@ -242,6 +275,10 @@ impl NodeTexturer {
                 })
                 .collect(),
         );
+        if let Some(path) = &cached {
+            let bytes = serde_json::to_vec_pretty(&(key, self.levels())).expect("json");
+            tiling::atomic::write_atomic(path, &bytes).map_err(|e| Error::io("write", path, e))?;
+        }
         Ok(())
     }
 

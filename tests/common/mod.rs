@@ -171,8 +171,9 @@ pub fn read_store(
 }
 
 /// Every file below `dir` with its bytes, sorted by path (for byte-identity checks). Locks,
-/// the run reports (`report.json`, `report.html`, `reports/`: timings) and the cache of source digests
-/// (`chunks/source-digests.json`: keyed by file times) are left out: by design they are not
+/// the run reports (`report.json`, `report.html`, `reports/`: timings) and the caches of source and
+/// image digests (`chunks/source-digests.json`, `texture/image-digests.json`: keyed by file times)
+/// are left out: by design they are not
 /// deterministic, and no output depends on them.
 pub fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut out = Vec::new();
@@ -186,6 +187,7 @@ pub fn snapshot(dir: &Path) -> Vec<(String, Vec<u8>)> {
                 }
             } else if name != ".lock"
                 && name != "source-digests.json"
+                && name != "image-digests.json"
                 && !(d == base && (name == "report.json" || name == "report.html"))
             {
                 out.push((

@@ -162,10 +162,11 @@ fn run_files(n: usize, dir: &std::path::Path, quarter: bool) -> anyhow::Result<(
             max_atlas: 4096,
             format: AtlasFormat::Jpeg(90),
         },
+        None,
     )?;
     let t_digest = t.elapsed().as_secs_f64();
     let t = Instant::now();
-    tx.estimate_levels(&mesh)?;
+    tx.estimate_levels(&mesh, "")?;
     let t_level = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let out = tx
