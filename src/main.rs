@@ -224,6 +224,10 @@ struct TextureArgs {
     /// `model_x model_y model_z world_x world_y world_z`, at least three not on one line.
     #[arg(long, value_name = "FILE")]
     control_points: Option<PathBuf>,
+    /// A coloured point cloud (LAS/LAZ, PLY, XYZ) in the mesh's frame: faces no view sees
+    /// take the colour of its nearest point.
+    #[arg(long, value_name = "CLOUD")]
+    cloud: Option<PathBuf>,
 }
 
 /// Parameters of ball pivoting and greedy projection (MeshLab's and PCL's names).
@@ -447,6 +451,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
                 level: !a.no_levelling,
                 max_atlas: a.max_atlas,
                 similarity,
+                cloud: a.cloud.clone(),
             };
             let r = citytile::texture::run::texture_mesh(&job)?;
             if g.json {

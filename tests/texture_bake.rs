@@ -672,3 +672,84 @@ fn tiff_images_decode_like_png() {
         .to_string();
     assert!(e.contains("cut.tif") && e.contains("cannot decode"), "{e}");
 }
+
+/// `citytile texture --cloud`: faces no view sees take the colour of the cloud's nearest point
+/// (the samples, coloured with the surface's colour); a cloud without colours is refused.
+#[test]
+fn faces_no_view_sees_take_the_clouds_colours() {
+    let s = scene();
+    let dir = tempfile::tempdir().unwrap();
+    write_inputs(dir.path(), s);
+    let (p, _) = samples(&s.exact);
+    let mut ply = format!(
+        "ply\nformat ascii 1.0\nelement vertex {}\nproperty double x\nproperty double y\n\
+         property double z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        p.len()
+    );
+    for q in &p {
+        let c = colour(*q);
+        ply += &format!("{} {} {} {} {} {}\n", q[0], q[1], q[2], c[0], c[1], c[2]);
+    }
+    std::fs::write(dir.path().join("cloud.ply"), ply).unwrap();
+    let args = [
+        "--quiet",
+        "texture",
+        "--mesh",
+        "mesh.ply",
+        "--model",
+        "sparse",
+        "--images",
+        "images",
+        "--out",
+        "city.glb",
+        "--cloud",
+        "cloud.ply",
+    ];
+    let out = citytile_cmd(dir.path(), &args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(dir.path().join("city.glb")).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let node = g.nodes().next().unwrap();
+    let t = node.transform().decomposed().0.map(f64::from);
+    let prim = node.mesh().unwrap().primitives().next().unwrap();
+    let r = prim.reader(|_| Some(blob));
+    let pos: Vec<[f64; 3]> = r
+        .read_positions()
+        .unwrap()
+        .map(|v| {
+            let q = [0, 1, 2].map(|a| f64::from(v[a]) + t[a]);
+            [q[0], -q[2], q[1]]
+        })
+        .collect();
+    let col: Vec<[u8; 3]> = r.read_colors(0).unwrap().into_rgb_u8().collect();
+    let mut untextured = 0;
+    for (v, c) in pos.iter().zip(&col) {
+        if *c == [255; 3] {
+            continue;
+        }
+        untextured += 1;
+        let d2 = |a: &[f64; 3]| (0..3).map(|k| (a[k] - v[k]).powi(2)).sum::<f64>();
+        let nearest = p.iter().min_by(|a, b| d2(a).total_cmp(&d2(b))).unwrap();
+        assert_eq!(*c, colour(*nearest), "vertex {v:?}");
+    }
+    eprintln!("{untextured} untextured vertices take the cloud's colours");
+    assert!(untextured > 0);
+    // A cloud without colours.
+    let plain = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                 property float z\nend_header\n0 0 0\n";
+    std::fs::write(dir.path().join("plain.ply"), plain).unwrap();
+    let mut bad = args.to_vec();
+    *bad.last_mut().unwrap() = "plain.ply";
+    let out = citytile_cmd(dir.path(), &bad);
+    assert_eq!(out.status.code(), Some(2));
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        e.contains("plain.ply") && e.contains("no point colours"),
+        "{e}"
+    );
+}

@@ -102,6 +102,8 @@ pub struct Cloud {
     pub points: Vec<[f64; 3]>,
     /// Normals from the file, when it has them.
     pub normals: Option<Vec<[f32; 3]>>,
+    /// 8-bit colours, when some points have one (`None` entries for those without).
+    pub colours: Option<Vec<Option<[u8; 3]>>>,
 }
 
 /// Reads every point of one file (LAS/LAZ, PLY or XYZ).
@@ -111,9 +113,15 @@ pub fn read_cloud(path: &std::path::Path) -> Result<Cloud> {
     let mut batch = Batch::default();
     let mut cloud = Cloud::default();
     let mut normals: Vec<[f32; 3]> = Vec::new();
+    let mut colours: Vec<Option<[u8; 3]>> = Vec::new();
+    let mut coloured = false;
     while reader.read(1 << 16, &mut batch)? > 0 {
         for k in 0..batch.len() {
             cloud.points.push([batch.x[k], batch.y[k], batch.z[k]]);
+            let a = &batch.attrs[k];
+            let has = a.flags & tiling::chunk::FLAG_HAS_RGB != 0;
+            coloured |= has;
+            colours.push(has.then(|| a.rgb.map(|c| (c >> 8) as u8)));
         }
         if !batch.normals.is_empty() {
             normals.resize(cloud.points.len() - batch.len(), [0.0; 3]);
@@ -124,5 +132,6 @@ pub fn read_cloud(path: &std::path::Path) -> Result<Cloud> {
         normals.resize(cloud.points.len(), [0.0; 3]);
         cloud.normals = Some(normals);
     }
+    cloud.colours = coloured.then_some(colours);
     Ok(cloud)
 }

@@ -46,23 +46,36 @@ pub fn cloud_colours(
         };
         let path = plan.store_dir().join("tiles").join(&entry.file);
         let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
-        let coloured: Vec<&tiling::chunk::PointRecord> = chunk
+        let (points, colours): (Vec<[f64; 3]>, Vec<[u8; 3]>) = chunk
             .records()
             .iter()
             .filter(|r| r.flags & FLAG_HAS_RGB != 0 && r.pos.iter().all(|c| c.is_finite()))
-            .collect();
-        if coloured.is_empty() {
-            continue;
-        }
-        let pos: Vec<[f32; 3]> = coloured.iter().map(|r| r.pos).collect();
-        let tree = PointTree::new(&pos);
-        let o = chunk.header().origin;
-        for i in idx {
-            let q: [f32; 3] = std::array::from_fn(|a| (vertices[i][a] - o[a]) as f32);
-            if let Some((k, _)) = tree.nearest_one(&q) {
-                out[i] = Some(coloured[k as usize].rgb.map(|c| (c >> 8) as u8));
-            }
-        }
+            .map(|r| (chunk.world(r), r.rgb.map(|c| (c >> 8) as u8)))
+            .unzip();
+        nearest_colours(&points, &colours, vertices, &idx, &mut out);
     }
     Ok(out)
+}
+
+/// For each vertex `vertices[i]` with `i` in `which`: the colour of the nearest of `points`
+/// (`colours` in step) into `out[i]`; nothing when there are no points. Positions are taken
+/// relative to the first point, so f32 keeps millimetres at city coordinates.
+pub fn nearest_colours(
+    points: &[[f64; 3]],
+    colours: &[[u8; 3]],
+    vertices: &[[f64; 3]],
+    which: &[usize],
+    out: &mut [Option<[u8; 3]>],
+) {
+    let Some(o) = points.first().copied() else {
+        return;
+    };
+    let local = |p: &[f64; 3]| -> [f32; 3] { std::array::from_fn(|a| (p[a] - o[a]) as f32) };
+    let pos: Vec<[f32; 3]> = points.iter().map(local).collect();
+    let tree = PointTree::new(&pos);
+    for &i in which {
+        if let Some((k, _)) = tree.nearest_one(&local(&vertices[i])) {
+            out[i] = Some(colours[k as usize]);
+        }
+    }
 }

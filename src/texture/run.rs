@@ -35,6 +35,8 @@ pub struct TextureJob {
     pub max_atlas: u32,
     /// Places the model in the mesh's frame (`None`: it is in it already).
     pub similarity: Option<Similarity>,
+    /// A coloured point cloud in the mesh's frame: faces no view sees take its colours.
+    pub cloud: Option<PathBuf>,
 }
 
 /// What a texturing did.
@@ -109,6 +111,10 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
     drop(images);
     let tex = &out.textured;
     let (png, mime) = AtlasFormat::Png.encode(&tex.atlas)?;
+    let colours = match &job.cloud {
+        Some(path) => Some(untextured_colours(path, tex)?),
+        None => None,
+    };
     let span = [lo[2], hi[2]];
     let glb = crate::glb::write_glb_with(
         &tex.mesh,
@@ -120,7 +126,7 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
             textured: &tex.textured,
             image: &png,
             mime,
-            colours: None,
+            colours: colours.as_deref(),
         }),
     )
     .ok_or_else(|| Error::Internal("GLB positions do not fit".into()))?;
@@ -135,6 +141,30 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
         bytes: glb.len(),
         seconds: t.elapsed().as_secs_f64(),
     })
+}
+
+/// Colours for the untextured vertices of `tex` from the coloured points of the cloud at `path`.
+fn untextured_colours(path: &Path, tex: &super::atlas::Textured) -> Result<Vec<Option<[u8; 3]>>> {
+    let cloud = crate::ingest::read_cloud(path)?;
+    let Some(colours) = cloud.colours else {
+        return Err(Error::input(
+            path,
+            "the cloud has no point colours; give one with RGB, or leave out --cloud",
+        ));
+    };
+    let (points, rgb): (Vec<[f64; 3]>, Vec<[u8; 3]>) = cloud
+        .points
+        .iter()
+        .zip(&colours)
+        .filter_map(|(p, c)| c.map(|c| (*p, c)))
+        .filter(|(p, _)| p.iter().all(|v| v.is_finite()))
+        .unzip();
+    let which: Vec<usize> = (0..tex.mesh.vertices.len())
+        .filter(|&i| !tex.textured[i])
+        .collect();
+    let mut out = vec![None; tex.mesh.vertices.len()];
+    super::cloud_colour::nearest_colours(&points, &rgb, &tex.mesh.vertices, &which, &mut out);
+    Ok(out)
 }
 
 /// Control points: model positions and the world positions they map to, pair by pair.
