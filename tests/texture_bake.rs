@@ -18,6 +18,8 @@ use citytile::texture::views::{
 };
 use std::path::Path;
 
+mod common;
+
 #[path = "../tools/src/city.rs"]
 #[allow(dead_code)]
 mod city;
@@ -544,32 +546,7 @@ fn a_model_in_another_frame_is_placed_by_a_similarity() {
 
 /// The Khronos glTF validator (npm `gltf-validator`) finds no error and no warning.
 fn validate(path: &Path) {
-    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
-    assert!(
-        web.join("node_modules/gltf-validator").is_dir(),
-        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
-        web.display()
-    );
-    let out = std::process::Command::new("node")
-        .arg(web.join("validate_gltf.mjs"))
-        .arg(path)
-        .output()
-        .expect("node runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: serde_json::Value = serde_json::from_str(
-        String::from_utf8(out.stdout)
-            .unwrap()
-            .lines()
-            .next()
-            .unwrap(),
-    )
-    .unwrap();
-    assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
-    assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
+    common::validate_glbs(&[path]);
 }
 
 /// Crops shrink, all by one factor, when they do not fit the largest atlas.

@@ -20,7 +20,6 @@ use citytile::mesh::Mesh;
 use citytile::texture::atlas::bilinear;
 use citytile::texture::render::{psnr, render};
 use serde_json::Value;
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use texture_scene::{held_out, held_out_eye, orbit_eyes, photograph, truth, view, REGION_OFFSET};
 
@@ -482,50 +481,9 @@ fn bad_texture_settings_are_clear_errors() {
 fn cesium_draws_the_textured_city() {
     let _s = serial();
     let b = built();
-    let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
-    assert!(
-        web.join("node_modules/cesium/Build/Cesium/Cesium.js")
-            .is_file()
-            && (Path::new("/usr/bin/chromium").is_file() || std::env::var_os("CHROMIUM").is_some()),
-        "CesiumJS or Chromium is missing; run `bash tools/setup.sh --tests`"
-    );
-    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_citytile"))
-        .args(["--json", "serve", "--port", "0"])
-        .arg(b.dir.path().join("build"))
-        .arg("--cesium")
-        .arg(web.join("node_modules/cesium/Build/Cesium"))
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(server.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let url = serde_json::from_str::<Value>(&line).unwrap()["url"]
-        .as_str()
-        .unwrap()
-        .to_string();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
-    std::fs::create_dir_all(&dir).unwrap();
     let shot = dir.join("cesium-textured.png");
-    let out = std::process::Command::new("node")
-        .arg(web.join("browser_test.mjs"))
-        .arg(&url)
-        .arg(&shot)
-        .output()
-        .expect("node runs");
-    let _ = server.kill();
-    let _ = server.wait();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(r["ready"], true, "{r}");
-    assert_eq!(r["failed"].as_u64(), Some(0), "{r}");
-    assert!(r["error"].is_null(), "{r}");
-    assert!(r["requests_failed"].as_array().unwrap().is_empty(), "{r}");
+    let r = common::cesium_loads(&b.dir.path().join("build"), &shot);
     assert!(r["city_pixels"].as_f64().unwrap() > 0.05, "{r}");
     let hues = hue_spread(&image::open(&shot).unwrap().to_rgb8());
     eprintln!("hue bins holding ≥ 1% of the coloured pixels: {hues}");

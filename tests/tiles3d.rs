@@ -7,7 +7,7 @@ mod common;
 use citytile::mesh::Mesh;
 use common::{boundary_edges, ok, union};
 use serde_json::Value;
-use std::io::{BufRead, Read, Write};
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -31,20 +31,6 @@ fn build() -> &'static Path {
 
 fn json(path: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
-}
-
-/// The npm tools (`tools/setup.sh --tests` installs them).
-fn web_tools() -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
-    assert!(
-        p.join("node_modules/gltf-validator").is_dir()
-            && p.join("node_modules/playwright-core").is_dir()
-            && p.join("node_modules/cesium/Build/Cesium/Cesium.js")
-                .is_file(),
-        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
-        p.display()
-    );
-    p
 }
 
 fn boxes_inside(child: &[f64], parent: &[f64]) -> bool {
@@ -335,7 +321,6 @@ fn every_lod_level_is_crack_free() {
 #[test]
 fn glbs_pass_the_khronos_validator() {
     let _serial = serial();
-    let web = web_tools();
     let dir = build().join("build/tiles");
     let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap()
@@ -377,26 +362,8 @@ fn glbs_pass_the_khronos_validator() {
         std::fs::write(&p, bytes).unwrap();
         files.push(p);
     }
-    let out = std::process::Command::new("node")
-        .arg(web.join("validate_gltf.mjs"))
-        .args(&files)
-        .output()
-        .expect("node runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<Value> = String::from_utf8(out.stdout)
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
-    assert_eq!(lines.len(), files.len());
-    for r in &lines {
-        assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
-        assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
-    }
+    let refs: Vec<&Path> = files.iter().map(PathBuf::as_path).collect();
+    common::validate_glbs(&refs);
 }
 
 fn get(url_host: &str, path: &str, extra: &str) -> (u16, String, Vec<u8>) {
@@ -492,70 +459,9 @@ fn serve_speaks_http_for_3d_tiles_clients() {
 #[test]
 fn cesium_streams_the_city() {
     let _serial = serial();
-    let web = web_tools();
-    assert!(
-        Path::new("/usr/bin/chromium").is_file() || std::env::var_os("CHROMIUM").is_some(),
-        "Chromium is missing; run `bash tools/setup.sh --tests` (Debian package chromium)"
-    );
-    let dir = build().join("build");
-    let mut server = std::process::Command::new(env!("CARGO_BIN_EXE_citytile"))
-        .args(["--json", "serve", "--port", "0"])
-        .arg(&dir)
-        .arg("--cesium")
-        .arg(web.join("node_modules/cesium/Build/Cesium"))
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    std::io::BufReader::new(server.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let url = serde_json::from_str::<Value>(&line).unwrap()["url"]
-        .as_str()
-        .unwrap()
-        .to_string();
     let artifacts = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts");
-    std::fs::create_dir_all(&artifacts).unwrap();
     let shot = artifacts.join("cesium-montpellier.png");
-    let run = || {
-        std::process::Command::new("node")
-            .arg(web.join("browser_test.mjs"))
-            .arg(&url)
-            .arg(&shot)
-            .output()
-            .expect("node runs")
-    };
-    let mut out = run();
-    // Headless Chromium on a loaded 2-core machine has been seen to stall before its first tile
-    // (no tile loaded, no request failed, the 240 s wait timed out) and pass on the next launch:
-    // such a stall gets one more browser; every assertion below holds for the run that counts.
-    let stalled = |o: &std::process::Output| {
-        serde_json::from_slice::<Value>(&o.stdout).is_ok_and(|r| {
-            r["loaded"].as_u64() == Some(0)
-                && r["failed"].as_u64() == Some(0)
-                && r["error"].as_str().is_some_and(|e| e.contains("Timeout"))
-        })
-    };
-    if stalled(&out) {
-        eprintln!(
-            "the browser stalled before its first tile, trying once more: {}",
-            String::from_utf8_lossy(&out.stdout)
-        );
-        out = run();
-    }
-    let _ = server.kill();
-    let _ = server.wait();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(r["ready"], true, "{r}");
-    assert_eq!(r["failed"].as_u64(), Some(0), "{r}");
-    assert!(r["error"].is_null(), "{r}");
-    assert!(r["requests_failed"].as_array().unwrap().is_empty(), "{r}");
-    assert!(r["loaded"].as_u64().unwrap() >= 1, "{r}");
+    let r = common::cesium_loads(&build().join("build"), &shot);
     assert!(
         r["city_pixels"].as_f64().unwrap() > 0.05,
         "the city covers too little: {r}"

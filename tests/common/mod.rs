@@ -235,7 +235,6 @@ pub fn boundary_edges(m: &citytile::mesh::Mesh) -> Vec<[u32; 2]> {
 
 /// The Khronos glTF validator (npm `gltf-validator`, `tools/web/validate_gltf.mjs`) finds no
 /// error and no warning in any of `files` (one node run for all).
-#[allow(dead_code)]
 pub fn validate_glbs(files: &[&Path]) {
     let web = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
     assert!(
@@ -261,4 +260,88 @@ pub fn validate_glbs(files: &[&Path]) {
         assert_eq!(r["errors"].as_u64(), Some(0), "{r}");
         assert_eq!(r["warnings"].as_u64(), Some(0), "{r}");
     }
+}
+
+/// The npm test tools (`tools/setup.sh --tests` installs them) and Chromium, or a panic that
+/// says how to install them.
+pub fn web_tools() -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/web");
+    assert!(
+        p.join("node_modules/gltf-validator").is_dir()
+            && p.join("node_modules/playwright-core").is_dir()
+            && p.join("node_modules/cesium/Build/Cesium/Cesium.js")
+                .is_file(),
+        "the npm test tools are missing in {}; run `bash tools/setup.sh --tests`",
+        p.display()
+    );
+    assert!(
+        Path::new("/usr/bin/chromium").is_file() || std::env::var_os("CHROMIUM").is_some(),
+        "Chromium is missing; run `bash tools/setup.sh --tests` (Debian package chromium)"
+    );
+    p
+}
+
+/// Serves the build folder `build` with `citytile serve` and loads it in CesiumJS in headless
+/// Chromium (`tools/web/browser_test.mjs`), saving a screenshot to `shot`; returns the
+/// browser's JSON summary once every tile is loaded, none failed and nothing errored.
+pub fn cesium_loads(build: &Path, shot: &Path) -> serde_json::Value {
+    use std::io::BufRead;
+    let web = web_tools();
+    let mut server = Command::new(env!("CARGO_BIN_EXE_citytile"))
+        .args(["--json", "serve", "--port", "0"])
+        .arg(build)
+        .arg("--cesium")
+        .arg(web.join("node_modules/cesium/Build/Cesium"))
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(server.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let url = serde_json::from_str::<serde_json::Value>(&line).unwrap()["url"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
+    let run = || {
+        Command::new("node")
+            .arg(web.join("browser_test.mjs"))
+            .arg(&url)
+            .arg(shot)
+            .output()
+            .expect("node runs")
+    };
+    let mut out = run();
+    // Headless Chromium on a loaded 2-core machine has been seen to stall before its first tile
+    // (no tile loaded, no request failed, the 240 s wait timed out) and pass on the next launch:
+    // such a stall gets one more browser; every assertion below holds for the run that counts.
+    let stalled = |o: &Output| {
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).is_ok_and(|r| {
+            r["loaded"].as_u64() == Some(0)
+                && r["failed"].as_u64() == Some(0)
+                && r["error"].as_str().is_some_and(|e| e.contains("Timeout"))
+        })
+    };
+    if stalled(&out) {
+        eprintln!(
+            "the browser stalled before its first tile, trying once more: {}",
+            String::from_utf8_lossy(&out.stdout)
+        );
+        out = run();
+    }
+    let _ = server.kill();
+    let _ = server.wait();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(r["ready"], true, "{r}");
+    assert_eq!(r["failed"].as_u64(), Some(0), "{r}");
+    assert!(r["error"].is_null(), "{r}");
+    assert!(r["requests_failed"].as_array().unwrap().is_empty(), "{r}");
+    assert!(r["loaded"].as_u64().unwrap() >= 1, "{r}");
+    r
 }
