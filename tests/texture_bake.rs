@@ -688,24 +688,10 @@ fn faces_no_view_sees_take_the_clouds_colours() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let bytes = std::fs::read(dir.path().join("city.glb")).unwrap();
-    let g = gltf::Gltf::from_slice(&bytes).unwrap();
-    let blob = g.blob.as_deref().unwrap();
-    let node = g.nodes().next().unwrap();
-    let t = node.transform().decomposed().0.map(f64::from);
-    let prim = node.mesh().unwrap().primitives().next().unwrap();
-    let r = prim.reader(|_| Some(blob));
-    let pos: Vec<[f64; 3]> = r
-        .read_positions()
-        .unwrap()
-        .map(|v| {
-            let q = [0, 1, 2].map(|a| f64::from(v[a]) + t[a]);
-            [q[0], -q[2], q[1]]
-        })
-        .collect();
-    let col: Vec<[u8; 3]> = r.read_colors(0).unwrap().into_rgb_u8().collect();
+    let g = common::read_glb(&dir.path().join("city.glb"), [0.0; 3]);
+    let (pos, col) = (&g.mesh.vertices, &g.colour);
     let mut untextured = 0;
-    for (v, c) in pos.iter().zip(&col) {
+    for (v, c) in pos.iter().zip(col) {
         if *c == [255; 3] {
             continue;
         }

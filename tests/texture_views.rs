@@ -92,25 +92,33 @@ fn blocked(eye: [f64; 3], p: [f64; 3], margin: f64) -> bool {
     t0 < t1 && t0 < 0.999
 }
 
-#[test]
-fn hidden_faces_never_take_the_view_that_cannot_see_them() {
-    let m = scene();
+/// The two cameras' centres.
+const WEST: [f64; 3] = [-30.0, 0.0, 60.0];
+const EAST: [f64; 3] = [80.0, 0.0, 30.0];
+
+/// A high view from the west (it would win on area everywhere) and a low one from the east.
+fn views() -> Vec<View> {
     let camera = Camera {
         model: Model::from_colmap("SIMPLE_PINHOLE", &[1000.0, 1000.0, 750.0]).unwrap(),
         width: 2000,
         height: 1500,
     };
-    let (west, east) = ([-30.0, 0.0, 60.0], [80.0, 0.0, 30.0]);
-    let views = vec![
+    vec![
         View {
             camera: camera.clone(),
-            pose: look_at(west, [5.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+            pose: look_at(WEST, [5.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
         },
         View {
             camera,
-            pose: look_at(east, [10.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
+            pose: look_at(EAST, [10.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
         },
-    ];
+    ]
+}
+
+#[test]
+fn hidden_faces_never_take_the_view_that_cannot_see_them() {
+    let m = scene();
+    let views = views();
     let with = select_views(&m, &views, &SelectOptions::default());
     let without = select_views(
         &m,
@@ -135,7 +143,7 @@ fn hidden_faces_never_take_the_view_that_cannot_see_them() {
         if g[0].abs() < 6.0 && g[1].abs() < 6.0 {
             continue;
         }
-        if blocked(west, g, 0.3) && !blocked(east, g, -0.3) {
+        if blocked(WEST, g, 0.3) && !blocked(EAST, g, -0.3) {
             hidden += 1;
             if with[i] != Some(1) {
                 hidden_west_wrong += 1;
@@ -166,22 +174,7 @@ fn hidden_faces_never_take_the_view_that_cannot_see_them() {
 fn a_neighbouring_tile_hides_what_it_hides() {
     use citytile::texture::views::{best_view, candidates_among};
     let m = scene();
-    let camera = Camera {
-        model: Model::from_colmap("SIMPLE_PINHOLE", &[1000.0, 1000.0, 750.0]).unwrap(),
-        width: 2000,
-        height: 1500,
-    };
-    let (west, east) = ([-30.0, 0.0, 60.0], [80.0, 0.0, 30.0]);
-    let views = vec![
-        View {
-            camera: camera.clone(),
-            pose: look_at(west, [5.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
-        },
-        View {
-            camera,
-            pose: look_at(east, [10.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
-        },
-    ];
+    let views = views();
     let centroid = |f: &[u32; 3]| -> [f64; 3] {
         std::array::from_fn(|k| f.iter().map(|&v| m.vertices[v as usize][k]).sum::<f64>() / 3.0)
     };
@@ -202,7 +195,7 @@ fn a_neighbouring_tile_hides_what_it_hides() {
         let g: [f64; 3] = std::array::from_fn(|k| {
             f.iter().map(|&v| tile.vertices[v as usize][k]).sum::<f64>() / 3.0
         });
-        if blocked(west, g, 0.3) && !blocked(east, g, -0.3) {
+        if blocked(WEST, g, 0.3) && !blocked(EAST, g, -0.3) {
             hidden += 1;
             wrong += usize::from(with[i] != Some(1));
             alone_west += usize::from(alone[i] == Some(0));

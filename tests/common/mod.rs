@@ -345,3 +345,63 @@ pub fn cesium_loads(build: &Path, shot: &Path) -> serde_json::Value {
     assert!(r["loaded"].as_u64().unwrap() >= 1, "{r}");
     r
 }
+
+/// A GLB read back: its mesh in the working CRS, per-vertex UV and `COLOR_0`, its atlas.
+pub struct TexturedGlb {
+    /// Mesh.
+    pub mesh: citytile::mesh::Mesh,
+    /// Per vertex.
+    pub uv: Vec<[f32; 2]>,
+    /// Per vertex `COLOR_0`.
+    pub colour: Vec<[u8; 3]>,
+    /// The base colour texture.
+    pub atlas: image::RgbImage,
+    /// Its media type.
+    pub mime: String,
+}
+
+/// Reads a GLB of the build: glTF is Y-up around the node's translation, (x, y, z) glTF is
+/// (x, −z, y) in the local east/north/up frame at `origin` (the glTF index's frame origin).
+pub fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
+    let bytes = std::fs::read(path).unwrap();
+    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let node = g.nodes().next().unwrap();
+    let t = node.transform().decomposed().0.map(f64::from);
+    let prim = node.mesh().unwrap().primitives().next().unwrap();
+    let r = prim.reader(|_| Some(blob));
+    let vertices: Vec<[f64; 3]> = r
+        .read_positions()
+        .unwrap()
+        .map(|p| {
+            let q = [0, 1, 2].map(|a| f64::from(p[a]) + t[a]);
+            [q[0] + origin[0], -q[2] + origin[1], q[1] + origin[2]]
+        })
+        .collect();
+    let idx: Vec<u32> = r.read_indices().unwrap().into_u32().collect();
+    let uv: Vec<[f32; 2]> = r.read_tex_coords(0).unwrap().into_f32().collect();
+    let colour: Vec<[u8; 3]> = r.read_colors(0).unwrap().into_rgb_u8().collect();
+    let tex = prim
+        .material()
+        .pbr_metallic_roughness()
+        .base_color_texture()
+        .expect("a textured node has a base colour texture");
+    let gltf::image::Source::View { view, mime_type } = tex.texture().source().source() else {
+        panic!("the atlas is embedded in the GLB");
+    };
+    let s = view.offset();
+    let atlas = image::load_from_memory(&blob[s..s + view.length()])
+        .unwrap()
+        .to_rgb8();
+    TexturedGlb {
+        mesh: citytile::mesh::Mesh {
+            vertices,
+            faces: idx.chunks(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            density: None,
+        },
+        uv,
+        colour,
+        atlas,
+        mime: mime_type.to_string(),
+    }
+}
