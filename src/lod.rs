@@ -66,6 +66,21 @@ pub struct LodOptions {
     pub levels: Option<u32>,
     /// Error metric.
     pub metric: ErrorMetric,
+    /// How a leaf enters its parent.
+    pub method: ProxyMethod,
+}
+
+/// How a full-resolution tile enters its parent (`[lod] method`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProxyMethod {
+    /// The leaf simplified alone with its tile border locked (above [`PROXY_ABOVE`] times the
+    /// budget): every node keeps the full-resolution border, so any cut through the levels
+    /// is crack-free.
+    Simplify,
+    /// The tile's solution extracted `2^k` times coarser in the mesh stage, with the seam
+    /// mechanism on that grid ([`crate::meshing`]): every level is crack-free on its own, but a
+    /// leaf beside a coarser node meets it with a gap up to their errors.
+    Extract,
 }
 
 impl LodOptions {
@@ -89,6 +104,16 @@ impl LodOptions {
                 ))
             }
         };
+        let method = match l.method.get_ref().as_str() {
+            "simplify" => ProxyMethod::Simplify,
+            "extract" => ProxyMethod::Extract,
+            other => {
+                return Err(region.error_at(
+                    &l.method,
+                    format!("[lod] method `{other}` is not known; use \"simplify\" or \"extract\""),
+                ))
+            }
+        };
         let levels = match &l.levels {
             Some(v) if !(1..=24).contains(v.get_ref()) => {
                 return Err(region.error_at(v, "[lod] levels must be between 1 and 24"))
@@ -99,6 +124,7 @@ impl LodOptions {
             triangles,
             levels,
             metric,
+            method,
         })
     }
 }
@@ -248,14 +274,44 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         triangles: [usize::MAX, 0],
         ..LodSummary::default()
     };
-    let settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
+    let mut settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
+    let extracted: HashMap<QuadKey, (String, usize)> = match opts.method {
+        ProxyMethod::Simplify => HashMap::new(),
+        ProxyMethod::Extract => {
+            settings.push_str(" extract");
+            meshes
+                .tiles
+                .iter()
+                .map(|e| {
+                    let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
+                    let p = e.proxy.clone().ok_or_else(|| {
+                        Error::Resumable(format!(
+                            "tile {} has no LOD proxy in meshes/index.json ([lod] method = \
+                             \"extract\" was off when it was meshed); run the build again",
+                            e.key
+                        ))
+                    })?;
+                    Ok((key, p))
+                })
+                .collect::<Result<_>>()?
+        }
+    };
     pb.set_length(nodes.len() as u64);
     pb.set_position(0);
     pb.set_message("LOD proxies");
     let made: Vec<Result<(Part, bool)>> = nodes
         .par_iter()
         .map(|leaf| {
-            let r = make_proxy(plan, world, &dir, leaf, opts, &settings, &old_proxies);
+            let r = make_proxy(
+                plan,
+                world,
+                &dir,
+                leaf,
+                extracted.get(&leaf.key),
+                opts,
+                &settings,
+                &old_proxies,
+            );
             pb.inc(1);
             r
         })
@@ -266,7 +322,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         let (p, reused) = r?;
         if reused {
             summary.proxies_reused += 1;
-        } else if p.file.starts_with("lod/") {
+        } else if p.file.starts_with("lod/") || p.file.starts_with("meshes/proxy/") {
             summary.proxies_built += 1;
         }
         proxies.insert(p.key, p.clone());
@@ -300,11 +356,15 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
                 )
             })
             .collect();
-        // A lone child within the budget goes up as it is (no copy of the same mesh).
+        // A lone child within the budget goes up as it is (no copy of the same mesh), unless
+        // it is a leaf with an extracted proxy: the level's border is the proxies'.
         let made: Vec<Result<(LodNode, Option<bool>)>> = groups
             .par_iter()
             .map(|(key, children)| {
-                let r = if children.len() == 1 && children[0].faces <= opts.triangles {
+                let r = if children.len() == 1
+                    && children[0].faces <= opts.triangles
+                    && !extracted.contains_key(&children[0].key)
+                {
                     Ok(((*children[0]).clone(), None))
                 } else {
                     let parts: Vec<Part> = children
@@ -557,34 +617,64 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
     }
 }
 
-/// A leaf's proxy: the leaf simplified alone to the budget with its tile border locked, its
-/// error the measured deviation from the leaf (the leaf itself up to [`PROXY_ABOVE`] times the
-/// budget). Reused when the leaf has not changed.
+/// A leaf's proxy. By default the leaf simplified alone to the budget with its tile border
+/// locked (the leaf itself up to [`PROXY_ABOVE`] times the budget); with `extracted` (`[lod]
+/// method = "extract"`) the mesh stage's coarser extraction (`meshes/proxy/`), simplified only
+/// if it is above [`PROXY_ABOVE`] times the budget. Its error is the measured deviation from
+/// the leaf either way. Reused when the leaf has not changed.
+#[allow(clippy::too_many_arguments)]
 fn make_proxy(
     plan: &Plan,
     world: &WorldGrid,
     dir: &Path,
     leaf: &LodNode,
+    extracted: Option<&(String, usize)>,
     opts: &LodOptions,
     settings: &str,
     old: &HashMap<QuadKey, Part>,
 ) -> Result<(Part, bool)> {
-    if leaf.faces <= PROXY_ABOVE * opts.triangles {
+    if extracted.is_none() && leaf.faces <= PROXY_ABOVE * opts.triangles {
         return Ok((Part::of(leaf), false));
     }
-    let digest = blake3::hash(format!("{settings} proxy {}", leaf.digest).as_bytes()).to_hex()
-        [..32]
-        .to_string();
+    let mut text = format!("{settings} proxy {}", leaf.digest);
+    if let Some((file, faces)) = extracted {
+        text.push_str(&format!(" {file} {faces}"));
+    }
+    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
     let name = format!("{}.{INTERMEDIATE_EXT}", stem(&leaf.key));
     let path = dir.join(&name);
+    // An extracted proxy within the budget stays where the mesh stage wrote it.
+    let (file, path) = match extracted {
+        Some((f, faces)) if *faces <= PROXY_ABOVE * opts.triangles => {
+            let file = format!("meshes/{f}");
+            let path = plan.out_dir.join(&file);
+            (file, path)
+        }
+        _ => (format!("lod/{name}"), path),
+    };
     if let Some(prev) = old.get(&leaf.key) {
-        if prev.digest == digest && path.exists() {
+        if prev.digest == digest && prev.file == file && path.exists() {
             return Ok((prev.clone(), true));
         }
     }
     let full = read_mesh(&plan.out_dir.join(&leaf.file))?;
     let t0 = std::time::Instant::now();
-    let (simple, _) = simplify(&full, border_planes(plan, world, leaf.key), opts.triangles);
+    let simple = match extracted {
+        None => simplify(&full, border_planes(plan, world, leaf.key), opts.triangles).0,
+        Some((f, faces)) => {
+            let coarse = read_mesh(&plan.out_dir.join("meshes").join(f))?;
+            if *faces <= PROXY_ABOVE * opts.triangles {
+                coarse
+            } else {
+                simplify(
+                    &coarse,
+                    border_planes(plan, world, leaf.key),
+                    opts.triangles,
+                )
+                .0
+            }
+        }
+    };
     let t1 = std::time::Instant::now();
     let error = deviation(&simple, &full, opts.metric);
     tracing::debug!(
@@ -596,15 +686,17 @@ fn make_proxy(
         measure_s = t1.elapsed().as_secs_f64(),
         "LOD proxy"
     );
-    write_mesh(
-        &path,
-        &simple,
-        &format!("citytile LOD proxy {}", stem(&leaf.key)),
-    )?;
+    if file.starts_with("lod/") {
+        write_mesh(
+            &path,
+            &simple,
+            &format!("citytile LOD proxy {}", stem(&leaf.key)),
+        )?;
+    }
     Ok((
         Part {
             key: leaf.key,
-            file: format!("lod/{name}"),
+            file,
             digest,
             error,
             faces: simple.faces.len(),

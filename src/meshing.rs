@@ -36,6 +36,9 @@ pub struct MeshOptions {
     pub parallel_tiles: usize,
     /// Worker threads (`None`: the global pool's).
     pub threads: Option<usize>,
+    /// `[lod] triangles` when `[lod] method = "extract"`: each tile's solve also extracts its
+    /// LOD proxy, the solution a few levels coarser (see [`proxy_levels`]).
+    pub proxy_budget: Option<usize>,
 }
 
 impl MeshOptions {
@@ -159,6 +162,9 @@ impl MeshOptions {
             },
             parallel_tiles: m.parallel_tiles.max(1),
             threads: m.threads.filter(|&t| t > 0),
+            // `LodOptions::from_region` reports an unknown method.
+            proxy_budget: (region.file.lod.method.get_ref() == "extract")
+                .then(|| *region.file.lod.triangles.get_ref()),
         })
     }
 }
@@ -180,6 +186,10 @@ pub struct MeshEntry {
     pub vertices: usize,
     /// Input points (core and skirt).
     pub points: usize,
+    /// The tile's LOD proxy extracted from its coarser solution (`[lod] method = "extract"`),
+    /// relative to `meshes/`, and its faces.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proxy: Option<(String, usize)>,
 }
 
 /// `meshes/index.json`.
@@ -251,6 +261,10 @@ pub struct MeshSummary {
     pub solve_seconds: f64,
     /// Wall time of the stitch pass (s).
     pub stitch_seconds: f64,
+    /// Time spent on the LOD proxies (`[lod] method = "extract"`), which the mesh stage makes
+    /// while each tile's solution is in memory: their extraction and trimming (CPU-seconds
+    /// summed over tiles, as `steps`) and their stitches (CPU-seconds summed over tiles).
+    pub proxy_seconds: [f64; 2],
     /// Where the solve pass's time went, summed over the tiles solved now.
     pub steps: SolveSteps,
     /// Cold chunk files compressed after their tiles were solved, and the bytes that saved.
@@ -277,12 +291,21 @@ pub struct SolveSteps {
     pub trim: f64,
     /// Compressing and writing the interior mesh and border.
     pub write: f64,
+    /// The LOD proxy's coarser extraction, trimming and writing (`[lod] method = "extract"`).
+    pub proxy: f64,
 }
 
 impl SolveSteps {
     /// All steps.
     pub fn total(&self) -> f64 {
-        self.read + self.normals + self.octree + self.solve + self.extract + self.trim + self.write
+        self.read
+            + self.normals
+            + self.octree
+            + self.solve
+            + self.extract
+            + self.trim
+            + self.write
+            + self.proxy
     }
 
     fn add(&mut self, o: &SolveSteps) {
@@ -293,6 +316,7 @@ impl SolveSteps {
         self.extract += o.extract;
         self.trim += o.trim;
         self.write += o.write;
+        self.proxy += o.proxy;
     }
 }
 
@@ -309,6 +333,14 @@ pub struct WorldGrid {
 }
 
 impl WorldGrid {
+    /// The same grid with cells `2^k` times larger (the LOD proxies' grid).
+    pub fn coarser(&self, k: u32) -> WorldGrid {
+        WorldGrid {
+            cell: self.cell * f64::from(1u32 << k),
+            ..*self
+        }
+    }
+
     /// A tile's core on this grid, clipped to the region's bounds snapped outward to the grid
     /// (tiles on the region's edge end there, not where their extrapolated surface would), and
     /// at least 4 cells wide. The clip depends only on the tile's row or column, so neighbours
@@ -377,7 +409,7 @@ pub fn mesh_tiles(
         .and_then(|b| serde_json::from_slice(&b).ok())
         .filter(|i: &MeshIndex| i.version == MESH_VERSION);
 
-    let (world, settings, settings_text) = solve_settings(&manifest, plan, opts)?;
+    let (world, settings, settings_text, proxy) = solve_settings(&manifest, plan, opts)?;
     if plan.grid.skirt < 16.0 * world.cell {
         tracing::warn!(
             skirt = plan.grid.skirt,
@@ -425,7 +457,14 @@ pub fn mesh_tiles(
             .is_some()
             && parts
                 .join(format!("{}.{INTERMEDIATE_EXT}", entry.key))
-                .exists();
+                .exists()
+            && proxy.is_none_or(|k| {
+                read_border(&parts.join(format!("{}.{PROXY}.border", entry.key)))
+                    .is_ok_and(|b| b.digest == proxy_digest(&digest, k))
+                    && parts
+                        .join(format!("{}.{PROXY}.{INTERMEDIATE_EXT}", entry.key))
+                        .exists()
+            });
         let r = if reused {
             Some((digest, true, SolveSteps::default()))
         } else {
@@ -434,6 +473,7 @@ pub fn mesh_tiles(
                 &store.join("tiles").join(&entry.file),
                 &settings,
                 &world,
+                proxy,
                 &parts,
                 &digest,
             )?;
@@ -531,6 +571,12 @@ pub fn mesh_tiles(
     let by_key: std::collections::BTreeMap<TileKey, &String> =
         solves.iter().map(|(e, d)| (e.key, d)).collect();
     let min_piece = settings.min_island.max(9);
+    if proxy.is_some() {
+        let d = dir.join(PROXY);
+        std::fs::create_dir_all(&d).map_err(|e| Error::io("create", &d, e))?;
+        remove_stale_temporaries(&d)?;
+    }
+    let proxy_stitch = std::sync::Mutex::new(0.0f64);
     let stitch_entry = |(entry, solve_digest): &(&TileEntry, String)| -> Result<(MeshEntry, bool)> {
         let neighbours: Vec<TileKey> = neighbour_keys(entry.key)
             .filter(|k| by_key.contains_key(k))
@@ -539,6 +585,9 @@ pub fn mesh_tiles(
         for k in &neighbours {
             text.push_str(&format!(" {k}:{}", by_key[k]));
         }
+        if let Some(k) = proxy {
+            text.push_str(&format!(" proxy {k}"));
+        }
         let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
         let file = format!("{}.{INTERMEDIATE_EXT}", entry.key);
         let path = dir.join(&file);
@@ -546,7 +595,15 @@ pub fn mesh_tiles(
             .as_ref()
             .and_then(|o| o.tiles.iter().find(|e| e.key == entry.key.to_string()))
         {
-            if prev.digest == digest && prev.solve_digest == *solve_digest && path.exists() {
+            let proxy_there = prev
+                .proxy
+                .as_ref()
+                .is_none_or(|(f, _)| dir.join(f).exists());
+            if prev.digest == digest
+                && prev.solve_digest == *solve_digest
+                && path.exists()
+                && proxy_there
+            {
                 pb.inc(1);
                 return Ok((prev.clone(), true));
             }
@@ -555,11 +612,31 @@ pub fn mesh_tiles(
             plan,
             &world,
             &parts,
+            "",
             entry.key,
             &neighbours,
             min_piece,
             &path,
         )?;
+        let proxy = match proxy {
+            None => None,
+            Some(_) => {
+                let t = std::time::Instant::now();
+                let file = format!("{PROXY}/{}.{INTERMEDIATE_EXT}", entry.key);
+                let (faces, _) = stitch_one(
+                    plan,
+                    &world,
+                    &parts,
+                    &format!(".{PROXY}"),
+                    entry.key,
+                    &neighbours,
+                    min_piece,
+                    &dir.join(&file),
+                )?;
+                *proxy_stitch.lock().expect("not poisoned") += t.elapsed().as_secs_f64();
+                Some((file, faces))
+            }
+        };
         pb.inc(1);
         Ok((
             MeshEntry {
@@ -570,6 +647,7 @@ pub fn mesh_tiles(
                 faces,
                 vertices,
                 points: entry.count as usize,
+                proxy,
             },
             false,
         ))
@@ -586,6 +664,10 @@ pub fn mesh_tiles(
         tiles.push(e);
     }
     summary.stitch_seconds = t2.elapsed().as_secs_f64();
+    summary.proxy_seconds = [
+        summary.steps.proxy,
+        proxy_stitch.into_inner().expect("not poisoned"),
+    ];
     let index = MeshIndex {
         version: MESH_VERSION,
         cell_size: world.cell,
@@ -603,6 +685,16 @@ pub fn mesh_tiles(
         index.tiles.iter().map(|e| e.file.clone()).collect();
     crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
     crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
+    let proxy_dir = dir.join(PROXY);
+    if proxy_dir.exists() {
+        let keep: std::collections::HashSet<String> = index
+            .tiles
+            .iter()
+            .filter_map(|e| e.proxy.as_ref())
+            .filter_map(|(f, _)| f.strip_prefix(&format!("{PROXY}/")).map(str::to_string))
+            .collect();
+        crate::tiles3d::remove_stale(&proxy_dir, INTERMEDIATE_EXT, &keep)?;
+    }
     crate::tiles3d::remove_stale(&parts, "ply", &keep)?;
     if summary.empty > 0 {
         tracing::warn!(
@@ -620,7 +712,7 @@ fn solve_settings(
     manifest: &Manifest,
     plan: &Plan,
     opts: &MeshOptions,
-) -> Result<(WorldGrid, Settings, String)> {
+) -> Result<(WorldGrid, Settings, String, Option<u32>)> {
     let world = world_grid(manifest, plan, &opts.settings)?;
     let mut settings = opts.settings.clone();
     settings.resolution = Resolution::CellSize(world.cell);
@@ -633,17 +725,55 @@ fn solve_settings(
     settings.cube = Some(1.1 * width.max(world.z[1] - world.z[0]));
     // The region's z range enters through the cube only (a power of two once the cell is
     // applied), so heights beyond it re-solve only the tiles they fall in.
+    let proxy = match opts.proxy_budget {
+        None => None,
+        Some(budget) => Some(
+            proxy_levels(plan.grid.tile_size, world.cell, budget).ok_or_else(|| {
+                Error::input(
+                    &plan.region_path,
+                    format!(
+                        "[lod] method = \"extract\" needs a tile of at least 8 cells, an even \
+                         number ([tiling] tile_size {} m at {} m cells); use method = \"simplify\"",
+                        plan.grid.tile_size, world.cell
+                    ),
+                )
+            })?,
+        ),
+    };
+    // Not the proxy: turning `[lod] method = "extract"` off keeps every solve.
     let text = format!(
         "{MESH_VERSION} {settings:?} cell {} anchor {:?}",
         world.cell, world.anchor
     );
-    Ok((world, settings, text))
+    Ok((world, settings, text, proxy))
+}
+
+/// The grid of the tiles' LOD proxies (`[lod] method = "extract"`): `k` levels above the
+/// region's cell, the fewest for which a proxy of flat ground alone (two triangles a cell)
+/// would fill at most a third of `budget`. City tiles have walls, roofs and trees besides (the
+/// Montpellier fixture's have 4.7 times the faces of flat ground), so proxies land near the
+/// budget. The tile stays a whole number of at least 4 proxy cells; `None` when even `k = 1`
+/// does not.
+pub fn proxy_levels(tile: f64, cell: f64, budget: usize) -> Option<u32> {
+    let n = (tile / cell).round() as u64;
+    let fits = |k: u32| n.is_multiple_of(1 << k) && n >> k >= 4;
+    let mut best = None;
+    for k in 1..=12 {
+        if !fits(k) {
+            break;
+        }
+        best = Some(k);
+        if 6 * (n >> k) * (n >> k) <= budget as u64 {
+            break;
+        }
+    }
+    best
 }
 
 /// Digest of the solve settings a build with `opts` would use on the store of `manifest`
 /// (`meshes/index.json` records the last build's, so `plan` can tell when they changed).
 pub fn settings_digest(manifest: &Manifest, plan: &Plan, opts: &MeshOptions) -> Result<String> {
-    let (_, _, text) = solve_settings(manifest, plan, opts)?;
+    let (_, _, text, _) = solve_settings(manifest, plan, opts)?;
     Ok(blake3::hash(text.as_bytes()).to_hex()[..32].to_string())
 }
 
@@ -757,6 +887,7 @@ fn solve_one(
     chunk_path: &Path,
     settings: &Settings,
     world: &WorldGrid,
+    proxy: Option<u32>,
     parts: &Path,
     digest: &str,
 ) -> Result<Option<SolveSteps>> {
@@ -803,26 +934,31 @@ fn solve_one(
         [sb.max[0] - a[0], sb.max[1] - a[1], z[1] - a[2]],
     ));
     let core = world.core(plan, key);
+    let proxy_core = proxy.map(|k| (k, world.coarser(k).core(plan, key)));
     let read = t0.elapsed().as_secs_f64();
-    let Some((mut solved, report)) =
-        reconstruct::reconstruct_tile(&points, normals.as_deref(), &s, &core)
-            .map_err(|e| Error::input(chunk_path, e))?
+    let Some((solve, report)) = reconstruct::reconstruct_tile(
+        &points,
+        normals.as_deref(),
+        &s,
+        &core,
+        proxy_core.as_ref().map(|(k, c)| (*k, c)),
+    )
+    .map_err(|e| Error::input(chunk_path, e))?
     else {
         return Ok(None);
     };
     tracing::debug!(tile = %key, faces = report.faces, seconds = ?report.seconds, "solved");
     let t3 = std::time::Instant::now();
+    // The proxy's files first: the main border, written last, is what marks the solve done.
+    let mut proxy_write = 0.0;
+    if let (Some(mut coarse), Some(k)) = (solve.coarse, proxy) {
+        coarse.border.digest = proxy_digest(digest, k);
+        write_part(parts, &format!("{key}.{PROXY}"), &coarse)?;
+        proxy_write = t3.elapsed().as_secs_f64();
+    }
+    let mut solved = solve.solved;
     solved.border.digest = digest.to_string();
-    let mesh_path = parts.join(format!("{key}.{INTERMEDIATE_EXT}"));
-    write_intermediate(
-        &mesh_path,
-        &solved.interior,
-        "citytile interior (grid frame)",
-    )?;
-    let bytes = solved.border.encode().map_err(Error::Internal)?;
-    let border_path = parts.join(format!("{key}.border"));
-    tiling::atomic::write_atomic(&border_path, &bytes)
-        .map_err(|e| Error::io("write", &border_path, e))?;
+    write_part(parts, &key.to_string(), &solved)?;
     let sv = report.solver.seconds;
     Ok(Some(SolveSteps {
         read,
@@ -831,23 +967,48 @@ fn solve_one(
         solve: sv[1],
         extract: (report.seconds[1] - sv[0] - sv[1]).max(0.0),
         trim: report.seconds[2],
-        write: t3.elapsed().as_secs_f64(),
+        write: t3.elapsed().as_secs_f64() - proxy_write,
+        proxy: report.coarse_seconds + proxy_write,
     }))
 }
 
+/// A proxy border's digest: its solve's, and the levels it lies above the tile's grid.
+fn proxy_digest(solve: &str, k: u32) -> String {
+    format!("{solve} proxy {k}")
+}
+
+/// The name part of a tile's LOD proxy files (`parts/<key>.proxy.*`, `proxies/<key>.*`).
+const PROXY: &str = "proxy";
+
+/// Writes `parts/<stem>.ply.zst` (the interior, grid frame) and `parts/<stem>.border`.
+fn write_part(parts: &Path, stem: &str, solved: &seams::Solved) -> Result<()> {
+    let mesh_path = parts.join(format!("{stem}.{INTERMEDIATE_EXT}"));
+    write_intermediate(
+        &mesh_path,
+        &solved.interior,
+        "citytile interior (grid frame)",
+    )?;
+    let bytes = solved.border.encode().map_err(Error::Internal)?;
+    let border_path = parts.join(format!("{stem}.border"));
+    tiling::atomic::write_atomic(&border_path, &bytes)
+        .map_err(|e| Error::io("write", &border_path, e))
+}
+
 /// Stitches one tile with its neighbours' borders into `out` (world coordinates); returns
-/// (faces, vertices).
+/// (faces, vertices). `part` picks the files: `""` the tile's, `".proxy"` its LOD proxy's.
+#[allow(clippy::too_many_arguments)]
 fn stitch_one(
     plan: &Plan,
     world: &WorldGrid,
     parts: &Path,
+    part: &str,
     key: TileKey,
     neighbours: &[TileKey],
     min_piece: usize,
     out: &Path,
 ) -> Result<(usize, usize)> {
     let load = |k: TileKey| -> Result<Border> {
-        let p = parts.join(format!("{k}.border"));
+        let p = parts.join(format!("{k}{part}.border"));
         read_border(&p).map_err(|e| {
             Error::Resumable(format!(
                 "{}: {e}; run the build again (the solve pass rewrites it)",
@@ -857,7 +1018,7 @@ fn stitch_one(
     };
     let own = load(key)?;
     let nb: Vec<Border> = neighbours.iter().map(|&k| load(k)).collect::<Result<_>>()?;
-    let mesh_path = parts.join(format!("{key}.{INTERMEDIATE_EXT}"));
+    let mesh_path = parts.join(format!("{key}{part}.{INTERMEDIATE_EXT}"));
     let interior = std::fs::File::open(&mesh_path)
         .and_then(ply::read)
         .map_err(|e| {
@@ -876,4 +1037,26 @@ fn stitch_one(
     );
     write_intermediate(out, &mesh, &comment)?;
     Ok((mesh.faces.len(), mesh.vertices.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::proxy_levels;
+
+    /// The fewest levels at which flat ground fills a third of the budget, the tile staying a
+    /// whole number of at least 4 proxy cells.
+    #[test]
+    fn proxy_levels_follow_the_budget_and_the_grid() {
+        // 100 m tiles at 0.25 m: 400 cells; 200² · 6 = 240k > 131k, 100² · 6 = 60k ≤ 131k.
+        assert_eq!(proxy_levels(100.0, 0.25, 131_072), Some(2));
+        // 50 m tiles: 200 cells; 100² · 6 = 60k.
+        assert_eq!(proxy_levels(50.0, 0.25, 131_072), Some(1));
+        // A small budget goes as far as the grid allows: 400 = 25 · 16, so 4 levels at most.
+        assert_eq!(proxy_levels(100.0, 0.25, 1024), Some(4));
+        // 12 cells: 6 proxy cells at one level, 3 (too few) at two.
+        assert_eq!(proxy_levels(12.0, 1.0, 16), Some(1));
+        // An odd number of cells, or fewer than 8, has no coarser grid.
+        assert_eq!(proxy_levels(9.0, 1.0, 131_072), None);
+        assert_eq!(proxy_levels(6.0, 1.0, 131_072), None);
+    }
 }

@@ -120,6 +120,8 @@ pub struct Report {
     pub trimmed_faces: usize,
     /// Seconds spent on normals, solve+extract, density+trim.
     pub seconds: [f64; 3],
+    /// Seconds spent on the coarser extraction for the LOD proxy (tiles of a build).
+    pub coarse_seconds: f64,
 }
 
 /// Meshes `points` (world or local coordinates, f64). `normals`, when given, are used where
@@ -198,13 +200,16 @@ fn clip(mesh: &mut Mesh, s: &Settings) {
 
 /// One tile of a build, meshed for [`crate::seams`]: the surface inside the tile's core
 /// without its one-cell seam layer, and the solution sampled on that layer. `s.bounds` must be
-/// the tile with its skirt, in the frame of `points`, with the region-wide z range.
+/// the tile with its skirt, in the frame of `points`, with the region-wide z range. With
+/// `coarse = (k, core)`, the same for the solution `k` levels coarser (its core on that grid):
+/// the tile's LOD proxy (`[lod] method = "extract"`).
 pub fn reconstruct_tile(
     points: &[[f64; 3]],
     normals: Option<&[[f32; 3]]>,
     s: &Settings,
     core: &crate::seams::Core,
-) -> Result<Option<(crate::seams::Solved, Report)>, String> {
+    coarse: Option<(u32, &crate::seams::Core)>,
+) -> Result<Option<(TileSolve, Report)>, String> {
     let Some(mut p) = prepare(points, normals, s)? else {
         return Ok(None);
     };
@@ -213,25 +218,55 @@ pub fn reconstruct_tile(
     if sol.levels.is_empty() {
         return Ok(None);
     }
-    let solved = crate::seams::Solved::new(&mut sol, core)?;
-    p.report.solver = sol.stats;
+    let mut solved = crate::seams::Solved::new(&mut sol, core)?;
+    p.report.solver = sol.stats.clone();
     p.report.seconds[1] = t1.elapsed().as_secs_f64();
     let t2 = std::time::Instant::now();
-    let mut solved = solved;
+    let tree = s.trim.map(|_| PointTree::new(&p.local));
+    let trim = |solved: &mut crate::seams::Solved| {
+        if let (Some(t), Some(tree)) = (s.trim, &tree) {
+            let mesh = &mut solved.interior;
+            mesh.density = Some(vertex_density(tree, mesh, p.lo, 8));
+            let keep = trim_mask(mesh, t);
+            mesh.density = None;
+            solved.retain_with_rim(&keep);
+        }
+    };
     let before = solved.interior.faces.len();
-    if let Some(t) = s.trim {
-        let mesh = &mut solved.interior;
-        mesh.density = Some(vertex_density(&PointTree::new(&p.local), mesh, p.lo, 8));
-        let keep = trim_mask(mesh, t);
-        mesh.density = None;
-        solved.retain_with_rim(&keep);
-    }
+    trim(&mut solved);
     let mut report = p.report;
     report.trimmed_faces = before - solved.interior.faces.len();
     report.faces = solved.interior.faces.len();
     report.vertices = solved.interior.vertices.len();
     report.seconds[2] = t2.elapsed().as_secs_f64();
-    Ok(Some((solved, report)))
+    // The LOD proxy: the same solution `k` levels coarser, trimmed by the same rule.
+    let t3 = std::time::Instant::now();
+    let coarse = match coarse {
+        None => None,
+        Some((k, coarse_core)) => {
+            let mut c = sol.coarser(k).ok_or_else(|| {
+                format!(
+                    "the tile's solve has {} levels, too few for a LOD proxy {k} levels \
+                     coarser; use [lod] method = \"simplify\"",
+                    sol.levels.len()
+                )
+            })?;
+            drop(sol);
+            let mut solved = crate::seams::Solved::new(&mut c, coarse_core)?;
+            trim(&mut solved);
+            Some(solved)
+        }
+    };
+    report.coarse_seconds = t3.elapsed().as_secs_f64();
+    Ok(Some((TileSolve { solved, coarse }, report)))
+}
+
+/// A tile's solve pass ([`reconstruct_tile`]).
+pub struct TileSolve {
+    /// At the region's cell.
+    pub solved: crate::seams::Solved,
+    /// The LOD proxy's, at a coarser cell, when asked.
+    pub coarse: Option<crate::seams::Solved>,
 }
 
 /// Oriented points with areas, their solver box, and the report so far.

@@ -306,3 +306,55 @@ fn unscreened_poisson_on_sphere_and_torus() {
         );
     }
 }
+
+/// The solution cut one level above its finest (`Solution::coarser`: the LOD proxies of
+/// `[lod] method = "extract"`) is the torus at twice the cell: closed, genus 1, within the
+/// bounds a solve at that cell meets, with about a quarter of the faces.
+#[test]
+fn a_coarser_cut_of_the_solution_is_the_surface_at_twice_the_cell() {
+    use citytile::poisson::{solve, Domain, Oriented, Params};
+    let mut rng = Rng(5);
+    let (p, n) = torus(60_000, 1.0, 0.35, &mut rng);
+    // Area per sample: the torus's 4π²Rr over the samples.
+    let area = vec![(4.0 * std::f64::consts::PI.powi(2) * 0.35 / 60_000.0) as f32; p.len()];
+    let cell = 1.0 / 32.0;
+    let dom = Domain::around(
+        [-1.35, -1.35, -0.35],
+        [1.35, 1.35, 0.35],
+        cell,
+        [0.2; 3],
+        3.0,
+    )
+    .unwrap();
+    let input = Oriented {
+        points: &p,
+        normals: &n,
+        area: &area,
+    };
+    let params = Params {
+        coarsen: false,
+        ..Params::default()
+    };
+    let mut fine = solve(&dom, &input, &params);
+    let mut coarse = fine.coarser(1).unwrap();
+    assert_eq!(coarse.dom.cell, 2.0 * cell);
+    assert_eq!(coarse.levels.len() + 1, fine.levels.len());
+    let fine_mesh = fine.extract(None).mesh;
+    let coarse_mesh = coarse.extract(None).mesh;
+    closed(&fine_mesh, 1, 1);
+    closed(&coarse_mesh, 1, 1);
+    let (mean, max) = stats(&coarse_mesh, torus_dist(1.0, 0.35));
+    let c = 2.0 * cell;
+    assert!(
+        mean < 0.05 * c && max < 0.25 * c,
+        "mean {mean} max {max} cell {c}"
+    );
+    let ratio = coarse_mesh.faces.len() as f64 / fine_mesh.faces.len() as f64;
+    eprintln!(
+        "faces {} → {}, mean {mean:.4} max {max:.4} at cell {c}",
+        fine_mesh.faces.len(),
+        coarse_mesh.faces.len()
+    );
+    assert!((0.2..0.3).contains(&ratio), "{ratio}");
+    assert!(fine.coarser(fine.levels.len() as u32).is_none());
+}

@@ -5,7 +5,7 @@
 mod common;
 
 use citytile::mesh::Mesh;
-use common::{boundary_edges, ok, union};
+use common::{inner_boundary_edges, ok, union};
 use serde_json::Value;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -277,21 +277,8 @@ fn every_lod_level_is_crack_free() {
         {
             assert_eq!(topo.non_manifold_edges, 0, "leaves: {topo:?}");
         }
-        let mut lo = [f64::INFINITY; 2];
-        let mut hi = [f64::NEG_INFINITY; 2];
-        for v in &u.vertices {
-            for a in 0..2 {
-                lo[a] = lo[a].min(v[a]);
-                hi[a] = hi[a].max(v[a]);
-            }
-        }
-        let on_edge = |p: [f64; 3]| {
-            (0..2).any(|a| (p[a] - lo[a]).abs() < 1e-9 || (p[a] - hi[a]).abs() < 1e-9)
-        };
-        let inner = boundary_edges(&u)
-            .into_iter()
-            .filter(|e| !(on_edge(u.vertices[e[0] as usize]) && on_edge(u.vertices[e[1] as usize])))
-            .count();
+        let (lo, hi) = u.bounds();
+        let inner = inner_boundary_edges(&u);
         assert_eq!(inner, 0, "cut {cuts} ({} nodes) has cracks", cut.len());
         // The outer edge is the region's, on grid planes.
         assert!((lo[0] / cell).fract() == 0.0 && (hi[1] / cell).fract() == 0.0);

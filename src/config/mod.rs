@@ -108,6 +108,12 @@ pub struct LodSection {
     /// `"max"` (the largest distance, 3D Tiles' meaning) or `"p99"`. Default `"max"`.
     #[serde(default = "default_lod_metric")]
     pub error_metric: Spanned<String>,
+    /// How a full-resolution tile enters its parent: `"simplify"` (the tile simplified with
+    /// its border locked, so any mix of levels meets without cracks) or `"extract"` (the
+    /// tile's solution extracted a few levels coarser with the seam mechanism, so each level
+    /// is crack-free on its own, at a fraction of the time). Default `"simplify"`.
+    #[serde(default = "default_lod_method")]
+    pub method: Spanned<String>,
 }
 
 impl Default for LodSection {
@@ -116,8 +122,13 @@ impl Default for LodSection {
             triangles: default_lod_triangles(),
             levels: None,
             error_metric: default_lod_metric(),
+            method: default_lod_method(),
         }
     }
+}
+
+fn default_lod_method() -> Spanned<String> {
+    Spanned::new(0..0, "simplify".to_string())
 }
 
 fn default_lod_triangles() -> Spanned<usize> {

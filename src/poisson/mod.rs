@@ -88,6 +88,9 @@ pub struct Solution {
     pub levels: Vec<Level>,
     /// Iso-value: the area-weighted mean of the solution at the samples.
     pub iso: f32,
+    /// Per level, coarsest first: the iso-value of the hierarchy cut at that level (what
+    /// [`Solution::coarser`] extracts with).
+    pub level_isos: Vec<f32>,
     /// What the solve did.
     pub stats: Stats,
 }
@@ -113,6 +116,43 @@ impl Solution {
         self.stats.cells = out.cells;
         self.stats.seconds[2] = t.elapsed().as_secs_f64();
         out
+    }
+
+    /// The same solution cut `k` levels above the finest: the grid of cells `2^k` times
+    /// larger, its finest level level `L - 1 - k` of this one. Every level of the cascadic
+    /// solve holds the whole function at its resolution (fixed band nodes carry the coarser
+    /// function, see [`solve`]), so this is the surface PoissonRecon would give at a depth `k`
+    /// shallower from the same samples (Kazhdan & Hoppe 2013, §4: each level solves for the
+    /// function given the coarser ones), with its own iso-value. `None` when the hierarchy
+    /// has no more than `k` levels.
+    pub fn coarser(&self, k: u32) -> Option<Solution> {
+        let n = self.levels.len();
+        if k == 0 || n <= k as usize {
+            return None;
+        }
+        let keep = n - k as usize;
+        let f = f64::from(1u32 << k);
+        let dom = Domain {
+            origin: self.dom.origin,
+            cell: self.dom.cell * f,
+            dims: self.dom.dims.map(|d| d >> k),
+            levels: self.dom.levels - k,
+            cube: self.dom.cube,
+        };
+        let iso = self.level_isos[keep - 1];
+        Some(Solution {
+            stats: Stats {
+                cell: dom.cell,
+                levels: dom.levels,
+                iso,
+                nodes: self.stats.nodes[..keep].to_vec(),
+                ..self.stats.clone()
+            },
+            dom,
+            levels: self.levels[..keep].to_vec(),
+            iso,
+            level_isos: self.level_isos[..keep].to_vec(),
+        })
     }
 
     /// The solution at finest grid nodes (local indices), as extraction sees it.
@@ -160,6 +200,7 @@ pub fn solve(dom: &Domain, input: &Oriented, params: &Params) -> Solution {
             dom: dom.clone(),
             levels: Vec::new(),
             iso: 0.0,
+            level_isos: Vec::new(),
             stats,
         };
     }
@@ -237,13 +278,17 @@ pub fn solve(dom: &Domain, input: &Oriented, params: &Params) -> Solution {
         );
         levels.push(level);
     }
-    let iso = iso_value(dom, &levels, &samples);
+    let level_isos: Vec<f32> = (1..=levels.len())
+        .map(|n| iso_value(dom, &levels[..n], &samples[..n]))
+        .collect();
+    let iso = *level_isos.last().expect("at least one level");
     stats.iso = iso;
     stats.seconds[1] = t1.elapsed().as_secs_f64();
     Solution {
         dom: dom.clone(),
         levels,
         iso,
+        level_isos,
         stats,
     }
 }

@@ -22,6 +22,7 @@ use rayon::prelude::*;
 use std::sync::atomic::{AtomicU32, Ordering::Relaxed};
 
 /// One level: its band, its system and its solution.
+#[derive(Clone)]
 pub struct Level {
     /// Level index (0 = coarsest).
     pub depth: u32,

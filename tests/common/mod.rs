@@ -233,6 +233,18 @@ pub fn boundary_edges(m: &citytile::mesh::Mesh) -> Vec<[u32; 2]> {
         .collect()
 }
 
+/// Boundary edges of `u` that do not lie on the outer edge of its footprint (the box of its
+/// vertices in x and y): cracks, for a union of tiles or LOD nodes of one region.
+pub fn inner_boundary_edges(u: &citytile::mesh::Mesh) -> usize {
+    let (lo, hi) = u.bounds();
+    let on_edge =
+        |p: [f64; 3]| (0..2).any(|a| (p[a] - lo[a]).abs() < 1e-9 || (p[a] - hi[a]).abs() < 1e-9);
+    boundary_edges(u)
+        .into_iter()
+        .filter(|e| !(on_edge(u.vertices[e[0] as usize]) && on_edge(u.vertices[e[1] as usize])))
+        .count()
+}
+
 /// The Khronos glTF validator (npm `gltf-validator`, `tools/web/validate_gltf.mjs`) finds no
 /// error and no warning in any of `files` (one node run for all).
 pub fn validate_glbs(files: &[&Path]) {
@@ -314,7 +326,7 @@ pub fn cesium_loads(build: &Path, shot: &Path) -> serde_json::Value {
     };
     let mut out = run();
     // Headless Chromium on a loaded 2-core machine has been seen to stall before its first tile
-    // (no tile loaded, no request failed, the 240 s wait timed out) and pass on the next launch:
+    // (no tile loaded, no request failed, the 480 s wait timed out) and pass on the next launch:
     // such a stall gets one more browser; every assertion below holds for the run that counts.
     let stalled = |o: &Output| {
         serde_json::from_slice::<serde_json::Value>(&o.stdout).is_ok_and(|r| {

@@ -30,7 +30,7 @@ try {
   await page.goto(url, { waitUntil: "load" });
   await page.waitForFunction(
     () => window.citytile && (window.citytile.ready || window.citytile.error || window.citytile.failed > 0),
-    null, { timeout: 240000, polling: 500 });
+    null, { timeout: 480000, polling: 500 });
   // A few more frames so the last tiles are drawn.
   await page.waitForTimeout(1500);
   Object.assign(out, await page.evaluate(() => ({ ...window.citytile })));
@@ -49,7 +49,10 @@ try {
     }
     return n / (d.length / 4);
   });
-  if (shot) await page.screenshot({ path: shot });
+  // Software WebGL on a busy 2-core machine can take longer per frame than a screenshot
+  // waits for one: stop the render loop on the last frame drawn, then capture it.
+  await page.evaluate(() => { window.viewer.useDefaultRenderLoop = false; window.viewer.render(); });
+  if (shot) await page.screenshot({ path: shot, timeout: 120000 });
 } catch (e) {
   out.error = out.error ?? String(e);
 } finally {

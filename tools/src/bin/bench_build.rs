@@ -1,7 +1,10 @@
 //! Output benchmark (issue: seams, LOD and 3D Tiles). On the Montpellier fixture scaled to ~2M
 //! and ~20M points (its own 50 m LAZ files, repeated), one `citytile build` each, in one run:
 //! LOD and GLB/tileset writing time as a share of meshing time (target: under 15%), output size
-//! per million input points, and triangles per node. Then, on the same build (meshes and LOD
+//! per million input points, and triangles per node, for both `[lod] method`s: `extract` (the
+//! proxies extracted from each tile's solution on a coarser grid, timed as LOD work although
+//! the mesh stage does it) and `simplify` (the proxies simplified from the leaves), with the
+//! proxies' triangles and measured errors side by side. Then, on the same build (meshes and LOD
 //! reused), the GLBs again with `[output] quantize = true` (size).
 //!
 //! Run: `cargo build --release && cargo run --release -p citytile-tools --bin bench_build`
@@ -40,10 +43,12 @@ fn main() -> anyhow::Result<()> {
         Some(a) => vec![a.parse()?],
         None => vec![5, 50],
     };
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     println!(
-        "{:>10} {:>6} {:>9} {:>8} {:>8} {:>8} {:>11} {:>9} {:>12} {:>16}",
+        "{:>10} {:>6} {:>9} {:>9} {:>8} {:>8} {:>8} {:>11} {:>9} {:>13} {:>12} {:>18} {:>9}",
         "points",
         "tiles",
+        "method",
         "mesh s",
         "LOD s",
         "GLB s",
@@ -51,37 +56,74 @@ fn main() -> anyhow::Result<()> {
         "GLB MB/Mpt",
         "leaf tri",
         "node tri",
-        "root error m"
+        "proxy tri",
+        "proxy err mean/max",
+        "root m"
     );
     let mut extra = Vec::new();
     for copies in sizes {
         let dir = dataset(copies)?;
         let _ = std::fs::remove_dir_all(dir.join("build"));
-        let region = REGION;
-        let v = build(&dir, region)?;
-        let points = v["ingest"]["points_read"].as_f64().unwrap_or(0.0);
-        let mesh = v["mesh"]["seconds"].as_f64().unwrap_or(0.0);
-        let lod = v["lod"]["seconds"].as_f64().unwrap_or(0.0);
-        let glb = v["tiles"]["seconds"].as_f64().unwrap_or(0.0);
-        let tiles = v["mesh"]["stitched"].as_u64().unwrap_or(0);
-        let faces = v["mesh"]["faces"].as_f64().unwrap_or(0.0);
-        println!(
-            "{:>10} {:>6} {:>9.1} {:>8.1} {:>8.1} {:>7.1}% {:>11.1} {:>9.0} {:>5}–{:<6} {:>16.3}",
-            points,
-            tiles,
-            mesh,
-            lod,
-            glb,
-            100.0 * (lod + glb) / mesh,
-            v["tiles"]["glb_bytes"].as_f64().unwrap_or(0.0) / 1e6 / (points / 1e6),
-            faces / tiles.max(1) as f64,
-            v["lod"]["triangles"][0],
-            v["lod"]["triangles"][1],
-            v["lod"]["root_error"].as_f64().unwrap_or(0.0),
-        );
-        let q = build(&dir, &format!("{region}[output]\nquantize = true\n"))?;
-        extra.push((points, v, q));
-        std::fs::write(dir.join("region.toml"), region)?;
+        // `extract` first: its solves make the proxies too, and switching to `simplify`
+        // afterwards keeps every solve (only the stitch and LOD run again).
+        let mut mesh_alone = 0.0;
+        let mut points = 0.0;
+        for method in ["extract", "simplify"] {
+            let region = format!("{REGION}[lod]\nmethod = \"{method}\"\n");
+            let v = build(&dir, &region)?;
+            if method == "extract" {
+                points = v["ingest"]["points_read"].as_f64().unwrap_or(0.0);
+            }
+            // The extracted proxies are LOD work done in the mesh stage: the solve pass runs
+            // one tile at a time (its per-tile seconds add up to wall time), the stitch pass
+            // spreads tiles over the threads.
+            let p = &v["mesh"]["proxy_seconds"];
+            let proxy = p[0].as_f64().unwrap_or(0.0) + p[1].as_f64().unwrap_or(0.0) / threads;
+            if method == "extract" {
+                mesh_alone = v["mesh"]["seconds"].as_f64().unwrap_or(0.0) - proxy;
+            }
+            let lod = v["lod"]["seconds"].as_f64().unwrap_or(0.0) + proxy;
+            let glb = v["tiles"]["seconds"].as_f64().unwrap_or(0.0);
+            let tiles = v["mesh"]["meshed"].as_u64().unwrap_or(0)
+                + v["mesh"]["reused"].as_u64().unwrap_or(0);
+            let faces = v["mesh"]["faces"].as_f64().unwrap_or(0.0);
+            let index: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(dir.join("build/lod/index.json"))?)?;
+            let proxies = index["proxies"].as_array().cloned().unwrap_or_default();
+            let n = proxies.len().max(1) as f64;
+            let err: Vec<f64> = proxies
+                .iter()
+                .map(|p| p["error"].as_f64().unwrap_or(0.0))
+                .collect();
+            let ptri: f64 = proxies
+                .iter()
+                .map(|p| p["faces"].as_f64().unwrap_or(0.0))
+                .sum::<f64>()
+                / n;
+            println!(
+                "{:>10} {:>6} {:>9} {:>9.1} {:>8.1} {:>8.1} {:>7.1}% {:>11.1} {:>9.0} {:>6}–{:<6} {:>12.0} {:>8.3} / {:<7.3} {:>9.3}",
+                points,
+                tiles,
+                method,
+                mesh_alone,
+                lod,
+                glb,
+                100.0 * (lod + glb) / mesh_alone,
+                v["tiles"]["glb_bytes"].as_f64().unwrap_or(0.0) / 1e6 / (points / 1e6),
+                faces / tiles.max(1) as f64,
+                v["lod"]["triangles"][0],
+                v["lod"]["triangles"][1],
+                ptri,
+                err.iter().sum::<f64>() / n,
+                err.iter().copied().fold(0.0, f64::max),
+                v["lod"]["root_error"].as_f64().unwrap_or(0.0),
+            );
+            if method == "simplify" {
+                let q = build(&dir, &format!("{region}[output]\nquantize = true\n"))?;
+                extra.push((points, v, q));
+            }
+        }
+        std::fs::write(dir.join("region.toml"), REGION)?;
     }
     println!(
         "\n{:>10} {:>14} {:>16} {:>16}",
