@@ -51,6 +51,24 @@ pub fn write_glb_with(
     quantum: Option<f64>,
     texture: Option<&GlbTexture>,
 ) -> Option<Vec<u8>> {
+    write_glb_skirted(mesh, 0, centre, z_range, quantum, texture)
+}
+
+/// The primitive `extras` key giving how many of its last triangles are a skirt
+/// ([`crate::skirts`]): geometry that closes gaps between LOD levels, not surface. Readers
+/// that measure the surface ([`crate::mesh::glb_read`]) leave them out.
+pub const SKIRT_EXTRAS_KEY: &str = "citytile_skirt_triangles";
+
+/// [`write_glb_with`] where the last `skirt_faces` faces of `mesh` are its skirt (recorded in
+/// the primitive's `extras` under [`SKIRT_EXTRAS_KEY`]).
+pub fn write_glb_skirted(
+    mesh: &Mesh,
+    skirt_faces: usize,
+    centre: [f64; 3],
+    z_range: [f64; 2],
+    quantum: Option<f64>,
+    texture: Option<&GlbTexture>,
+) -> Option<Vec<u8>> {
     let n = mesh.vertices.len();
     let to_yup = |p: [f64; 3]| [p[0], p[2], -p[1]];
     let centre = match quantum {
@@ -288,7 +306,12 @@ pub fn write_glb_with(
         primitives: vec![json::mesh::Primitive {
             attributes,
             extensions: None,
-            extras: Default::default(),
+            extras: (skirt_faces > 0).then(|| {
+                json::extras::RawValue::from_string(format!(
+                    "{{\"{SKIRT_EXTRAS_KEY}\":{skirt_faces}}}"
+                ))
+                .expect("json")
+            }),
             indices: Some(a_idx),
             material: Some(material),
             mode: Valid(json::mesh::Mode::Triangles),

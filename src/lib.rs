@@ -33,6 +33,7 @@ pub mod remote;
 pub mod report_image;
 pub mod seams;
 pub mod serve;
+pub mod skirts;
 pub mod texture;
 pub mod tiles3d;
 pub mod vec3;

@@ -9,6 +9,12 @@
 //! four-tile parent from full resolution (a changed source then costs about its share of the
 //! tiles, not a quarter of the pyramid).
 //!
+//! With `[lod] method = "extract"` (the default) a leaf's proxy is instead its own solution
+//! extracted on a coarser grid by the mesh stage, which meets its neighbours' proxies exactly;
+//! every node then records the skirt depth its border needs where a client draws it beside a
+//! full-resolution tile (the measured distance between the two borders, [`crate::skirts`]),
+//! and the GLB writer adds the skirt.
+//!
 //! Crack-free at every level: the children meet with bit-identical vertices (see
 //! [`crate::seams`]), so merging welds them exactly, and the vertices on the node's outer
 //! border are locked during simplification. A border vertex is never moved or removed, and
@@ -37,7 +43,7 @@ use std::path::{Path, PathBuf};
 use tiling::{QuadKey, TileKey};
 
 /// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 4;
+pub const LOD_VERSION: u32 = 5;
 
 /// A leaf gets a proxy only above this many times the budget; below, it enters its parent
 /// itself. Simplifying costs about its input size, so with a proxy a clean build pays for the
@@ -148,6 +154,10 @@ pub struct LodNode {
     pub max: [f64; 3],
     /// Children present, in key order.
     pub children: Vec<QuadKey>,
+    /// Depth (m) of the skirt on its outer border ([`crate::skirts`]); 0 (none) unless
+    /// `[lod] method = "extract"`.
+    #[serde(default)]
+    pub skirt: f64,
 }
 
 /// `lod/index.json`.
@@ -177,6 +187,9 @@ pub struct Part {
     pub error: f64,
     /// Faces.
     pub faces: usize,
+    /// Skirt depth (m) its node needs: see [`LodNode::skirt`].
+    #[serde(default)]
+    pub skirt: f64,
 }
 
 impl Part {
@@ -187,6 +200,7 @@ impl Part {
             digest: n.digest.clone(),
             error: n.error,
             faces: n.faces,
+            skirt: n.skirt,
         }
     }
 }
@@ -266,6 +280,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
                 min,
                 max,
                 children: Vec::new(),
+                skirt: 0.0,
             })
         })
         .collect::<Result<_>>()?;
@@ -327,6 +342,11 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         }
         proxies.insert(p.key, p.clone());
         proxy_list.push(p);
+    }
+    // A leaf needs the skirt its proxy's border calls for: either may be drawn beside the other
+    // one's neighbour.
+    for leaf in &mut nodes {
+        leaf.skirt = proxies.get(&leaf.key).map_or(0.0, |p| p.skirt);
     }
     let mut level: Vec<LodNode> = nodes.clone();
     let mut depth = 0u32;
@@ -454,7 +474,7 @@ pub fn merge(meshes: &[Mesh]) -> Mesh {
 
 /// The world x and y of a node's outer border planes, computed exactly as the tiles computed
 /// their border vertices: `index · cell + anchor`.
-fn border_planes(plan: &Plan, world: &WorldGrid, key: QuadKey) -> [[f64; 2]; 2] {
+pub fn border_planes(plan: &Plan, world: &WorldGrid, key: QuadKey) -> [[f64; 2]; 2] {
     let n = 1i32 << key.level;
     let lo = world.core(
         plan,
@@ -677,11 +697,22 @@ fn make_proxy(
     };
     let t1 = std::time::Instant::now();
     let error = deviation(&simple, &full, opts.metric);
+    // An extracted proxy's border is the coarse solution's: the skirts of the leaf and of
+    // every node made from the proxy reach past the gap between the two borders, plus a
+    // finest cell.
+    let skirt = match extracted {
+        Some(_) => {
+            crate::skirts::border_gap(&full, &simple, border_planes(plan, world, leaf.key))
+                + world.cell
+        }
+        None => 0.0,
+    };
     tracing::debug!(
         tile = %stem(&leaf.key),
         leaf = full.faces.len(),
         faces = simple.faces.len(),
         error,
+        skirt,
         simplify_s = (t1 - t0).as_secs_f64(),
         measure_s = t1.elapsed().as_secs_f64(),
         "LOD proxy"
@@ -700,6 +731,7 @@ fn make_proxy(
             digest,
             error,
             faces: simple.faces.len(),
+            skirt,
         },
         false,
     ))
@@ -774,6 +806,7 @@ fn make_node(
             min,
             max,
             children: kids,
+            skirt: children.iter().map(|c| c.skirt).fold(0.0, f64::max),
         },
         false,
     ))

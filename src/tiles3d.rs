@@ -178,9 +178,17 @@ pub fn write_tiles(
     let origin = frame_origin(plan, z_range);
     let transform = enu_to_ecef(&plan.crs, origin)?;
     let by_key: HashMap<QuadKey, &LodNode> = index.nodes.iter().map(|n| (n.key, n)).collect();
+    let world = crate::meshing::WorldGrid {
+        cell: meshes.cell_size,
+        anchor: meshes.anchor,
+        z: meshes.z_range,
+    };
+    // A node's skirt stays within its mesh's extent in x and y, and within its depth of the
+    // mesh in height (up too: under a canopy, inside the surface is above its border).
+    let skirt = |n: &LodNode, a: usize| if a == 2 { n.skirt } else { 0.0 };
     let local = |n: &LodNode| Box3 {
-        lo: std::array::from_fn(|a| n.min[a] - origin[a]),
-        hi: std::array::from_fn(|a| n.max[a] - origin[a]),
+        lo: std::array::from_fn(|a| n.min[a] - origin[a] - skirt(n, a)),
+        hi: std::array::from_fn(|a| n.max[a] - origin[a] + skirt(n, a)),
     };
     // Boxes bottom-up: own content and every child's box.
     let mut boxes: HashMap<QuadKey, Box3> = HashMap::new();
@@ -252,6 +260,9 @@ pub fn write_tiles(
                 n.digest,
                 env!("CARGO_PKG_VERSION")
             );
+            if n.skirt > 0.0 {
+                text += &format!(" skirt {}", n.skirt);
+            }
             // A textured node also depends on the images and on its neighbours (occluders).
             if let Some(d) = &texture_digest {
                 text += &format!(" texture {d}");
@@ -272,7 +283,16 @@ pub fn write_tiles(
                 pb.inc(1);
                 return Ok((m.len(), None));
             }
-            let m = read_node(plan, n)?;
+            let mut m = read_node(plan, n)?;
+            // The skirt's faces go last (texturing keeps the face order).
+            let skirt_faces = if n.skirt > 0.0 {
+                let planes = crate::lod::border_planes(plan, &world, n.key);
+                let s = crate::skirts::skirt(&m, planes, n.skirt);
+                m.append(&s);
+                s.faces.len()
+            } else {
+                0
+            };
             let tex = match &texture {
                 Some(t) => {
                     let occluders = skirt_occluders(plan, &by_key, n)?;
@@ -289,6 +309,15 @@ pub fn write_tiles(
                 }
                 None => None,
             };
+            if tex
+                .as_ref()
+                .is_some_and(|t| t.textured.mesh.faces.len() != m.faces.len())
+            {
+                return Err(Error::Internal(format!(
+                    "node {}: texturing changed the faces (the skirt must stay last)",
+                    stem(&n.key)
+                )));
+            }
             // Faces no view sees keep the point cloud's colour.
             let colours = match (&tex, &manifest) {
                 (Some(t), Some(mf)) if t.textured.textured.iter().any(|x| !x) => {
@@ -314,9 +343,10 @@ pub fn write_tiles(
                 textured: tex.is_some(),
             };
             let bytes = match tex {
-                None => glb::write_glb(&local(m), c, zr, q),
-                Some(t) => glb::write_glb_with(
+                None => glb::write_glb_skirted(&local(m), skirt_faces, c, zr, q, None),
+                Some(t) => glb::write_glb_skirted(
                     &local(t.textured.mesh),
+                    skirt_faces,
                     c,
                     zr,
                     q,

@@ -1,8 +1,9 @@
 //! `[lod] method = "extract"` on the six Montpellier LiDAR tiles: each tile's LOD proxy is its
 //! own solution extracted on a grid twice as coarse (or more), stitched across tile borders
 //! with the same seam mechanism as the tiles. The proxies meet without cracks, every LOD level
-//! is crack-free on its own, errors are measured, and switching back to `simplify` keeps every
-//! solve.
+//! is crack-free on its own, skirts close the openings where a leaf meets a coarser node,
+//! errors are measured, and switching to `simplify` keeps every solve (and then every cut
+//! through the tree, any mix of levels, is crack-free).
 
 mod common;
 
@@ -136,6 +137,10 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
     let tileset = json(&build.join("tileset.json"));
     assert_eq!(tileset["asset"]["version"], "1.1");
 
+    // A leaf drawn beside a coarser neighbour: the skirts close the opening between their
+    // borders.
+    assert_skirts_close_the_transitions(&build, &lod);
+
     // Back to `simplify`: every solve is kept; only the stitch and the LOD run again.
     set_method(dir.path(), "simplify");
     let again: Value = serde_json::from_str(&ok(
@@ -145,6 +150,8 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
     .unwrap();
     assert_eq!(again["mesh"]["meshed"], 0, "{}", again["mesh"]);
     assert_eq!(again["mesh"]["reused"], 6);
+    // Every node keeps the full-resolution border: any mix of levels meets exactly.
+    common::assert_every_cut_crack_free(&build);
     let lod = json(&build.join("lod/index.json"));
     assert!(lod["proxies"]
         .as_array()
@@ -156,6 +163,152 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
         .file_name()
         .to_string_lossy()
         .ends_with(".ply.zst")));
+}
+
+/// A mesh's own border planes: its bounds in x and y (a tile's border vertices lie on them).
+fn planes_of(m: &Mesh) -> citytile::skirts::Planes {
+    let (lo, hi) = m.bounds();
+    [[lo[0], hi[0]], [lo[1], hi[1]]]
+}
+
+/// The faces of `m` with a vertex within `r` of `c` in x and y.
+fn near(m: &Mesh, c: [f64; 3], r: f64) -> Mesh {
+    let mut out = m.clone();
+    let v = std::mem::take(&mut out.vertices);
+    out.faces.retain(|f| {
+        f.iter()
+            .any(|&i| (0..2).all(|a| (v[i as usize][a] - c[a]).abs() < r))
+    });
+    out.vertices = v;
+    out.compact();
+    out
+}
+
+/// What each pixel of `view` sees through `parts` (mesh, whether it is a skirt): `true` where
+/// it sees nothing or the back of a surface (a skirt is two-sided) — a hole.
+fn holes(parts: &[(&Mesh, bool)], view: &citytile::texture::views::View) -> Vec<bool> {
+    use citytile::texture::render::{hit_position, visible_faces};
+    let mut all = Mesh::default();
+    let mut skirt = Vec::new();
+    for (m, s) in parts {
+        all.append(m);
+        skirt.resize(all.faces.len(), *s);
+    }
+    let eye = view.pose.centre();
+    visible_faces(&all, view)
+        .iter()
+        .map(|h| match h {
+            None => true,
+            Some(h) if skirt[h.face as usize] => false,
+            Some(h) => {
+                let n = all.face_cross(&all.faces[h.face as usize]);
+                let p = hit_position(&all, h);
+                (0..3).map(|a| n[a] * (eye[a] - p[a])).sum::<f64>() < 0.0
+            }
+        })
+        .collect()
+}
+
+/// For every pair of neighbouring tiles and each way round (leaf A beside proxy B, proxy A
+/// beside leaf B), oblique views from both sides at three places along the shared border
+/// count *seam holes*: pixels that see a hole in the mixed cut but in neither the two leaves
+/// nor the two proxies (which meet exactly). Without skirts there are some; with the skirts
+/// of `lod/index.json`, none.
+fn assert_skirts_close_the_transitions(build: &Path, lod: &Value) {
+    use citytile::texture::camera::{Camera, Model};
+    use citytile::texture::views::{look_at, View};
+    let depth_of = |v: &Value| v["skirt"].as_f64().unwrap();
+    // Per tile: key, leaf, proxy, skirt depth (the leaf's and the proxy's nodes').
+    type Tile = ((i64, i64), Mesh, Mesh, f64);
+    let mut tiles: Vec<Tile> = Vec::new();
+    let proxies = lod["proxies"].as_array().unwrap();
+    for n in lod["nodes"].as_array().unwrap() {
+        if n["key"]["level"] != 0 {
+            continue;
+        }
+        let p = proxies.iter().find(|p| p["key"] == n["key"]).unwrap();
+        assert!(depth_of(n) > 0.0 && depth_of(n) == depth_of(p), "{n} {p}");
+        let key = (
+            n["key"]["i"].as_i64().unwrap(),
+            n["key"]["j"].as_i64().unwrap(),
+        );
+        let leaf = read(&build.join(n["file"].as_str().unwrap()));
+        let proxy = read(&build.join(p["file"].as_str().unwrap()));
+        tiles.push((key, leaf, proxy, depth_of(n)));
+    }
+    let camera = Camera {
+        model: Model::SimplePinhole {
+            f: 500.0,
+            cx: 100.0,
+            cy: 100.0,
+        },
+        width: 200,
+        height: 200,
+    };
+    let (mut open, mut closed, mut pairs) = (0usize, 0usize, 0usize);
+    for (ka, la, pa, da) in &tiles {
+        for (kb, lb, pb, db) in &tiles {
+            // Each shared border once, B east or north of A.
+            let axis = match (kb.0 - ka.0, kb.1 - ka.1) {
+                (1, 0) => 0,
+                (0, 1) => 1,
+                _ => continue,
+            };
+            pairs += 1;
+            let plane = planes_of(la)[axis][1];
+            let other = planes_of(la)[1 - axis];
+            let skirt = |m: &Mesh, d: f64| citytile::skirts::skirt(m, planes_of(m), d);
+            let (sla, slb, spa, spb) = (
+                skirt(la, *da),
+                skirt(lb, *db),
+                skirt(pa, *da),
+                skirt(pb, *db),
+            );
+            for t in [0.25, 0.5, 0.75] {
+                let mut c = [0.0; 3];
+                c[axis] = plane;
+                c[1 - axis] = other[0] + t * (other[1] - other[0]);
+                let ground: Vec<f64> = near(la, c, 3.0).vertices.iter().map(|v| v[2]).collect();
+                c[2] = ground.iter().sum::<f64>() / ground.len().max(1) as f64;
+                let local = |m: &Mesh| near(m, c, 30.0);
+                let (la, lb, pa, pb) = (local(la), local(lb), local(pa), local(pb));
+                let (sla, slb, spa, spb) = (local(&sla), local(&slb), local(&spa), local(&spb));
+                for side in [-1.0, 1.0] {
+                    let mut eye = c;
+                    eye[axis] += side * 40.0;
+                    eye[2] += 40.0;
+                    let view = View {
+                        camera: camera.clone(),
+                        pose: look_at(eye, c, [0.0, 0.0, 1.0]),
+                    };
+                    let fine = holes(&[(&la, false), (&lb, false)], &view);
+                    let coarse = holes(&[(&pa, false), (&pb, false)], &view);
+                    let seam = |mixed: Vec<bool>| {
+                        (0..mixed.len())
+                            .filter(|&k| mixed[k] && !fine[k] && !coarse[k])
+                            .count()
+                    };
+                    open += seam(holes(&[(&la, false), (&pb, false)], &view));
+                    open += seam(holes(&[(&pa, false), (&lb, false)], &view));
+                    closed += seam(holes(
+                        &[(&la, false), (&sla, true), (&pb, false), (&spb, true)],
+                        &view,
+                    ));
+                    closed += seam(holes(
+                        &[(&pa, false), (&spa, true), (&lb, false), (&slb, true)],
+                        &view,
+                    ));
+                }
+            }
+        }
+    }
+    eprintln!("{pairs} shared borders: {open} seam-hole pixels without skirts, {closed} with");
+    assert_eq!(pairs, 7);
+    assert!(
+        open > 0,
+        "no transition gap to close: the test sees nothing"
+    );
+    assert_eq!(closed, 0, "the skirts leave {closed} seam-hole pixels");
 }
 
 /// An unknown method is refused with the key's place and the choices.

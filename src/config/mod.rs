@@ -108,10 +108,11 @@ pub struct LodSection {
     /// `"max"` (the largest distance, 3D Tiles' meaning) or `"p99"`. Default `"max"`.
     #[serde(default = "default_lod_metric")]
     pub error_metric: Spanned<String>,
-    /// How a full-resolution tile enters its parent: `"simplify"` (the tile simplified with
-    /// its border locked, so any mix of levels meets without cracks) or `"extract"` (the
-    /// tile's solution extracted a few levels coarser with the seam mechanism, so each level
-    /// is crack-free on its own, at a fraction of the time). Default `"simplify"`.
+    /// How a full-resolution tile enters its parent: `"extract"` (the tile's solution
+    /// extracted a few levels coarser with the seam mechanism: each level is crack-free on its
+    /// own, and skirts close the openings where a leaf meets a coarser node) or `"simplify"`
+    /// (the tile simplified with its border locked: any mix of levels meets exactly, with
+    /// closer proxies, at about 2.5 times the LOD time). Default `"extract"`.
     #[serde(default = "default_lod_method")]
     pub method: Spanned<String>,
 }
@@ -128,7 +129,7 @@ impl Default for LodSection {
 }
 
 fn default_lod_method() -> Spanned<String> {
-    Spanned::new(0..0, "simplify".to_string())
+    Spanned::new(0..0, "extract".to_string())
 }
 
 fn default_lod_triangles() -> Spanned<usize> {

@@ -28,7 +28,8 @@ fn bad(path: &Path, m: impl std::fmt::Display) -> io::Error {
     )
 }
 
-/// Reads every triangle of the GLB at `path` (Z-up, node transforms applied).
+/// Reads every triangle of the GLB at `path` (Z-up, node transforms applied) but a citytile
+/// skirt's ([`crate::glb::SKIRT_EXTRAS_KEY`]).
 pub fn read_glb(path: &Path) -> io::Result<Mesh> {
     let bytes = std::fs::read(path)?;
     glb_mesh(path, &bytes)
@@ -50,6 +51,7 @@ fn glb_mesh(path: &Path, bytes: &[u8]) -> io::Result<Mesh> {
         .or_else(|| doc.scenes().next())
         .ok_or_else(|| bad(path, "the GLB has no scene"))?;
     let mut mesh = Mesh::default();
+    let mut skirted = false;
     let identity: [[f64; 4]; 4] =
         std::array::from_fn(|c| std::array::from_fn(|r| f64::from(u8::from(c == r))));
     let mut stack: Vec<(gltf::Node, [[f64; 4]; 4], usize)> =
@@ -84,7 +86,19 @@ fn glb_mesh(path: &Path, bytes: &[u8]) -> io::Result<Mesh> {
                         .collect(),
                     None => (0..n).collect(),
                 };
-                for t in idx.chunks_exact(3) {
+                // A citytile skirt (the last triangles, `crate::glb::SKIRT_EXTRAS_KEY`) is not
+                // surface.
+                let skirt = prim
+                    .extras()
+                    .as_ref()
+                    .and_then(|r| serde_json::from_str::<serde_json::Value>(r.get()).ok())
+                    .and_then(|v| v[crate::glb::SKIRT_EXTRAS_KEY].as_u64())
+                    .unwrap_or(0) as usize;
+                let surface = (idx.len() / 3)
+                    .checked_sub(skirt)
+                    .ok_or_else(|| bad(path, "the skirt has more triangles than the primitive"))?;
+                skirted |= skirt > 0;
+                for t in idx.chunks_exact(3).take(surface) {
                     if t.iter().any(|&i| i >= n) {
                         return Err(bad(path, "a triangle index is out of range"));
                     }
@@ -93,6 +107,10 @@ fn glb_mesh(path: &Path, bytes: &[u8]) -> io::Result<Mesh> {
             }
         }
         stack.extend(node.children().map(|c| (c, m, depth + 1)));
+    }
+    if skirted {
+        // The skirt's own vertices.
+        mesh.compact();
     }
     Ok(mesh)
 }
@@ -336,6 +354,24 @@ mod tests {
                 assert!((0..3).all(|k| (v[k] - w[k]).abs() <= tol), "{v:?} {w:?}");
             }
         }
+        // With a skirt: read back without it (faces and vertices), as the surface alone.
+        let planes = [[0.0, 1.4], [1000.0, 1001.4]];
+        let skirt = crate::skirts::skirt(&a, planes, 0.5);
+        assert!(!skirt.faces.is_empty());
+        let mut skirted = a.clone();
+        skirted.append(&skirt);
+        let bytes = crate::glb::write_glb_skirted(
+            &skirted,
+            skirt.faces.len(),
+            [0.7, 1000.7, 3.0],
+            [0.0, 10.0],
+            None,
+            None,
+        )
+        .unwrap();
+        let back = glb_mesh(Path::new("a.glb"), &bytes).unwrap();
+        assert_eq!(back.faces, a.faces);
+        assert_eq!(back.vertices.len(), a.vertices.len());
         // The second sheet starts where the first ends (x = 1.4), off by f32-sized errors.
         let mut b = sheet(1.4);
         for v in &mut b.vertices {

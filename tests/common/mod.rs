@@ -417,3 +417,81 @@ pub fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
         mime: mime_type.to_string(),
     }
 }
+
+fn read_json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+/// Every cut through the tree (the roots, then each node replaced by its children, down to
+/// the leaves) is one crack-free surface: edge-manifold, boundary only on the region's edge.
+pub fn assert_every_cut_crack_free(dir: &Path) {
+    let index = read_json(&dir.join("lod/index.json"));
+    let nodes: std::collections::HashMap<String, &serde_json::Value> = index["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| (n["key"].to_string(), n))
+        .collect();
+    let cell = read_json(&dir.join("meshes/index.json"))["cell_size"]
+        .as_f64()
+        .unwrap();
+    let mut cut: Vec<&serde_json::Value> = index["roots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| nodes[&k.to_string()])
+        .collect();
+    let mut cuts = 0;
+    loop {
+        let meshes: Vec<(String, citytile::mesh::Mesh)> = cut
+            .iter()
+            .map(|n| {
+                let f = std::fs::File::open(dir.join(n["file"].as_str().unwrap())).unwrap();
+                (n["file"].to_string(), citytile::mesh::ply::read(f).unwrap())
+            })
+            .collect();
+        let u = union(&meshes);
+        let topo = u.topology();
+        // Simplification may pinch two sheets along an edge (not a crack: see lod.rs); the
+        // full-resolution cut has none.
+        let pinched = topo.non_manifold_edges as f64 / u.faces.len() as f64;
+        eprintln!(
+            "cut {cuts}: {} nodes, {} faces, {:.3}% pinched edges",
+            cut.len(),
+            u.faces.len(),
+            100.0 * pinched
+        );
+        assert!(pinched < 0.01, "cut {cuts}: {topo:?}");
+        assert_eq!(topo.misoriented_edges, 0, "cut {cuts}: {topo:?}");
+        if cut
+            .iter()
+            .all(|n| n["children"].as_array().unwrap().is_empty())
+        {
+            assert_eq!(topo.non_manifold_edges, 0, "leaves: {topo:?}");
+        }
+        let (lo, hi) = u.bounds();
+        let inner = inner_boundary_edges(&u);
+        assert_eq!(inner, 0, "cut {cuts} ({} nodes) has cracks", cut.len());
+        // The outer edge is the region's, on grid planes.
+        assert!((lo[0] / cell).fract() == 0.0 && (hi[1] / cell).fract() == 0.0);
+        cuts += 1;
+        if cut
+            .iter()
+            .all(|n| n["children"].as_array().unwrap().is_empty())
+        {
+            break;
+        }
+        cut = cut
+            .iter()
+            .flat_map(|n| {
+                let c = n["children"].as_array().unwrap();
+                if c.is_empty() {
+                    vec![*n]
+                } else {
+                    c.iter().map(|k| nodes[&k.to_string()]).collect()
+                }
+            })
+            .collect();
+    }
+    assert!(cuts >= 3, "{cuts} cuts");
+}

@@ -8,7 +8,8 @@
 //! reused), the GLBs again with `[output] quantize = true` (size).
 //!
 //! Run: `cargo build --release && cargo run --release -p citytile-tools --bin bench_build`
-//! (data go to tools/data/; `bench_build 5` runs only the 2M case).
+//! (data go to tools/data/; `bench_build 5` runs only the 2M case, `bench_build 50 extract`
+//! only the 20M case with one method).
 
 use citytile_tools::Layout;
 use std::path::{Path, PathBuf};
@@ -43,9 +44,15 @@ fn main() -> anyhow::Result<()> {
         Some(a) => vec![a.parse()?],
         None => vec![5, 50],
     };
+    let methods: Vec<String> = std::env::args()
+        .nth(2)
+        .unwrap_or_else(|| "extract,simplify".into())
+        .split(',')
+        .map(str::to_string)
+        .collect();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     println!(
-        "{:>10} {:>6} {:>9} {:>9} {:>8} {:>8} {:>8} {:>11} {:>9} {:>13} {:>12} {:>18} {:>9}",
+        "{:>10} {:>6} {:>9} {:>9} {:>8} {:>8} {:>8} {:>11} {:>9} {:>13} {:>12} {:>18} {:>9} {:>15}",
         "points",
         "tiles",
         "method",
@@ -58,7 +65,8 @@ fn main() -> anyhow::Result<()> {
         "node tri",
         "proxy tri",
         "proxy err mean/max",
-        "root m"
+        "root m",
+        "skirt mean/max"
     );
     let mut extra = Vec::new();
     for copies in sizes {
@@ -68,10 +76,11 @@ fn main() -> anyhow::Result<()> {
         // afterwards keeps every solve (only the stitch and LOD run again).
         let mut mesh_alone = 0.0;
         let mut points = 0.0;
-        for method in ["extract", "simplify"] {
+        for method in methods.iter().map(String::as_str) {
             let region = format!("{REGION}[lod]\nmethod = \"{method}\"\n");
             let v = build(&dir, &region)?;
-            if method == "extract" {
+            // The first build ingests and solves; the next ones reuse its solves.
+            if points == 0.0 {
                 points = v["ingest"]["points_read"].as_f64().unwrap_or(0.0);
             }
             // The extracted proxies are LOD work done in the mesh stage: the solve pass runs
@@ -79,7 +88,7 @@ fn main() -> anyhow::Result<()> {
             // spreads tiles over the threads.
             let p = &v["mesh"]["proxy_seconds"];
             let proxy = p[0].as_f64().unwrap_or(0.0) + p[1].as_f64().unwrap_or(0.0) / threads;
-            if method == "extract" {
+            if mesh_alone == 0.0 {
                 mesh_alone = v["mesh"]["seconds"].as_f64().unwrap_or(0.0) - proxy;
             }
             let lod = v["lod"]["seconds"].as_f64().unwrap_or(0.0) + proxy;
@@ -100,8 +109,12 @@ fn main() -> anyhow::Result<()> {
                 .map(|p| p["faces"].as_f64().unwrap_or(0.0))
                 .sum::<f64>()
                 / n;
+            let skirt: Vec<f64> = proxies
+                .iter()
+                .map(|p| p["skirt"].as_f64().unwrap_or(0.0))
+                .collect();
             println!(
-                "{:>10} {:>6} {:>9} {:>9.1} {:>8.1} {:>8.1} {:>7.1}% {:>11.1} {:>9.0} {:>6}–{:<6} {:>12.0} {:>8.3} / {:<7.3} {:>9.3}",
+                "{:>10} {:>6} {:>9} {:>9.1} {:>8.1} {:>8.1} {:>7.1}% {:>11.1} {:>9.0} {:>6}–{:<6} {:>12.0} {:>8.3} / {:<7.3} {:>9.3} {:>7.2} / {:<5.2}",
                 points,
                 tiles,
                 method,
@@ -117,8 +130,10 @@ fn main() -> anyhow::Result<()> {
                 err.iter().sum::<f64>() / n,
                 err.iter().copied().fold(0.0, f64::max),
                 v["lod"]["root_error"].as_f64().unwrap_or(0.0),
+                skirt.iter().sum::<f64>() / n,
+                skirt.iter().copied().fold(0.0, f64::max),
             );
-            if method == "simplify" {
+            if Some(method) == methods.last().map(String::as_str) {
                 let q = build(&dir, &format!("{region}[output]\nquantize = true\n"))?;
                 extra.push((points, v, q));
             }
