@@ -235,11 +235,7 @@ pub fn stem(k: &QuadKey) -> String {
 pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<LodSummary> {
     let t = std::time::Instant::now();
     let meshes = MeshIndex::load(plan, "run the build again")?;
-    let world = &WorldGrid {
-        cell: meshes.cell_size,
-        anchor: meshes.anchor,
-        z: meshes.z_range,
-    };
+    let world = &meshes.world();
     let dir = plan.out_dir.join("lod");
     std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
     remove_stale_temporaries(&dir)?;

@@ -211,6 +211,15 @@ pub struct MeshIndex {
 }
 
 impl MeshIndex {
+    /// The world grid the tiles were meshed on.
+    pub fn world(&self) -> WorldGrid {
+        WorldGrid {
+            cell: self.cell_size,
+            anchor: self.anchor,
+            z: self.z_range,
+        }
+    }
+
     /// The last build's `meshes/index.json`; `None` if it is missing or unreadable.
     pub fn read(plan: &Plan) -> Option<MeshIndex> {
         std::fs::read(plan.out_dir.join("meshes/index.json"))

@@ -172,13 +172,6 @@ pub fn skirt(mesh: &Mesh, planes: Planes, depth: f64) -> Mesh {
     out
 }
 
-/// `mesh` with its [`skirt`] appended.
-pub fn with_skirt(mesh: &Mesh, planes: Planes, depth: f64) -> Mesh {
-    let mut out = mesh.clone();
-    out.append(&skirt(mesh, planes, depth));
-    out
-}
-
 fn add_plane_skirt(
     out: &mut Mesh,
     mesh: &Mesh,

@@ -178,11 +178,7 @@ pub fn write_tiles(
     let origin = frame_origin(plan, z_range);
     let transform = enu_to_ecef(&plan.crs, origin)?;
     let by_key: HashMap<QuadKey, &LodNode> = index.nodes.iter().map(|n| (n.key, n)).collect();
-    let world = crate::meshing::WorldGrid {
-        cell: meshes.cell_size,
-        anchor: meshes.anchor,
-        z: meshes.z_range,
-    };
+    let world = meshes.world();
     // A node's skirt stays within its mesh's extent in x and y, and within its depth of the
     // mesh in height (up too: under a canopy, inside the surface is above its border).
     let skirt = |n: &LodNode, a: usize| if a == 2 { n.skirt } else { 0.0 };
