@@ -36,9 +36,9 @@ fn errors(mesh: &Mesh, truth: &Mesh, exact: &[[f64; 3]]) -> Errors {
 
 /// 120 m city, 10 pts/m² from above, walls at 15% of that, 5 cm noise, 0.2% outliers, normals
 /// estimated by PCA, default solver settings at 0.4 m cells (the automatic size for this
-/// density). Measured: truth→mesh mean 0.027 m, p95 0.070 m; after trimming at 1 pt/m²,
-/// mesh→truth mean 0.074 m (0.064–0.080 over cell sizes 0.39–0.41 m: grid alignment against
-/// the walls), with the only boundary on the tile's border.
+/// density). Measured: truth→mesh mean 0.023 m, p95 0.060 m; after trimming at 1 pt/m²,
+/// mesh→truth mean 0.048 m, p95 0.168 m (0.074 m while coarse levels had one-cell bands), with
+/// the only boundary on the tile's border.
 #[test]
 fn synthetic_city_accuracy() {
     let c = city::City::new(7, 120.0);
@@ -90,9 +90,9 @@ fn synthetic_city_accuracy() {
         "trimmed: t2m {:.4} {:.4} m2t {:.4} {:.4} {tt:?}",
         et.t2m_mean, et.t2m_p95, et.m2t_mean, et.m2t_p95
     );
-    // The target is mesh→truth ≤ 0.07 m after trimming, without opening holes: not
-    // met yet (walls and rounded roof edges dominate the rest).
-    assert!(et.m2t_mean < 0.085, "trimmed mesh→truth {:.4}", et.m2t_mean);
+    // The target is mesh→truth ≤ 0.07 m after trimming, without opening holes (met
+    // at this density; at 4 pts/m² the sparse walls keep it at 0.08, see the README).
+    assert!(et.m2t_mean < 0.07, "trimmed mesh→truth {:.4}", et.m2t_mean);
     assert!(
         et.t2m_mean < 0.04,
         "trimming must not remove real surface: {:.4}",

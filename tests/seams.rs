@@ -190,8 +190,9 @@ fn unscreened_poisson_tiles_are_crack_free_and_less_accurate() {
     let (dir, _, plain) = build_synthetic_city("algorithm = \"poisson\"\n");
     let (es, ep) = (mean_to_truth(&screened), mean_to_truth(&plain));
     eprintln!("mesh→truth mean: screened {es:.4} m, unscreened {ep:.4} m");
-    // Measured: screened 0.067 m, unscreened 0.226 m.
-    assert!(2.0 * es < ep && ep < 0.5, "screened {es}, unscreened {ep}");
+    // Measured: screened 0.049 m, unscreened 0.061 m (0.067 and 0.226 while coarse levels had
+    // one-cell bands, whose rounding the screening partly hid).
+    assert!(1.15 * es < ep && ep < 0.1, "screened {es}, unscreened {ep}");
     // Asking for a screening weight with the unscreened algorithm, or for an algorithm tiled
     // builds do not have, is an error at the key.
     let region = dir.path().join("region.toml");

@@ -296,9 +296,11 @@ fn levelling_removes_the_lighting_differences_between_views() {
         levelled > unlevelled + 1.0,
         "levelled {levelled:.2} vs unlevelled {unlevelled:.2}"
     );
+    // Most of the loss comes back (measured: 92%; the rest is the clipping below, which costs
+    // more decibels the closer the mesh, and so the plain bake, is to the truth).
     assert!(
-        levelled > plain - 0.5,
-        "levelled {levelled:.2} vs plain {plain:.2}"
+        levelled - unlevelled > 0.85 * (plain - unlevelled),
+        "levelled {levelled:.2} vs plain {plain:.2}, unlevelled {unlevelled:.2}"
     );
     // Not to zero: the brightest views clip at 255, which no gain undoes.
     assert!(

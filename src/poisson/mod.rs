@@ -248,6 +248,8 @@ pub fn solve(dom: &Domain, input: &Oriented, params: &Params) -> Solution {
     let t1 = std::time::Instant::now();
 
     let mut levels: Vec<Level> = Vec::with_capacity(cells.len());
+    // The normal field of samples that stopped refining above the level being solved.
+    let (mut carry, mut inherited) = (Vec::new(), Vec::new());
     for (d, c) in cells.into_iter().enumerate() {
         let d = d as u32;
         let mut level = Level::new(d, dom.dims_at(d), c);
@@ -261,6 +263,7 @@ pub fn solve(dom: &Domain, input: &Oriented, params: &Params) -> Solution {
         };
         if let Some(prev) = levels.last() {
             level.prolong_from(prev);
+            inherited = level.prolong_field(&prev.nodes, &carry);
         }
         tracing::debug!(
             level = d,
@@ -268,7 +271,16 @@ pub fn solve(dom: &Domain, input: &Oriented, params: &Params) -> Solution {
             cells = level.cells.len(),
             "solving level"
         );
-        level.solve(dom, &samples[d as usize], &relax);
+        let refined = samples
+            .get(d as usize + 1)
+            .map(|finer| samples[d as usize].refined_in(finer));
+        carry = level.solve(
+            dom,
+            &samples[d as usize],
+            &relax,
+            std::mem::take(&mut inherited),
+            refined.as_deref(),
+        );
 
         stats.nodes.push(level.nodes.len());
         tracing::debug!(

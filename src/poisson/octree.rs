@@ -113,6 +113,18 @@ impl Samples {
         self.present = vec![true; self.keys.len()];
     }
 
+    /// Per sample of this level, whether any of its children on the next finer level is
+    /// present (the sample is resolved again there).
+    pub fn refined_in(&self, finer: &Samples) -> Vec<bool> {
+        let mut r = vec![false; self.keys.len()];
+        for (i, &p) in finer.parent.iter().enumerate() {
+            if finer.present[i] {
+                r[p as usize] = true;
+            }
+        }
+        r
+    }
+
     /// Keys of the present samples.
     pub fn present_keys(&self) -> Vec<u64> {
         self.keys
@@ -146,9 +158,21 @@ pub fn sample_levels(finest: Samples, levels: u32, samples_per_node: f32) -> Vec
     out
 }
 
+/// Cells by which a level above the finest dilates its present sample cells.
+///
+/// A level's band ends where its nodes are fixed to the coarser level's function, so a band
+/// one cell wide forces every level's correction to vanish a cell from the samples, and the
+/// coarser level's rounding there (at a roof edge, on sparse ground) stays in the surface.
+/// Wider bands above the finest level let each level correct that before the next one starts.
+/// Measured on the 1.1M-point synthetic city at depth 10 (`tools/bench_poisson.sh quick`):
+/// mesh→truth mean 0.108 m with one cell, 0.085 with two, 0.083 with three, 0.084 with four;
+/// widening the finest level's band as well costs 45% more memory and gains nothing.
+const COARSE_BAND: u32 = 3;
+
 /// Active cells of every level, coarsest first: each level's present sample cells dilated by one
-/// cell (the support of the degree-1 basis), plus the parents of the finer level's cells so the
-/// bands nest; the coarsest level is complete.
+/// cell (the support of the degree-1 basis) on the finest level and by [`COARSE_BAND`] cells
+/// above it, plus the parents of the finer level's cells so the bands nest; the coarsest level
+/// is complete.
 pub fn active_cells(dom: &Domain, samples: &[Samples]) -> Vec<Vec<u64>> {
     let levels = dom.levels as usize;
     let mut cells: Vec<Vec<u64>> = vec![Vec::new(); levels];
@@ -168,6 +192,11 @@ pub fn active_cells(dom: &Domain, samples: &[Samples]) -> Vec<Vec<u64>> {
             continue;
         }
         let mut c = keys::dilate(&samples[d].present_keys(), lim);
+        if d + 1 < levels {
+            for _ in 1..COARSE_BAND {
+                c = keys::dilate(&c, lim);
+            }
+        }
         if d + 1 < levels {
             let p = keys::parents(&cells[d + 1]);
             c = union(&c, &p);

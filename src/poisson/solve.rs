@@ -6,7 +6,9 @@
 //!
 //! `Σ_j (∫∇B_i·∇B_j + (α/S) Σ_s w_s B_i(s) B_j(s)) x_j = ∫∇B_i·V`,
 //!
-//! with `V` the area-weighted normals splatted trilinearly onto the level's nodes, `w_s` the
+//! with `V` the area-weighted normals splatted trilinearly onto the nodes of the level where
+//! each sample stops refining (this level's present samples here, sparser ones on a coarser
+//! level, prolonged: one field whatever the level, as PoissonRecon splats), `w_s` the
 //! merged sample areas and `S` the reference cube side. The Laplacian is applied matrix-free from
 //! a constant stencil; the screening term through the samples' current values `χ(s)`.
 //!
@@ -84,13 +86,34 @@ impl Level {
     /// Sets every node from the coarser level's function (prolongation; exact, as the spaces
     /// nest): fixed nodes keep it, free nodes start from it.
     pub fn prolong_from(&mut self, coarse: &Level) {
-        let map = NodeMap::new(&coarse.nodes);
-        self.x = self
-            .nodes
+        self.x = self.prolong(&coarse.nodes, 0.0f32, |v, w, j| *v += w * coarse.x[j]);
+    }
+
+    /// A coarser level's piecewise-trilinear field (values on `coarse_nodes`) on this level's
+    /// nodes: the same function, as the spaces nest (used for the normal field of the samples
+    /// that stop refining above this level).
+    pub fn prolong_field(&self, coarse_nodes: &[u64], field: &[[f32; 3]]) -> Vec<[f32; 3]> {
+        self.prolong(coarse_nodes, [0.0f32; 3], |v, w, j| {
+            for (a, f) in v.iter_mut().zip(field[j]) {
+                *a += w * f;
+            }
+        })
+    }
+
+    /// For every node of this level, `add(value, weight, coarse node)` over the coarse nodes
+    /// whose hat functions make up this node's value.
+    fn prolong<T: Copy + Send + Sync>(
+        &self,
+        coarse_nodes: &[u64],
+        zero: T,
+        add: impl Fn(&mut T, f32, usize) + Sync,
+    ) -> Vec<T> {
+        let map = NodeMap::new(coarse_nodes);
+        self.nodes
             .par_iter()
             .map(|&k| {
                 let c = unpack(k);
-                let mut v = 0.0f32;
+                let mut v = zero;
                 // Each axis: an even coordinate sits on a coarse node, an odd one halfway.
                 for corner in 0..8 {
                     let mut w = 1.0f32;
@@ -111,22 +134,34 @@ impl Level {
                     }
                     if ok {
                         match map.get(keys::pack(q[0], q[1], q[2])) {
-                            Some(j) => v += w * coarse.x[j as usize],
+                            Some(j) => add(&mut v, w, j as usize),
                             None => debug_assert!(false, "bands do not nest"),
                         }
                     }
                 }
                 v
             })
-            .collect();
+            .collect()
     }
 
     /// Assembles this level's system and relaxes it from the current `x`.
-    pub fn solve(&mut self, dom: &Domain, samples: &Samples, relax: &Relax) {
-        let sys = self.system(dom, samples, relax.point_weight);
+    ///
+    /// `inherited` is the normal field of the samples that stopped refining above this level
+    /// (on this level's nodes; empty on the coarsest), `refined[i]` whether sample `i` is
+    /// resolved again on the next level (`None` on the finest). Returns the field to hand down:
+    /// `inherited` plus the samples that stop here.
+    pub fn solve(
+        &mut self,
+        dom: &Domain,
+        samples: &Samples,
+        relax: &Relax,
+        inherited: Vec<[f32; 3]>,
+        refined: Option<&[bool]>,
+    ) -> Vec<[f32; 3]> {
+        let (sys, carry) = self.system(dom, samples, relax.point_weight, inherited, refined);
         if self.depth == 0 {
             self.conjugate_gradients(dom, &sys, relax.iters);
-            return;
+            return carry;
         }
         let x: Vec<AtomicU32> = self.x.iter().map(|v| AtomicU32::new(v.to_bits())).collect();
         let chi: Vec<AtomicU32> = (0..sys.s_w.len()).map(|_| AtomicU32::new(0)).collect();
@@ -168,6 +203,7 @@ impl Level {
             .into_iter()
             .map(|a| f32::from_bits(a.into_inner()))
             .collect();
+        carry
     }
 
     /// The coarsest level carries the lowest frequencies (for aerial data, the step between
@@ -249,7 +285,14 @@ impl Level {
         sys.free_slot[j as usize] as usize
     }
 
-    fn system(&self, dom: &Domain, samples: &Samples, point_weight: f64) -> System {
+    fn system(
+        &self,
+        dom: &Domain,
+        samples: &Samples,
+        point_weight: f64,
+        inherited: Vec<[f32; 3]>,
+        refined: Option<&[bool]>,
+    ) -> (System, Vec<[f32; 3]>) {
         let dims = self.dims;
         let h = dom.cell_at(self.depth);
         let scale = f64::from(1u32 << (dom.levels - 1 - self.depth));
@@ -326,7 +369,22 @@ impl Level {
         let alpha = 4.0 * point_weight / h;
         let mut s_basis = Vec::with_capacity(present.len());
         let mut s_w = Vec::with_capacity(present.len());
-        let mut v = vec![[0f32; 3]; self.nodes.len()];
+        // V: this level's present samples splatted here, plus the samples that stopped
+        // refining on a coarser level, at their own resolution (PoissonRecon's adaptive
+        // splatting: one field V whatever the level, Kazhdan et al. 2006, §4.4). Without them
+        // a fine band near dense samples loses the sparse ones beside it (a wall below a roof
+        // edge), and the surface dents there.
+        let mut v = if inherited.is_empty() {
+            vec![[0f32; 3]; self.nodes.len()]
+        } else {
+            inherited
+        };
+        // What the next level inherits: the inherited field plus the samples that stop here.
+        let mut carry = if refined.is_some() {
+            v.clone()
+        } else {
+            Vec::new()
+        };
         let inv_vol = 1.0 / (h * h * h);
         for (j, &i) in present.iter().enumerate() {
             let cell = unpack(samples.keys[i]);
@@ -334,10 +392,15 @@ impl Level {
                 (samples.pos[i][a] / scale - f64::from(cell[a])).clamp(0.0, 1.0)
             });
             let bw = corner_weights(t);
+            let stops = refined.is_some_and(|r| !r[i]);
             for c in 0..8 {
-                let node = &mut v[s_corner[j][c] as usize];
-                for (va, na) in node.iter_mut().zip(samples.normal[i]) {
-                    *va += (na * inv_vol) as f32 * bw[c];
+                let node = s_corner[j][c] as usize;
+                for a in 0..3 {
+                    let add = (samples.normal[i][a] * inv_vol) as f32 * bw[c];
+                    v[node][a] += add;
+                    if stops {
+                        carry[node][a] += add;
+                    }
                 }
             }
             s_basis.push(bw);
@@ -387,7 +450,7 @@ impl Level {
                 (b, d)
             })
             .unzip();
-        System {
+        let sys = System {
             free,
             free_slot,
             colour,
@@ -400,7 +463,8 @@ impl Level {
             s_corner,
             s_basis,
             s_w,
-        }
+        };
+        (sys, carry)
     }
 
     /// The level's function at a point in this level's grid units, if the point lies in an
