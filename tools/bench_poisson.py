@@ -6,7 +6,7 @@ PCA) at the same depth, one after another, each in its own process under /usr/bi
 every mesh is measured against the exact surface with Open3D's RaycastingScene:
 truth→mesh (exact sample positions, or the cloud itself for real data, to the mesh) and mesh→truth
 (area-uniform samples of the mesh inside the data's footprint to the truth; outside it every mesher
-only has its apron to the box walls).
+only has its apron to the box walls), split by whether the nearest truth is a wall.
 
     tools/bench_poisson.py DATA_DIR DEPTH [--only citytile,open3d,meshlab] [--trim DENSITY]
 
@@ -66,7 +66,8 @@ def distances(mesh_path, exact_path, truth_path):
     if not os.path.exists(truth_path):
         # Real data: no exact surface; cloud→mesh only (the paper's C2M).
         return {"faces": len(mesh.triangles), "t2m_mean": float(t2m.mean()), "t2m_p95": float(np.percentile(t2m, 95)),
-                "m2t_mean": float("nan"), "m2t_p95": float("nan")}
+                "m2t_mean": float("nan"), "m2t_p95": float("nan"), "m2t_wall_share": float("nan"),
+                "m2t_wall_mean": float("nan"), "m2t_other_mean": float("nan")}
     truth = o3d.io.read_triangle_mesh(truth_path)
     # Area-uniform samples, not vertices: meshers tessellate differently (PoissonRecon's
     # adaptive extraction puts large triangles where citytile's are uniform).
@@ -77,11 +78,19 @@ def distances(mesh_path, exact_path, truth_path):
     tv = np.asarray(truth.vertices)
     lo, hi = tv[:, :2].min(0), tv[:, :2].max(0)
     inside = np.all((verts[:, :2] >= lo) & (verts[:, :2] <= hi), axis=1)
-    m2t = scene_of(truth).compute_distance(o3d.core.Tensor(verts[inside])).numpy()
+    q = verts[inside]
+    closest = scene_of(truth).compute_closest_points(o3d.core.Tensor(q))
+    m2t = np.linalg.norm(q - closest["points"].numpy(), axis=1)
+    # Where the error lies: samples whose nearest truth is a wall (|n_z| < 0.3) or not.
+    truth.compute_triangle_normals()
+    wall = np.abs(np.asarray(truth.triangle_normals)[closest["primitive_ids"].numpy(), 2]) < 0.3
     return {
         "faces": len(mesh.triangles),
         "t2m_mean": float(t2m.mean()), "t2m_p95": float(np.percentile(t2m, 95)),
         "m2t_mean": float(m2t.mean()), "m2t_p95": float(np.percentile(m2t, 95)),
+        "m2t_wall_share": float(wall.mean()),
+        "m2t_wall_mean": float(m2t[wall].mean()) if wall.any() else float("nan"),
+        "m2t_other_mean": float(m2t[~wall].mean()) if (~wall).any() else float("nan"),
     }
 
 
@@ -120,9 +129,9 @@ def main():
         rows[name] = {"wall_s": wall, "cpu_s": cpu, "peak_rss_mb": rss / 2**20, **distances(path, exact, truth)}
         print(name, json.dumps(rows[name]), flush=True)
     print()
-    print(f"{'depth ' + str(a.depth):<14} {'wall s':>8} {'CPU s':>8} {'RSS MB':>8} {'faces':>9} {'t→m mean':>9} {'t→m p95':>8} {'m→t mean':>9} {'m→t p95':>8}")
+    print(f"{'depth ' + str(a.depth):<14} {'wall s':>8} {'CPU s':>8} {'RSS MB':>8} {'faces':>9} {'t→m mean':>9} {'t→m p95':>8} {'m→t mean':>9} {'m→t p95':>8} {'walls: share':>12} {'m→t':>7} {'rest m→t':>9}")
     for n, r in rows.items():
-        print(f"{n:<14} {r['wall_s']:8.1f} {r['cpu_s']:8.1f} {r['peak_rss_mb']:8.0f} {r['faces']:9d} {r['t2m_mean']:9.4f} {r['t2m_p95']:8.4f} {r['m2t_mean']:9.4f} {r['m2t_p95']:8.4f}")
+        print(f"{n:<14} {r['wall_s']:8.1f} {r['cpu_s']:8.1f} {r['peak_rss_mb']:8.0f} {r['faces']:9d} {r['t2m_mean']:9.4f} {r['t2m_p95']:8.4f} {r['m2t_mean']:9.4f} {r['m2t_p95']:8.4f} {r['m2t_wall_share']:12.3f} {r['m2t_wall_mean']:7.4f} {r['m2t_other_mean']:9.4f}")
     if "citytile" in rows:
         c = rows["citytile"]
         for n, r in rows.items():
