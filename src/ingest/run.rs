@@ -240,7 +240,8 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         budget: Budget::new(opts.memory),
         // Small per-worker buffers: spilling more often costs little (appends of sorted runs)
         // and keeps peak memory independent of the amount of data; the budget goes to sorting.
-        bins_bytes: (opts.memory / (16 * threads as u64)).clamp(4 << 20, 16 << 20) as usize,
+        // (They stay allocated for the whole read: 4 MiB, about 100k points, each.)
+        bins_bytes: (opts.memory / (64 * threads as u64)).clamp(1 << 20, 4 << 20) as usize,
         batch: opts.batch,
         progress,
     };
@@ -337,21 +338,30 @@ fn read_all(job: &Job, work: &[Unit]) -> Result<Vec<Counts>> {
     let failed = AtomicBool::new(false);
     let results: Mutex<Vec<Option<Result<Counts>>>> =
         Mutex::new((0..work.len()).map(|_| None).collect());
-    rayon::broadcast(|_| loop {
-        if failed.load(Ordering::SeqCst) {
-            break;
+    rayon::broadcast(|_| {
+        // One buffer per worker for all its units: allocated once, never regrown.
+        let mut bins = Bins::new(
+            &job.spill,
+            &job.tracker,
+            job.plan.tiles.len(),
+            job.bins_bytes,
+        );
+        loop {
+            if failed.load(Ordering::SeqCst) {
+                break;
+            }
+            let i = next.fetch_add(1, Ordering::SeqCst);
+            let Some(u) = work.get(i) else { break };
+            let r = read_unit(job, u, &mut bins).and_then(|c| {
+                job.tracker
+                    .unit_done(job.plan, &job.spill, &job.tiles_dir, u, &job.budget)
+                    .map(|_| c)
+            });
+            if r.is_err() {
+                failed.store(true, Ordering::SeqCst);
+            }
+            results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
         }
-        let i = next.fetch_add(1, Ordering::SeqCst);
-        let Some(u) = work.get(i) else { break };
-        let r = read_unit(job, u).and_then(|c| {
-            job.tracker
-                .unit_done(job.plan, &job.spill, &job.tiles_dir, u, &job.budget)
-                .map(|_| c)
-        });
-        if r.is_err() {
-            failed.store(true, Ordering::SeqCst);
-        }
-        results.lock().unwrap_or_else(|p| p.into_inner())[i] = Some(r);
     });
     let mut counts = vec![Counts::default(); job.plan.sources.len()];
     let results = results.into_inner().unwrap_or_else(|p| p.into_inner());
@@ -474,7 +484,7 @@ impl Interior {
 }
 
 /// Reads one unit: decode, reproject, filter, and bin into every tile whose skirt holds a point.
-fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
+fn read_unit(job: &Job, u: &Unit, bins: &mut Bins) -> Result<Counts> {
     let plan = job.plan;
     let src = &plan.sources[u.source];
     // Sources already in the working CRS (the common case) need no PROJ call.
@@ -484,7 +494,6 @@ fn read_unit(job: &Job, u: &Unit) -> Result<Counts> {
         Some(source_transform(plan, src)?)
     };
     let mut reader = open_reader(src, u.start)?;
-    let mut bins = Bins::new(&job.spill, &job.tracker, plan.tiles.len(), job.bins_bytes);
     let mut batch = Batch::default();
     let mut c = Counts::default();
     let mut index = u.start;

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::sync::{Condvar, Mutex};
 use tiling::atomic::{sync_dir, PendingFile};
 use tiling::chunk::FLAG_HAS_NORMAL;
-use tiling::chunk::{chunk_digest, chunk_header, points_digest, write_chunk_pending};
+use tiling::chunk::{chunk_header, ChunkDigests, ChunkWriter};
 use tiling::{Bounds3, PointRecord, TileEntry};
 
 /// A byte budget shared by parallel workers: a job waits until its bytes fit, except that one
@@ -76,9 +76,14 @@ pub fn finalise_tile(
             Ok((map_spill::<SpillRecord>(&path)?, normals))
         })
         .and_then(|(map, normals)| {
-            with_sorted_records(&map, normals.as_deref(), |recs, normals| {
-                write_tile(plan, tiles_dir, t, recs, normals)
-            })
+            let release = |part: &[u8]| {
+                release_pages(&map, part);
+                if let Some(n) = &normals {
+                    release_pages(n, part);
+                }
+            };
+            let records = ordered(&map, normals.as_deref(), &release)?;
+            write_tile(plan, tiles_dir, t, &records, &release)
         });
     budget.release(need);
     r.map(Some)
@@ -98,6 +103,29 @@ pub fn publish_chunks(pending: Vec<PendingFile>, tiles_dir: &Path) -> Result<()>
     sync_dir(tiles_dir).map_err(|e| Error::io("sync", tiles_dir, e))
 }
 
+/// Drops the mapping's pages wholly inside `part` (if `part` lies in it) from this process:
+/// they stay in the page cache and fault back in if read again. This keeps a spill, once read
+/// through, from counting twice with the sorted records made from it.
+fn release_pages(map: &memmap2::Mmap, part: &[u8]) {
+    let (base, at) = (map.as_ptr() as usize, part.as_ptr() as usize);
+    if at < base || at + part.len() > base + map.len() {
+        return;
+    }
+    // SAFETY: sysconf has no preconditions.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(4096) as usize;
+    let (start, end) = (
+        (at - base).next_multiple_of(page),
+        (at - base + part.len()) / page * page,
+    );
+    if end > start {
+        // SAFETY: the mapping is read-only and shared, of a file only ever appended to, so
+        // dropped pages read back the same bytes. A failure only means the pages stay.
+        let _ = unsafe {
+            map.unchecked_advise_range(memmap2::UncheckedAdvice::DontNeed, start, end - start)
+        };
+    }
+}
+
 /// A tile's spill file of `T` records, mapped read-only. Appends after mapping are not seen
 /// (and are caught by the dirty flag), so the mapping is a consistent snapshot.
 fn map_spill<T>(path: &Path) -> Result<memmap2::Mmap> {
@@ -114,27 +142,169 @@ fn map_spill<T>(path: &Path) -> Result<memmap2::Mmap> {
     Ok(map)
 }
 
-/// The (key, index) pairs of spilled items, sorted by key. A spill is a concatenation of runs
-/// already in order (one per flush of a worker), which the stable sort detects and merges;
-/// keys are unique, so there is one order. Pairs, not whole records, are sorted.
-fn sorted_order(keys: impl ExactSizeIterator<Item = u64>) -> Vec<(u64, u32)> {
-    let mut order: Vec<(u64, u32)> = keys.enumerate().map(|(i, k)| (k, i as u32)).collect();
-    if order.len() > 1 << 16 {
-        order.par_sort_by_key(|o| o.0);
-    } else {
-        order.sort_by_key(|o| o.0);
+/// Spilled items in key order, mapped by `f`. A spill is a concatenation of runs in key order,
+/// one per flush of a worker, and each flush holds points of one work unit, a range of one
+/// source's points: so the runs cover disjoint key ranges, and putting them in order of first
+/// key orders every item, with no per-item sort ([`disjoint_runs`] finds them). Input too
+/// interleaved for that is sorted key by key. Keys are unique, so either way there is one order.
+/// `release` is called with parts of `items` that are no longer read.
+fn in_key_order<T: Sync, U: Copy + Send + Sync + bytemuck::Zeroable>(
+    items: &[T],
+    key: impl Fn(&T) -> u64 + Sync,
+    f: impl Fn(&T) -> U + Sync,
+    release: impl Fn(&[T]) + Sync,
+) -> Vec<U> {
+    match disjoint_runs(items, &key, &release) {
+        Some(runs) => {
+            let mut out = vec![U::zeroed(); items.len()];
+            let mut rest = &mut out[..];
+            let mut parts = Vec::with_capacity(runs.len());
+            for r in runs {
+                let (part, tail) = rest.split_at_mut(r.len());
+                parts.push((r, part));
+                rest = tail;
+            }
+            let copy = |(r, part): (std::ops::Range<usize>, &mut [U])| {
+                for (o, i) in part.iter_mut().zip(&items[r.clone()]) {
+                    *o = f(i);
+                }
+                release(&items[r]);
+            };
+            if items.len() > 1 << 16 {
+                parts.into_par_iter().for_each(copy);
+            } else {
+                parts.into_iter().for_each(copy);
+            }
+            out
+        }
+        None => {
+            tracing::debug!("{} spilled items in no few runs: sorting them", items.len());
+            let mut order: Vec<(u64, u32)> = items
+                .iter()
+                .enumerate()
+                .map(|(i, k)| (key(k), i as u32))
+                .collect();
+            order.par_sort_unstable_by_key(|o| o.0);
+            order.iter().map(|o| f(&items[o.1 as usize])).collect()
+        }
     }
-    order
 }
 
-/// Sorts a spill's records into sequence order, and the normals spill (if any) with them,
-/// then calls `f` with them. (Fresh buffers per tile, not per-thread reuse: kept buffers
-/// would overlap with the other workers' reading and raise peak memory.)
-fn with_sorted_records<T>(
-    map: &[u8],
+/// Ranges of `items` whose keys ascend, ordered by first key and covering disjoint key
+/// ranges, if there are few of them. Starts from the maximal ascending runs; where one overlaps
+/// the next (two flushes appended one after the other can form one ascending run with a gap
+/// that a later flush fills), it is cut at the next one's first key, until none overlaps.
+fn disjoint_runs<T>(
+    items: &[T],
+    key: impl Fn(&T) -> u64,
+    release: impl Fn(&[T]),
+) -> Option<Vec<std::ops::Range<usize>>> {
+    type Run = std::ops::Range<usize>;
+    const BLOCK: usize = 1 << 16;
+    let mut runs: Vec<Run> = Vec::new();
+    let mut start = 0;
+    for i in 1..items.len() {
+        if key(&items[i]) <= key(&items[i - 1]) {
+            runs.push(start..i);
+            start = i;
+        }
+        if i % BLOCK == 0 {
+            release(&items[i - BLOCK..i]);
+        }
+    }
+    if !items.is_empty() {
+        runs.push(start..items.len());
+    }
+    // Beyond this many pieces, sorting every key is as cheap (and input this disordered is
+    // not what binning writes).
+    let most = (items.len() / 64).max(64);
+    loop {
+        runs.sort_unstable_by_key(|r| key(&items[r.start]));
+        let mut cut: Vec<Run> = Vec::with_capacity(runs.len());
+        for (i, r) in runs.iter().enumerate() {
+            let next = runs.get(i + 1).map(|n| key(&items[n.start]));
+            match next {
+                Some(f) if key(&items[r.end - 1]) > f => {
+                    let at = r.start + items[r.clone()].partition_point(|x| key(x) < f);
+                    cut.extend(
+                        [r.start..at, at..r.end]
+                            .into_iter()
+                            .filter(|p| !p.is_empty()),
+                    );
+                }
+                _ => cut.push(r.clone()),
+            }
+        }
+        if cut.len() == runs.len() {
+            return Some(runs);
+        }
+        if cut.len() > most {
+            return None;
+        }
+        runs = cut;
+    }
+}
+
+/// Records handed on per block (112 KiB: the copy stays in cache).
+const BLOCK: usize = 4096;
+
+/// A tile's records in key order.
+enum Ordered<'a> {
+    /// The spill's runs, in order: read in place, block by block, never copied whole.
+    Runs(&'a [SpillRecord], Vec<std::ops::Range<usize>>),
+    /// Sorted copies (a tile with normals, or runs too interleaved), and the normals in the
+    /// same order.
+    Sorted(Vec<PointRecord>, Option<Vec<[f32; 3]>>),
+}
+
+impl Ordered<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Ordered::Runs(recs, _) => recs.len(),
+            Ordered::Sorted(recs, _) => recs.len(),
+        }
+    }
+
+    fn normals(&self) -> Option<&[[f32; 3]]> {
+        match self {
+            Ordered::Runs(..) => None,
+            Ordered::Sorted(_, normals) => normals.as_deref(),
+        }
+    }
+
+    /// Calls `f` with the records in key order, a block at a time; `release` gets each run of
+    /// the spill once it has been read.
+    fn blocks(
+        &self,
+        release: &(dyn Fn(&[u8]) + Sync),
+        mut f: impl FnMut(&[PointRecord]) -> Result<()>,
+    ) -> Result<()> {
+        match self {
+            Ordered::Runs(recs, runs) => {
+                let mut block = Vec::with_capacity(BLOCK);
+                for r in runs {
+                    for part in recs[r.clone()].chunks(BLOCK) {
+                        block.clear();
+                        block.extend(part.iter().map(|s| s.rec));
+                        f(&block)?;
+                    }
+                    release(bytemuck::cast_slice(&recs[r.clone()]));
+                }
+                Ok(())
+            }
+            Ordered::Sorted(recs, _) => recs.chunks(BLOCK).try_for_each(f),
+        }
+    }
+}
+
+/// A spill's records in sequence order, and the normals spill (if any) with them. Without
+/// normals (LAS/LAZ) the spill's runs are read in place, so finalising a tile needs no memory
+/// in proportion to its points: `release` drops each part of the mapping once read.
+fn ordered<'a>(
+    map: &'a [u8],
     normals_map: Option<&[u8]>,
-    f: impl FnOnce(&[PointRecord], Option<&[[f32; 3]]>) -> Result<T>,
-) -> Result<T> {
+    release: &(dyn Fn(&[u8]) + Sync),
+) -> Result<Ordered<'a>> {
     let recs: &[SpillRecord] = bytemuck::try_cast_slice(map)
         .map_err(|e| Error::Internal(format!("spill mapping: {e}")))?;
     if recs.len() > u32::MAX as usize {
@@ -143,25 +313,39 @@ fn with_sorted_records<T>(
             recs.len()
         )));
     }
-    let order = sorted_order(recs.iter().map(|r| seq_of(r.seq)));
-    let records: Vec<PointRecord> = order.iter().map(|o| recs[o.1 as usize].rec).collect();
-    drop(order);
+    let key = |r: &SpillRecord| seq_of(r.seq);
+    let release_recs = |part: &[SpillRecord]| release(bytemuck::cast_slice(part));
+    if normals_map.is_none() {
+        if let Some(runs) = disjoint_runs(recs, key, release_recs) {
+            return Ok(Ordered::Runs(recs, runs));
+        }
+    }
+    let records = in_key_order(recs, key, |r| r.rec, release_recs);
     let normals = match normals_map {
         Some(m) => {
             let spilled: &[SpillNormal] = bytemuck::try_cast_slice(m)
                 .map_err(|e| Error::Internal(format!("normals spill mapping: {e}")))?;
-            Some(normals_in_order(&records, spilled)?)
+            Some(normals_in_order(&records, spilled, release)?)
         }
         None => None,
     };
-    f(&records, normals.as_deref())
+    Ok(Ordered::Sorted(records, normals))
 }
 
 /// The normal of every record in order (zero for those without one), from the spilled
 /// normals, which are those of the records flagged [`FLAG_HAS_NORMAL`], in any order.
-fn normals_in_order(records: &[PointRecord], spilled: &[SpillNormal]) -> Result<Vec<[f32; 3]>> {
-    let order = sorted_order(spilled.iter().map(|n| seq_of(n.seq)));
-    let mut next = order.iter().map(|o| spilled[o.1 as usize].normal);
+fn normals_in_order(
+    records: &[PointRecord],
+    spilled: &[SpillNormal],
+    release: &(dyn Fn(&[u8]) + Sync),
+) -> Result<Vec<[f32; 3]>> {
+    let sorted = in_key_order(
+        spilled,
+        |n| seq_of(n.seq),
+        |n| n.normal,
+        |part| release(bytemuck::cast_slice(part)),
+    );
+    let mut next = sorted.into_iter();
     let mut out = Vec::with_capacity(records.len());
     for r in records {
         if r.flags & FLAG_HAS_NORMAL != 0 {
@@ -181,32 +365,42 @@ fn normals_in_order(records: &[PointRecord], spilled: &[SpillNormal]) -> Result<
     Ok(out)
 }
 
-/// Writes one tile's chunk (returned pending), or finds it already written.
+/// Writes one tile's chunk (returned pending), or finds it already written. Two passes over
+/// the records: the digests (which name the file), then, if the file is new, the writing.
 fn write_tile(
     plan: &Plan,
     tiles_dir: &Path,
     t: u32,
-    records: &[PointRecord],
-    normals: Option<&[[f32; 3]]>,
+    records: &Ordered,
+    release: &(dyn Fn(&[u8]) + Sync),
 ) -> Result<Finalised> {
     let key = plan.tiles.keys()[t as usize];
     let o = plan.grid.tile_origin(key);
     let origin = [o[0], o[1], 0.0];
+    let normals = records.normals();
+    let count = records.len() as u64;
+    let header = chunk_header(key, origin, count, normals.is_some());
     let mut bounds = Bounds3::empty();
-    for r in records {
-        bounds.extend([
-            origin[0] + r.pos[0] as f64,
-            origin[1] + r.pos[1] as f64,
-            r.pos[2] as f64,
-        ]);
+    let mut digests = ChunkDigests::new(&header);
+    records.blocks(release, |block| {
+        for r in block {
+            bounds.extend([
+                origin[0] + r.pos[0] as f64,
+                origin[1] + r.pos[1] as f64,
+                r.pos[2] as f64,
+            ]);
+        }
+        digests.records(block);
+        Ok(())
+    })?;
+    if let Some(n) = normals {
+        digests.normals(n);
     }
-    let header = chunk_header(key, origin, records.len() as u64, normals.is_some());
-    let digest = chunk_digest(&header, records, normals);
+    let (digest, points) = digests.finish();
     let file = format!("{key}-{}.pts", &digest[..16]);
     let path = tiles_dir.join(&file);
-    let expected_len = 64
-        + records.len() as u64
-            * (std::mem::size_of::<PointRecord>() + normals.map_or(0, |_| 12)) as u64;
+    let expected_len =
+        64 + count * (std::mem::size_of::<PointRecord>() + normals.map_or(0, |_| 12)) as u64;
     // Files under their final name are complete (renamed only after fsync), and the name
     // carries the content digest: an equal file needs no rewrite.
     let exists = fs::metadata(&path).is_ok_and(|m| m.len() == expected_len)
@@ -214,20 +408,23 @@ fn write_tile(
     let pending = if exists {
         None
     } else {
-        Some(
-            write_chunk_pending(&path, &header, records, normals)
-                .map_err(|e| Error::io("write", &path, e))?,
-        )
+        let io = |e| Error::io("write", &path, e);
+        let mut w = ChunkWriter::create(&path, &header).map_err(io)?;
+        records.blocks(release, |block| w.records(block).map_err(io))?;
+        if let Some(n) = normals {
+            w.normals(n).map_err(io)?;
+        }
+        Some(w.into_pending().map_err(io)?)
     };
     Ok((
         TileEntry {
             key,
             file,
-            count: records.len() as u64,
+            count,
             core: plan.grid.core_bounds(key),
             bounds,
             digest,
-            points: points_digest(&header, records, normals),
+            points,
         },
         pending,
     ))
@@ -300,37 +497,75 @@ mod tests {
                 normal: [k as f32, 0.0, 1.0],
             })
             .collect();
-        let (xs, ns) = with_sorted_records(
-            bytemuck::cast_slice(&recs),
-            Some(bytemuck::cast_slice(&normals)),
-            |r, n| {
-                Ok((
-                    r.iter().map(|r| r.pos[0]).collect::<Vec<_>>(),
-                    n.unwrap().to_vec(),
-                ))
-            },
-        )
-        .unwrap();
+        let read = |recs: &[SpillRecord], normals: Option<&[SpillNormal]>| {
+            let o = ordered(
+                bytemuck::cast_slice(recs),
+                normals.map(bytemuck::cast_slice),
+                &|_| {},
+            )?;
+            let mut xs = Vec::new();
+            o.blocks(&|_| {}, |b| {
+                xs.extend(b.iter().map(|r| r.pos[0]));
+                Ok(())
+            })?;
+            Ok::<_, Error>((xs, o.normals().map(|n| n.to_vec())))
+        };
+        let (xs, ns) = read(&recs, Some(&normals)).unwrap();
+        let ns = ns.unwrap();
         assert_eq!(xs, [0.0, 1.0, 2.0, 10.0, 11.0, 12.0]);
         let nx: Vec<f32> = ns.iter().map(|n| n[0]).collect();
         assert_eq!(nx, [0.0, 1.0, 2.0, 10.0, 0.0, 12.0]);
         assert_eq!(ns[1][2], 1.0);
         assert_eq!(ns[4], [0.0; 3]);
+        // Without normals, the runs are read in place, in the same order.
+        let (xs, ns) = read(&recs, None).unwrap();
+        assert_eq!(xs, [0.0, 1.0, 2.0, 10.0, 11.0, 12.0]);
+        assert!(ns.is_none());
         // A normal missing or extra is an internal error, not a shifted normal.
-        let short = with_sorted_records(
-            bytemuck::cast_slice(&recs),
-            Some(bytemuck::cast_slice(&normals[..3])),
-            |_, _| Ok(()),
-        );
-        assert!(short.is_err());
+        assert!(read(&recs, Some(&normals[..3])).is_err());
         let mut extra = normals.clone();
         extra.push(normals[0]);
-        let long = with_sorted_records(
-            bytemuck::cast_slice(&recs),
-            Some(bytemuck::cast_slice(&extra)),
-            |_, _| Ok(()),
-        );
+        let long = read(&recs, Some(&extra));
         assert!(long.is_err());
+    }
+
+    /// Runs covering disjoint key ranges, spilled in any order (and appended so that two
+    /// form one ascending run around a third), come out in key order by moving whole runs;
+    /// keys too interleaved for that are sorted one by one; all give a full sort's order.
+    #[test]
+    fn items_come_out_in_key_order_whether_runs_are_disjoint_or_not() {
+        let sorted = |keys: &[u64]| {
+            let mut k = keys.to_vec();
+            k.sort_unstable();
+            k
+        };
+        let disjoint: Vec<u64> = [20..25, 0..7, 10..12, 7..9].into_iter().flatten().collect();
+        assert!(disjoint_runs(&disjoint, |&k| k, |_| {}).is_some());
+        assert_eq!(
+            in_key_order(&disjoint, |&k| k, |&k| k, |_| {}),
+            sorted(&disjoint)
+        );
+        // Runs that interleave are cut where the next begins.
+        let overlapping: Vec<u64> = [0u64, 4, 8, 1, 5, 9, 2].to_vec();
+        assert!(disjoint_runs(&overlapping, |&k| k, |_| {}).is_some());
+        assert_eq!(
+            in_key_order(&overlapping, |&k| k, |&k| k, |_| {}),
+            sorted(&overlapping)
+        );
+        // Too many pieces: every key is sorted.
+        let interleaved: Vec<u64> = (0..5000u64)
+            .map(|i| 2 * i)
+            .chain((0..5000).map(|i| 2 * i + 1))
+            .collect();
+        assert!(disjoint_runs(&interleaved, |&k| k, |_| {}).is_none());
+        assert_eq!(
+            in_key_order(&interleaved, |&k| k, |&k| k, |_| {}),
+            sorted(&interleaved)
+        );
+        // Large enough for the parallel copy.
+        let big: Vec<u64> = (1u64 << 17..1 << 18).chain(0..1 << 17).collect();
+        assert_eq!(in_key_order(&big, |&k| k, |&k| k, |_| {}), sorted(&big));
+        assert!(in_key_order(&[] as &[u64], |&k| k, |&k| k, |_| {}).is_empty());
     }
 
     #[test]

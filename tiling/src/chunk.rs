@@ -108,20 +108,7 @@ pub fn chunk_digest(
     records: &[PointRecord],
     normals: Option<&[[f32; 3]]>,
 ) -> String {
-    let mut hasher = blake3::Hasher::new();
-    hasher.update(bytemuck::bytes_of(header));
-    let sections: [&[u8]; 2] = [
-        bytemuck::cast_slice(records),
-        normals.map_or(&[][..], bytemuck::cast_slice),
-    ];
-    for bytes in sections {
-        if bytes.len() > 1 << 22 {
-            hasher.update_rayon(bytes);
-        } else {
-            hasher.update(bytes);
-        }
-    }
-    hasher.finalize().to_hex().to_string()
+    digests(header, records, normals).0
 }
 
 /// Like [`chunk_digest`], but blind to each record's `source` index: the digest of what meshing
@@ -132,16 +119,66 @@ pub fn points_digest(
     records: &[PointRecord],
     normals: Option<&[[f32; 3]]>,
 ) -> String {
-    let mut hasher = blake3::Hasher::new();
-    hasher.update(bytemuck::bytes_of(header));
-    let mut block: Vec<PointRecord> = Vec::with_capacity(4096);
-    for part in records.chunks(4096) {
-        block.clear();
-        block.extend(part.iter().map(|r| PointRecord { source: 0, ..*r }));
-        hasher.update(bytemuck::cast_slice(&block));
+    digests(header, records, normals).1
+}
+
+fn digests(
+    header: &ChunkHeader,
+    records: &[PointRecord],
+    normals: Option<&[[f32; 3]]>,
+) -> (String, String) {
+    let mut d = ChunkDigests::new(header);
+    d.records(records);
+    if let Some(n) = normals {
+        d.normals(n);
     }
-    hasher.update(normals.map_or(&[][..], bytemuck::cast_slice));
-    hasher.finalize().to_hex().to_string()
+    d.finish()
+}
+
+/// [`chunk_digest`] and [`points_digest`] in one pass, fed the records (then the normals) block
+/// by block in file order. (BLAKE3 gives the same digest however its input is split.)
+pub struct ChunkDigests {
+    file: blake3::Hasher,
+    points: blake3::Hasher,
+    block: Vec<PointRecord>,
+}
+
+impl ChunkDigests {
+    /// Digests of a chunk with this header.
+    pub fn new(header: &ChunkHeader) -> ChunkDigests {
+        let mut file = blake3::Hasher::new();
+        file.update(bytemuck::bytes_of(header));
+        ChunkDigests {
+            points: file.clone(),
+            file,
+            block: Vec::with_capacity(4096),
+        }
+    }
+
+    /// The next records.
+    pub fn records(&mut self, records: &[PointRecord]) {
+        self.file.update(bytemuck::cast_slice(records));
+        for part in records.chunks(4096) {
+            self.block.clear();
+            self.block
+                .extend(part.iter().map(|r| PointRecord { source: 0, ..*r }));
+            self.points.update(bytemuck::cast_slice(&self.block));
+        }
+    }
+
+    /// The next normals (after every record).
+    pub fn normals(&mut self, normals: &[[f32; 3]]) {
+        self.file.update(bytemuck::cast_slice(normals));
+        self.points.update(bytemuck::cast_slice(normals));
+    }
+
+    /// (chunk digest, points digest), hex.
+    pub fn finish(self) -> (String, String) {
+        (
+            self.file.finalize().to_hex().to_string(),
+            self.points.finalize().to_hex().to_string(),
+        )
+    }
 }
 
 /// Writes a chunk file atomically.
@@ -163,20 +200,64 @@ pub fn write_chunk_pending(
     records: &[PointRecord],
     normals: Option<&[[f32; 3]]>,
 ) -> io::Result<PendingFile> {
-    debug_assert_eq!(header.count, records.len() as u64);
-    debug_assert_eq!(header.sections & SECTION_NORMALS != 0, normals.is_some());
-    let mut f = AtomicFile::create(path)?;
-    f.write_all(bytemuck::bytes_of(header))?;
-    for block in records.chunks(1 << 16) {
-        f.write_all(bytemuck::cast_slice(block))?;
-    }
+    let mut w = ChunkWriter::create(path, header)?;
+    w.records(records)?;
     if let Some(n) = normals {
-        debug_assert_eq!(n.len(), records.len());
-        for block in n.chunks(1 << 16) {
-            f.write_all(bytemuck::cast_slice(block))?;
-        }
+        w.normals(n)?;
     }
-    f.into_pending()
+    w.into_pending()
+}
+
+/// A chunk file written block by block: the records in order, then (if the header announces
+/// them) the normals; see [`write_chunk_pending`].
+pub struct ChunkWriter {
+    file: AtomicFile,
+    header: ChunkHeader,
+    records: u64,
+    normals: u64,
+}
+
+impl ChunkWriter {
+    /// Starts the chunk file `path` (under a temporary name) with its header.
+    pub fn create(path: &Path, header: &ChunkHeader) -> io::Result<ChunkWriter> {
+        let mut file = AtomicFile::create(path)?;
+        file.write_all(bytemuck::bytes_of(header))?;
+        Ok(ChunkWriter {
+            file,
+            header: *header,
+            records: 0,
+            normals: 0,
+        })
+    }
+
+    /// Appends records.
+    pub fn records(&mut self, records: &[PointRecord]) -> io::Result<()> {
+        debug_assert_eq!(self.normals, 0, "records after normals");
+        self.records += records.len() as u64;
+        self.file.write_all(bytemuck::cast_slice(records))
+    }
+
+    /// Appends normals (after every record).
+    pub fn normals(&mut self, normals: &[[f32; 3]]) -> io::Result<()> {
+        self.normals += normals.len() as u64;
+        self.file.write_all(bytemuck::cast_slice(normals))
+    }
+
+    /// Checks that the file holds what its header announces and starts its writeback.
+    pub fn into_pending(self) -> io::Result<PendingFile> {
+        let want_normals = if self.header.sections & SECTION_NORMALS != 0 {
+            self.header.count
+        } else {
+            0
+        };
+        if self.records != self.header.count || self.normals != want_normals {
+            return Err(io::Error::other(format!(
+                "chunk writer given {} records and {} normals for a header of {} and {}",
+                self.records, self.normals, self.header.count, want_normals
+            )));
+        }
+        self.file.into_pending()
+    }
 }
 
 /// The compressed form of chunk file `path` (`name.pts.zst`).
