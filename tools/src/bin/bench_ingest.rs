@@ -4,7 +4,8 @@
 //!   ranges and the same thread pool as the ingest (the reference);
 //! - `citytile ingest` (a child process, all cores): points/s and peak RSS;
 //!
-//! It prints ingest / raw-decode ratios (target ≥ 0.7) and peak RSS 20M / 2M (target ≤ 1.2).
+//! Raw decode and ingest alternate three times per dataset; it prints the median ingest /
+//! raw-decode ratio with every round's (target ≥ 0.7), and peak RSS 20M / 2M (target ≤ 1.2).
 //!
 //! Run: `cargo run --release -p citytile-tools --bin bench_ingest` (data go to tools/data/).
 
@@ -67,7 +68,11 @@ struct Row {
     raw_1t: f64,
     raw: f64,
     ingest: f64,
+    /// ingest / raw decode of each round.
+    ratios: Vec<f64>,
     rss: u64,
+    /// Points in the chunk store (skirts store some twice).
+    stored: u64,
 }
 
 fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Row> {
@@ -79,27 +84,20 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
     let t = Instant::now();
     let n = one.install(|| citytile_tools::raw_decode(&data, UNIT))?;
     let raw_1t = n as f64 / t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let n2 = citytile_tools::raw_decode(&data, UNIT)?;
-    let raw = n2 as f64 / t.elapsed().as_secs_f64();
-    let _ = std::fs::remove_dir_all(dir.join("build"));
-    let out = Command::new(citytile())
-        .args(["ingest", "region.toml", "--json", "--quiet"])
-        .current_dir(&dir)
-        .output()
-        .context("run citytile (build it first: cargo build --release)")?;
-    anyhow::ensure!(
-        out.status.success(),
-        "ingest failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
-    let ingest = v["ingest"]["points_per_second"].as_f64().unwrap_or(0.0);
-    let rss = v["ingest"]["peak_rss_bytes"].as_u64().unwrap_or(0);
-    anyhow::ensure!(
-        v["ingest"]["points_read"].as_u64() == Some(n),
-        "ingest read a different count"
-    );
+    // Raw decode and ingest alternate, ROUNDS times: this machine's speed drifts by ±20%
+    // over minutes, and each ratio compares two runs a few seconds apart.
+    let (mut raws, mut ingests, mut ratios, mut rss, mut stored) = (vec![], vec![], vec![], 0, 0);
+    for _ in 0..ROUNDS {
+        let t = Instant::now();
+        let n2 = citytile_tools::raw_decode(&data, UNIT)?;
+        let raw = n2 as f64 / t.elapsed().as_secs_f64();
+        let (ingest, peak, kept) = ingest_once(&dir, n)?;
+        stored = kept;
+        raws.push(raw);
+        ingests.push(ingest);
+        ratios.push(ingest / raw);
+        rss = rss.max(peak);
+    }
     Ok(Row {
         name: format!(
             "{}M {}{}",
@@ -113,18 +111,80 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
         ),
         points: n,
         raw_1t,
-        raw,
-        ingest,
+        raw: median(raws),
+        ingest: median(ingests),
+        ratios,
         rss,
+        stored,
     })
+}
+
+/// Writes as many bytes as `stored` chunk records (28 B each) to a file and fsyncs it:
+/// (seconds, bytes).
+fn durable_write(stored: u64) -> anyhow::Result<(f64, u64)> {
+    use std::io::Write;
+    let path = root().join("tools/data/durable_write.tmp");
+    let bytes = stored * 28;
+    let block = vec![0x5au8; 1 << 20];
+    let t = Instant::now();
+    let mut f = std::fs::File::create(&path)?;
+    let mut left = bytes;
+    while left > 0 {
+        let n = left.min(block.len() as u64) as usize;
+        f.write_all(&block[..n])?;
+        left -= n as u64;
+    }
+    f.sync_all()?;
+    let secs = t.elapsed().as_secs_f64();
+    std::fs::remove_file(&path)?;
+    Ok((secs, bytes))
+}
+
+/// Rounds of raw decode + ingest per dataset.
+const ROUNDS: usize = 3;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// One `citytile ingest` from scratch: (points/s, peak RSS bytes, points stored).
+fn ingest_once(dir: &Path, points: u64) -> anyhow::Result<(f64, u64, u64)> {
+    let _ = std::fs::remove_dir_all(dir.join("build"));
+    let out = Command::new(citytile())
+        .args(["ingest", "region.toml", "--json", "--quiet"])
+        .current_dir(dir)
+        .output()
+        .context("run citytile (build it first: cargo build --release)")?;
+    anyhow::ensure!(
+        out.status.success(),
+        "ingest failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    anyhow::ensure!(
+        v["ingest"]["points_read"].as_u64() == Some(points),
+        "ingest read a different count"
+    );
+    Ok((
+        v["ingest"]["points_per_second"].as_f64().unwrap_or(0.0),
+        v["ingest"]["peak_rss_bytes"].as_u64().unwrap_or(0),
+        v["ingest"]["points_stored"].as_u64().unwrap_or(0),
+    ))
 }
 
 fn main() -> anyhow::Result<()> {
     let threads = rayon::current_num_threads();
     println!("ingest benchmark, {threads} threads; rates in million points per second\n");
     println!(
-        "{:<16} {:>11} {:>12} {:>12} {:>12} {:>15} {:>13}",
-        "dataset", "points", "raw 1 thr", "raw all", "ingest", "ingest/raw all", "peak RSS MiB"
+        "{:<16} {:>11} {:>10} {:>10} {:>10} {:>22} {:>13}",
+        "dataset",
+        "points",
+        "raw 1 thr",
+        "raw all",
+        "ingest",
+        "ingest/raw (median; all)",
+        "peak RSS MiB"
     );
     let mut rows = Vec::new();
     // Large files (5 copies, ~2M points each) and the delivery layout (the fixture's own 50 m
@@ -137,20 +197,36 @@ fn main() -> anyhow::Result<()> {
     for (layout, compressed) in cases {
         for copies in [5, 50] {
             let r = measure(copies, layout, compressed)?;
+            let all: Vec<String> = r.ratios.iter().map(|x| format!("{x:.2}")).collect();
             println!(
-                "{:<16} {:>11} {:>12.2} {:>12.2} {:>12.2} {:>15.2} {:>13.0}",
+                "{:<16} {:>11} {:>10.2} {:>10.2} {:>10.2} {:>22} {:>13.0}",
                 r.name,
                 r.points,
                 r.raw_1t / 1e6,
                 r.raw / 1e6,
                 r.ingest / 1e6,
-                r.ingest / r.raw,
+                format!("{:.2}; {}", median(r.ratios.clone()), all.join(" ")),
                 r.rss as f64 / (1 << 20) as f64
             );
             rows.push(r);
         }
     }
     println!();
+    // What uncompressed LAS is up against: its raw decode is a memory copy, while an ingest
+    // must at least write its chunks durably. The 20M LAS set's chunk bytes, written and fsynced
+    // alone, give a ceiling on its ratio whatever the CPU work.
+    let las = &rows[1];
+    let (secs, bytes) = durable_write(las.stored)?;
+    let floor = las.points as f64 / secs;
+    println!(
+        "writing {}'s chunk bytes ({:.0} MB) and fsyncing them alone: {:.2} s = {:.1} M points/s, \
+         a ceiling of {:.2}× its raw decode\n",
+        las.name,
+        bytes as f64 / 1e6,
+        secs,
+        floor / 1e6,
+        floor / las.raw
+    );
     for pair in rows.chunks(2) {
         println!(
             "peak RSS {} / {}: {:.2} (target ≤ 1.2)",
