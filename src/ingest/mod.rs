@@ -2,8 +2,8 @@
 //! bin each point into every tile whose core-plus-skirt holds it, ending in the chunk store.
 //!
 //! One reader per format behind [`PointReader`]; [`sources`] finds and describes the files;
-//! [`bins`] spills per-tile buffers to disk under a memory budget; [`tracker`] says when a tile has
-//! all its points; [`store`] turns spills into sorted chunk files; [`run`] drives it all.
+//! [`bins`] spills each worker's buffer, grouped by tile, to disk; [`tracker`] says when a tile has
+//! all its points; [`store`] turns spills into chunk files in point order; [`run`] drives it all.
 
 pub mod bins;
 pub mod las;
