@@ -104,8 +104,8 @@ pub fn publish_chunks(pending: Vec<PendingFile>, tiles_dir: &Path) -> Result<()>
 }
 
 /// Drops the mapping's pages wholly inside `part` (if `part` lies in it) from this process:
-/// they stay in the page cache and fault back in if read again. This keeps a spill, once read
-/// through, from counting twice with the sorted records made from it.
+/// they stay in the page cache and fault back in if read again. So finalising a tile holds a
+/// run of its spill in memory at a time, not the whole spill.
 fn release_pages(map: &memmap2::Mmap, part: &[u8]) {
     let (base, at) = (map.as_ptr() as usize, part.as_ptr() as usize);
     if at < base || at + part.len() > base + map.len() {
