@@ -145,17 +145,23 @@ pub fn raw_decode(dir: &Path, unit: u64) -> anyhow::Result<u64> {
 /// Runs `citytile build region.toml --json --quiet` in `dir` (the release binary of this
 /// workspace) and returns the wall time (s) and the JSON summary.
 pub fn run_build(dir: &Path) -> anyhow::Result<(f64, serde_json::Value)> {
+    run_citytile(dir, "build")
+}
+
+/// Runs `citytile <command> region.toml --json --quiet` in `dir` (the release binary of this
+/// workspace) and returns the wall time (s) and the JSON summary.
+pub fn run_citytile(dir: &Path, command: &str) -> anyhow::Result<(f64, serde_json::Value)> {
     use anyhow::Context;
     let bin = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/citytile");
     let t = std::time::Instant::now();
     let out = std::process::Command::new(bin)
-        .args(["build", "region.toml", "--json", "--quiet"])
+        .args([command, "region.toml", "--json", "--quiet"])
         .current_dir(dir)
         .output()
         .context("run citytile (build it first: cargo build --release)")?;
     anyhow::ensure!(
         out.status.success(),
-        "build failed: {}",
+        "{command} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
     Ok((

@@ -9,10 +9,8 @@
 //!
 //! Run: `cargo run --release -p citytile-tools --bin bench_ingest` (data go to tools/data/).
 
-use anyhow::Context;
 use citytile_tools::Layout;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Instant;
 
 /// The ingest's work-unit size, so both sides decode the same ranges.
@@ -20,10 +18,6 @@ const UNIT: u64 = citytile::ingest::run::UNIT_POINTS;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn citytile() -> PathBuf {
-    root().join("target/release/citytile")
 }
 
 fn dataset(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<PathBuf> {
@@ -151,17 +145,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// One `citytile ingest` from scratch: (points/s, peak RSS bytes, points stored).
 fn ingest_once(dir: &Path, points: u64) -> anyhow::Result<(f64, u64, u64)> {
     let _ = std::fs::remove_dir_all(dir.join("build"));
-    let out = Command::new(citytile())
-        .args(["ingest", "region.toml", "--json", "--quiet"])
-        .current_dir(dir)
-        .output()
-        .context("run citytile (build it first: cargo build --release)")?;
-    anyhow::ensure!(
-        out.status.success(),
-        "ingest failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+    let (_, v) = citytile_tools::run_citytile(dir, "ingest")?;
     anyhow::ensure!(
         v["ingest"]["points_read"].as_u64() == Some(points),
         "ingest read a different count"
