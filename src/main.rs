@@ -159,8 +159,12 @@ struct ReconstructArgs {
     #[arg(long, default_value_t = 8, value_name = "N")]
     iters: u32,
     /// Neighbours for normal and area estimation.
-    #[arg(long, default_value_t = 12, value_name = "K")]
+    #[arg(long, default_value_t = citytile::normals::DEFAULT_NEIGHBOURS, value_name = "K")]
     neighbours: usize,
+    /// How far (m) a neighbour may lie off a point's plane and still be on its surface;
+    /// neighbourhoods with points further off span a crease (a wall's foot, an eave).
+    #[arg(long, default_value_t = citytile::normals::DEFAULT_TOLERANCE, value_name = "M")]
+    plane_tolerance: f32,
     /// Write a per-vertex `density` property (points/m²).
     #[arg(long)]
     density: bool,
@@ -814,6 +818,12 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
             "--point-weight {point_weight}: give a number ≥ 0"
         )));
     }
+    if !(a.plane_tolerance.is_finite() && a.plane_tolerance > 0.0) {
+        return Err(Error::Input(format!(
+            "--plane-tolerance {}: give a distance > 0 in metres (about 2.5 times the range noise)",
+            a.plane_tolerance
+        )));
+    }
     let settings = Settings {
         resolution,
         poisson: citytile::poisson::Params {
@@ -823,6 +833,7 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
             ..Default::default()
         },
         k: a.neighbours,
+        plane_tolerance: a.plane_tolerance,
         outlier_std: a.outliers,
         density: a.density,
         trim: a.trim,

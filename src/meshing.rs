@@ -25,7 +25,7 @@ use tiling::manifest::{Manifest, TileEntry};
 use tiling::{ChunkFile, Shard, TileKey};
 
 /// Bumped when the mesh output changes for the same input and settings.
-pub const MESH_VERSION: u32 = 5;
+pub const MESH_VERSION: u32 = 6;
 
 /// Validated `[mesh]` settings.
 #[derive(Clone, Debug)]
@@ -142,6 +142,12 @@ impl MeshOptions {
                 "[mesh] samples_per_node must be > 0",
             ));
         }
+        if !(m.plane_tolerance.is_finite() && m.plane_tolerance > 0.0) {
+            return Err(Error::input(
+                &region.path,
+                "[mesh] plane_tolerance must be a distance > 0 in metres (about 2.5 times the range noise; default 0.25)",
+            ));
+        }
         Ok(MeshOptions {
             settings: Settings {
                 resolution,
@@ -152,6 +158,7 @@ impl MeshOptions {
                     ..Default::default()
                 },
                 k: m.neighbours.max(3),
+                plane_tolerance: m.plane_tolerance,
                 outlier_std: m.outliers,
                 density: m.density,
                 trim: (m.trim > 0.0).then_some(m.trim),

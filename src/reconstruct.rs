@@ -33,6 +33,9 @@ pub struct Settings {
     pub poisson: Params,
     /// Neighbours for normals and areas.
     pub k: usize,
+    /// How far (m) a neighbour may lie off a point's plane and still be on its surface
+    /// (the crease test of [`normals::estimate_with`]).
+    pub plane_tolerance: f32,
     /// Remove statistical outliers beyond this many standard deviations.
     pub outlier_std: Option<f32>,
     /// Attach per-vertex density to the mesh.
@@ -59,7 +62,8 @@ impl Default for Settings {
         Settings {
             resolution: Resolution::Depth(8),
             poisson: Params::default(),
-            k: 12,
+            k: normals::DEFAULT_NEIGHBOURS,
+            plane_tolerance: normals::DEFAULT_TOLERANCE,
             outlier_std: None,
             density: false,
             trim: None,
@@ -314,7 +318,13 @@ fn prepare(
         .collect();
     let t0 = std::time::Instant::now();
     let given: Option<Vec<[f32; 3]>> = normals.map(|n| finite.iter().map(|&i| n[i]).collect());
-    let nb = normals::estimate(&local, s.k, [0.0, 0.0, 1.0], given.as_deref());
+    let nb = normals::estimate_with(
+        &local,
+        s.k,
+        s.plane_tolerance,
+        [0.0, 0.0, 1.0],
+        given.as_deref(),
+    );
     let mut keep: Vec<bool> = vec![true; finite.len()];
     if let Some(r) = s.outlier_std {
         let out = normals::outliers(&nb.mean_dist, r);

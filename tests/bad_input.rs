@@ -222,6 +222,39 @@ fn source_in_feet_without_a_crs_says_what_to_add() {
 }
 
 #[test]
+fn plane_tolerance_that_is_no_distance() {
+    let dir = tempfile::tempdir().unwrap();
+    write_las(&dir.path().join("a.las"), &pts(100), 0.01);
+    write_region(
+        dir.path(),
+        &format!(
+            "{REGION}[[sources]]\npath = \"a.las\"\ncrs = \"EPSG:2154\"\n[tiling]\ntile_size = 50\nskirt = 2\n[mesh]\nplane_tolerance = 0\n"
+        ),
+    );
+    let e = bad_input(dir.path(), &["build", "region.toml"]);
+    assert!(
+        e.contains("region.toml") && e.contains("[mesh] plane_tolerance must be a distance > 0"),
+        "{e}"
+    );
+    let e = bad_input(
+        dir.path(),
+        &[
+            "reconstruct",
+            "--in",
+            "a.las",
+            "--out",
+            "m.ply",
+            "--plane-tolerance=-1",
+        ],
+    );
+    assert!(
+        e.contains("--plane-tolerance -1: give a distance > 0"),
+        "{e}"
+    );
+    assert!(!dir.path().join("m.ply").exists());
+}
+
+#[test]
 fn toml_syntax_error_and_unknown_key() {
     let dir = tempfile::tempdir().unwrap();
     write_region(dir.path(), "[region]\nname = \"t\ncrs = \"EPSG:2154\"\n");

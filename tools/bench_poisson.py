@@ -22,7 +22,8 @@ import sys
 import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-CITYTILE = os.path.join(ROOT, "target", "release", "citytile")
+# CITYTILE_BIN runs another build (an A/B comparison of two citytile versions).
+CITYTILE = os.environ.get("CITYTILE_BIN", os.path.join(ROOT, "target", "release", "citytile"))
 
 OPEN3D = r"""
 import open3d as o3d, sys

@@ -173,9 +173,14 @@ pub struct MeshSection {
     /// After trimming, drop pieces with fewer faces than this. Default 0.
     #[serde(default)]
     pub min_island: usize,
-    /// Neighbours for normals and point areas. Default 12.
+    /// Neighbours for normals and point areas. Default 16.
     #[serde(default = "default_neighbours")]
     pub neighbours: usize,
+    /// How far (m) a neighbour may lie off a point's plane and still be on its surface; a
+    /// neighbourhood with points further off spans a crease (a wall's foot, an eave) and its
+    /// points' planes are searched for. About 2.5 σ of the range noise. Default 0.25.
+    #[serde(default = "default_plane_tolerance")]
+    pub plane_tolerance: f32,
     /// Drop statistical outliers further than this many standard deviations. Default: keep all.
     pub outliers: Option<f32>,
     /// Write the per-vertex `density` property into each tile's PLY. Default false.
@@ -201,6 +206,7 @@ impl Default for MeshSection {
             trim: 0.0,
             min_island: 0,
             neighbours: default_neighbours(),
+            plane_tolerance: default_plane_tolerance(),
             outliers: None,
             density: false,
             parallel_tiles: default_parallel_tiles(),
@@ -225,7 +231,10 @@ fn default_iters() -> u32 {
     8
 }
 fn default_neighbours() -> usize {
-    12
+    crate::normals::DEFAULT_NEIGHBOURS
+}
+fn default_plane_tolerance() -> f32 {
+    crate::normals::DEFAULT_TOLERANCE
 }
 fn default_parallel_tiles() -> usize {
     1

@@ -57,7 +57,12 @@ fn main() -> Result<()> {
         .iter()
         .map(|p| std::array::from_fn(|k| (p[k] - origin[k]) as f32))
         .collect();
-    let nb = citytile::normals::estimate(&local, 12, [0.0, 0.0, 1.0], None);
+    let nb = citytile::normals::estimate(
+        &local,
+        citytile::normals::DEFAULT_NEIGHBOURS,
+        [0.0, 0.0, 1.0],
+        None,
+    );
     write_ply(
         &out.join("cloud.ply"),
         &cloud.points,
