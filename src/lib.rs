@@ -38,4 +38,7 @@ pub mod texture;
 pub mod tiles3d;
 pub mod vec3;
 
+#[cfg(test)]
+mod test_rng;
+
 pub use error::{Error, Result};

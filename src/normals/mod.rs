@@ -728,13 +728,8 @@ mod tests {
     /// the wall's normal and the wall's area, not PCA's mixture of both.
     #[test]
     fn sparse_wall_beside_dense_ground_keeps_its_plane() {
-        let mut seed = 12345u64;
-        let mut uniform = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f32 / (1u64 << 53) as f32
-        };
+        let mut rng = crate::test_rng::Lcg(12345);
+        let mut uniform = || rng.uniform() as f32;
         let mut pts = Vec::new();
         let gauss =
             |u: f32, v: f32| (-2.0 * u.max(1e-9).ln()).sqrt() * (std::f32::consts::TAU * v).cos();

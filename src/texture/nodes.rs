@@ -431,13 +431,8 @@ mod tests {
             width: 800,
             height: 600,
         };
-        let mut seed = 9u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::test_rng::Lcg(9);
+        let mut next = || rng.uniform();
         let (mut culled, mut unseen) = (0, 0);
         for _ in 0..400 {
             // An aerial survey over 2 km: 200–400 m up, looking down up to 45° off nadir.

@@ -443,14 +443,9 @@ mod tests {
         let from_csv = read_orientations(&dir.path().join("c.csv")).unwrap();
         let from_pcsv = read_orientations(&dir.path().join("p.csv")).unwrap();
         assert_eq!(views[0].0, "a.jpg");
-        let mut rng = 1u64;
+        let mut rng = crate::test_rng::Lcg(1);
         for _ in 0..50 {
-            let mut next = || {
-                rng = rng
-                    .wrapping_mul(6364136223846793005)
-                    .wrapping_add(1442695040888963407);
-                (rng >> 11) as f64 / (1u64 << 53) as f64
-            };
+            let mut next = || rng.uniform();
             let pt = [
                 c[0] - 150.0 + 300.0 * next(),
                 c[1] - 150.0 + 300.0 * next(),
