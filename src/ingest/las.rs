@@ -457,8 +457,10 @@ impl LasReader {
         };
         let records = if header.point_format().is_compressed {
             let laz_vlr = laszip_vlr(path, &header)?;
+            // Through a small buffer of its own: the check seeks to every chunk, and each seek
+            // of the large point buffer would refill it (a megabyte read per chunk).
             check_layer_sizes(
-                &mut f,
+                &mut BufReader::with_capacity(4 << 10, &mut probe),
                 &laz_vlr,
                 u64::from(offset),
                 header.number_of_points(),
@@ -558,37 +560,135 @@ impl PointReader for LasReader {
         if n == 0 {
             return Ok(0);
         }
-        let d = &self.data;
-        out.x.extend(d.x());
-        out.y.extend(d.y());
-        out.z.extend(d.z());
-        out.attrs.resize(n, PointRecord::default());
-        for (a, v) in out.attrs.iter_mut().zip(d.intensity()) {
-            a.intensity = v;
-        }
-        for (a, v) in out.attrs.iter_mut().zip(d.classification()) {
-            a.class = v;
-        }
-        for ((a, r), nr) in out
-            .attrs
-            .iter_mut()
-            .zip(d.return_number())
-            .zip(d.number_of_returns())
-        {
-            a.returns = r.min(15) | (nr.min(15) << 4);
-        }
-        for (a, v) in out.attrs.iter_mut().zip(d.scan_angle_degrees()) {
-            a.scan_angle = (v * 100.0).round().clamp(-32768.0, 32767.0) as i16;
-        }
-        if self.has_rgb {
-            if let Some(rgb) = d.rgb() {
-                for (a, (r, g, b)) in out.attrs.iter_mut().zip(rgb) {
-                    a.rgb = [r, g, b];
-                    a.flags |= FLAG_HAS_RGB;
-                }
-            }
-        }
+        records_to_batch(&self.data, self.has_rgb, out);
         self.index += n as u64;
         Ok(n)
+    }
+}
+
+/// Appends the points of `d` to `out` in one pass over its records: positions with the header's
+/// scale and offset, and the attributes citytile stores. (One pass, not one per column: the
+/// records of a batch do not fit in cache.) Offsets from LAS 1.4 R15, tables 7–17: formats 0–5
+/// have the scan angle rank (i8, degrees) at byte 16 and colour after the 8-byte GPS time if
+/// any; formats 6–10 the classification at 16, the scan angle (i16, 0.006°) at 18 and colour
+/// at 30.
+fn records_to_batch(d: &las::PointData, has_rgb: bool, out: &mut Batch) {
+    let format = d.format();
+    let extended = format.is_extended;
+    let rgb_at = match (has_rgb && format.has_color, extended) {
+        (false, _) => None,
+        (true, true) => Some(30),
+        (true, false) => Some(if format.has_gps_time { 28 } else { 20 }),
+    };
+    let t = *d.transforms();
+    let n = d.len();
+    out.x.reserve(n);
+    out.y.reserve(n);
+    out.z.reserve(n);
+    out.attrs.reserve(n);
+    let u16_at = |r: &[u8], i: usize| u16::from_le_bytes([r[i], r[i + 1]]);
+    let i32_at = |r: &[u8], i: usize| i32::from_le_bytes([r[i], r[i + 1], r[i + 2], r[i + 3]]);
+    for r in d.raw_bytes().chunks_exact(d.record_len().max(1)) {
+        out.x.push(t.x.direct(i32_at(r, 0)));
+        out.y.push(t.y.direct(i32_at(r, 4)));
+        out.z.push(t.z.direct(i32_at(r, 8)));
+        let (class, returns, count, angle) = if extended {
+            let degrees = f32::from(u16_at(r, 18) as i16) * 0.006;
+            (r[16], r[14] & 15, r[14] >> 4, degrees)
+        } else {
+            (
+                r[15] & 0x1f,
+                r[14] & 7,
+                (r[14] >> 3) & 7,
+                f32::from(r[16] as i8),
+            )
+        };
+        let mut a = PointRecord {
+            intensity: u16_at(r, 12),
+            class,
+            returns: returns | (count << 4),
+            scan_angle: (angle * 100.0).round().clamp(-32768.0, 32767.0) as i16,
+            ..PointRecord::default()
+        };
+        if let Some(c) = rgb_at {
+            a.rgb = [u16_at(r, c), u16_at(r, c + 2), u16_at(r, c + 4)];
+            a.flags |= FLAG_HAS_RGB;
+        }
+        out.attrs.push(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_rng::Lcg;
+
+    /// The one-pass conversion gives what the `las` crate's column accessors give, for every
+    /// point format, on random record bytes (extra bytes included).
+    #[test]
+    fn records_convert_as_the_las_columns_read_them() {
+        let mut rng = Lcg(7);
+        for f in 0..=10u8 {
+            let mut format = las::point::Format::new(f).unwrap();
+            format.extra_bytes = 3;
+            let transforms = las::Vector {
+                x: las::Transform {
+                    scale: 0.01,
+                    offset: 700_000.0,
+                },
+                y: las::Transform {
+                    scale: 0.001,
+                    offset: 6e6,
+                },
+                z: las::Transform {
+                    scale: 0.25,
+                    offset: -12.0,
+                },
+            };
+            let n = 257;
+            let bytes: Vec<u8> = (0..n * usize::from(format.len()))
+                .map(|_| (rng.uniform() * 256.0) as u8)
+                .collect();
+            let d = las::PointDataBuilder::new()
+                .with_format(format)
+                .with_transforms(transforms)
+                .build_from_bytes(bytes)
+                .unwrap();
+            let mut b = Batch::default();
+            records_to_batch(&d, format.has_color, &mut b);
+            assert_eq!(b.len(), n, "format {f}");
+            assert!(b.x.iter().copied().eq(d.x()), "format {f}: x");
+            assert!(b.y.iter().copied().eq(d.y()), "format {f}: y");
+            assert!(b.z.iter().copied().eq(d.z()), "format {f}: z");
+            let attrs = &b.attrs;
+            assert!(
+                attrs.iter().map(|a| a.intensity).eq(d.intensity()),
+                "format {f}"
+            );
+            assert!(
+                attrs.iter().map(|a| a.class).eq(d.classification()),
+                "format {f}"
+            );
+            let returns = d.return_number().zip(d.number_of_returns());
+            assert!(
+                attrs
+                    .iter()
+                    .map(|a| a.returns)
+                    .eq(returns.map(|(r, c)| r | (c << 4))),
+                "format {f}: returns"
+            );
+            let angles = d.scan_angle_degrees().map(|v| (v * 100.0).round() as i16);
+            assert!(attrs.iter().map(|a| a.scan_angle).eq(angles), "format {f}");
+            match d.rgb() {
+                Some(rgb) => assert!(
+                    attrs
+                        .iter()
+                        .map(|a| (a.rgb, a.flags))
+                        .eq(rgb.map(|(r, g, b)| ([r, g, b], FLAG_HAS_RGB))),
+                    "format {f}: rgb"
+                ),
+                None => assert!(attrs.iter().all(|a| a.rgb == [0; 3] && a.flags == 0)),
+            };
+        }
     }
 }

@@ -365,8 +365,8 @@ fn normals_in_order(
     Ok(out)
 }
 
-/// Writes one tile's chunk (returned pending), or finds it already written. Two passes over
-/// the records: the digests (which name the file), then, if the file is new, the writing.
+/// Writes one tile's chunk (returned pending), or finds it already written, in one pass over
+/// the records.
 fn write_tile(
     plan: &Plan,
     tiles_dir: &Path,
@@ -380,41 +380,40 @@ fn write_tile(
     let normals = records.normals();
     let count = records.len() as u64;
     let header = chunk_header(key, origin, count, normals.is_some());
-    let mut bounds = Bounds3::empty();
+    // One pass over the spill: the records are written under a provisional name while the
+    // digests and bounds are taken, and the file is named by its digest at the end.
+    let provisional = tiles_dir.join(format!("{key}.pts"));
+    let io = |e| Error::io("write", &provisional, e);
+    let mut w = ChunkWriter::create(&provisional, &header).map_err(io)?;
     let mut digests = ChunkDigests::new(&header);
+    let mut local = LocalBounds::default();
     records.blocks(release, |block| {
-        for r in block {
-            bounds.extend([
-                origin[0] + r.pos[0] as f64,
-                origin[1] + r.pos[1] as f64,
-                r.pos[2] as f64,
-            ]);
-        }
+        local.extend(block);
         digests.records(block);
-        Ok(())
+        w.records(block).map_err(io)
     })?;
     if let Some(n) = normals {
         digests.normals(n);
+        w.normals(n).map_err(io)?;
     }
+    let bounds = local.world([o[0], o[1]]);
     let (digest, points) = digests.finish();
     let file = format!("{key}-{}.pts", &digest[..16]);
     let path = tiles_dir.join(&file);
     let expected_len =
         64 + count * (std::mem::size_of::<PointRecord>() + normals.map_or(0, |_| 12)) as u64;
     // Files under their final name are complete (renamed only after fsync), and the name
-    // carries the content digest: an equal file needs no rewrite.
+    // carries the content digest: an equal file is kept, and this copy dropped unwritten
+    // (its temporary file is removed before writeback).
     let exists = fs::metadata(&path).is_ok_and(|m| m.len() == expected_len)
         || tiling::chunk::compressed_path(&path).is_file();
     let pending = if exists {
         None
     } else {
-        let io = |e| Error::io("write", &path, e);
-        let mut w = ChunkWriter::create(&path, &header).map_err(io)?;
-        records.blocks(release, |block| w.records(block).map_err(io))?;
-        if let Some(n) = normals {
-            w.normals(n).map_err(io)?;
-        }
-        Some(w.into_pending().map_err(io)?)
+        Some(
+            w.into_pending_at(&path)
+                .map_err(|e| Error::io("write", &path, e))?,
+        )
     };
     Ok((
         TileEntry {
@@ -454,6 +453,51 @@ pub fn collect_garbage(tiles_dir: &Path, keep: &[TileEntry]) -> Result<usize> {
         }
     }
     Ok(removed)
+}
+
+/// The box of tile-local positions (f32), taken per block without converting each point:
+/// `origin + x` rounds monotonically in `x`, so the world box is the local box moved.
+struct LocalBounds {
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl Default for LocalBounds {
+    fn default() -> Self {
+        LocalBounds {
+            lo: [f32::INFINITY; 3],
+            hi: [f32::NEG_INFINITY; 3],
+        }
+    }
+}
+
+impl LocalBounds {
+    fn extend(&mut self, block: &[PointRecord]) {
+        for r in block {
+            for k in 0..3 {
+                self.lo[k] = self.lo[k].min(r.pos[k]);
+                self.hi[k] = self.hi[k].max(r.pos[k]);
+            }
+        }
+    }
+
+    /// The box in world coordinates (z is not tile-local), empty if no point was added.
+    fn world(&self, origin: [f64; 2]) -> Bounds3 {
+        if self.lo[0] > self.hi[0] {
+            return Bounds3::empty();
+        }
+        let world = |v: [f32; 3]| {
+            [
+                origin[0] + f64::from(v[0]),
+                origin[1] + f64::from(v[1]),
+                f64::from(v[2]),
+            ]
+        };
+        Bounds3 {
+            min: world(self.lo),
+            max: world(self.hi),
+        }
+    }
 }
 
 #[cfg(test)]

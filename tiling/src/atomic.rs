@@ -65,6 +65,11 @@ impl AtomicFile {
         })
     }
 
+    /// Where the file will appear.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// Flushes, syncs and renames the file into place, then syncs the folder so the rename survives
     /// a power loss.
     pub fn commit(mut self) -> io::Result<()> {
@@ -91,6 +96,19 @@ impl AtomicFile {
             path: self.path.clone(),
             tmp: self.tmp.clone(),
         })
+    }
+
+    /// Like [`AtomicFile::into_pending`], but the file will appear at `path` (in the same
+    /// folder) instead: for files named by a digest of what was written.
+    pub fn into_pending_at(mut self, path: &Path) -> io::Result<PendingFile> {
+        if path.parent() != self.path.parent() {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("{} is not beside {}", path.display(), self.path.display()),
+            ));
+        }
+        self.path = path.to_path_buf();
+        self.into_pending()
     }
 }
 

@@ -160,8 +160,10 @@ impl ChunkDigests {
         self.file.update(bytemuck::cast_slice(records));
         for part in records.chunks(4096) {
             self.block.clear();
-            self.block
-                .extend(part.iter().map(|r| PointRecord { source: 0, ..*r }));
+            self.block.extend_from_slice(part);
+            for r in &mut self.block {
+                r.source = 0;
+            }
             self.points.update(bytemuck::cast_slice(&self.block));
         }
     }
@@ -245,6 +247,13 @@ impl ChunkWriter {
 
     /// Checks that the file holds what its header announces and starts its writeback.
     pub fn into_pending(self) -> io::Result<PendingFile> {
+        let path = self.file.path().to_path_buf();
+        self.into_pending_at(&path)
+    }
+
+    /// Like [`ChunkWriter::into_pending`], but the file will appear at `path` (in the same
+    /// folder): a chunk named by its digest, known once every record is written.
+    pub fn into_pending_at(self, path: &Path) -> io::Result<PendingFile> {
         let want_normals = if self.header.sections & SECTION_NORMALS != 0 {
             self.header.count
         } else {
@@ -256,7 +265,7 @@ impl ChunkWriter {
                 self.records, self.normals, self.header.count, want_normals
             )));
         }
-        self.file.into_pending()
+        self.file.into_pending_at(path)
     }
 }
 
