@@ -2,7 +2,7 @@
 //! the chunk file (named by its content digest, so an unchanged tile is not rewritten and an
 //! interrupted ingest never touches a file the current manifest uses), then the manifest.
 
-use super::bins::{seq_of, SpillDir, SpillNormal, SpillRecord};
+use super::bins::{runs, Run, SpillDir};
 use crate::error::{Error, Result};
 use crate::plan::Plan;
 use rayon::prelude::*;
@@ -63,26 +63,18 @@ pub fn finalise_tile(
         spill.with_tile(t, mark);
         return Ok(None);
     };
-    let need = meta.len() * 2;
+    // The mapping, read run by run (its pages released as they are read), and the normals'
+    // copy for a tile that has them.
+    let need = meta.len();
     budget.acquire(need);
-    let npath = spill.normals_path(t);
     let r = spill
         .with_tile(t, || {
             mark();
-            let normals = match fs::metadata(&npath) {
-                Ok(_) => Some(map_spill::<SpillNormal>(&npath)?),
-                Err(_) => None,
-            };
-            Ok((map_spill::<SpillRecord>(&path)?, normals))
+            map_spill(&path)
         })
-        .and_then(|(map, normals)| {
-            let release = |part: &[u8]| {
-                release_pages(&map, part);
-                if let Some(n) = &normals {
-                    release_pages(n, part);
-                }
-            };
-            let records = ordered(&map, normals.as_deref(), &release)?;
+        .and_then(|map| {
+            let release = |part: &[u8]| release_pages(&map, part);
+            let records = ordered(&map, &path)?;
             write_tile(plan, tiles_dir, t, &records, &release)
         });
     budget.release(need);
@@ -126,150 +118,33 @@ fn release_pages(map: &memmap2::Mmap, part: &[u8]) {
     }
 }
 
-/// A tile's spill file of `T` records, mapped read-only. Appends after mapping are not seen
-/// (and are caught by the dirty flag), so the mapping is a consistent snapshot.
-fn map_spill<T>(path: &Path) -> Result<memmap2::Mmap> {
+/// A tile's spill file, mapped read-only. Appends after mapping are not seen (and are caught
+/// by the dirty flag), so the mapping is a consistent snapshot.
+fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
     let f = fs::File::open(path).map_err(|e| Error::io("read", path, e))?;
     // SAFETY: spill files are only ever appended to; the mapped prefix never changes.
-    let map = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::io("map", path, e))?;
-    if !map.len().is_multiple_of(std::mem::size_of::<T>()) {
-        return Err(Error::Internal(format!(
-            "{}: spill file of {} bytes is not whole records",
-            path.display(),
-            map.len()
-        )));
-    }
-    Ok(map)
+    unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::io("map", path, e))
 }
 
-/// Spilled items in key order, mapped by `f`. A spill is a concatenation of runs in key order,
-/// one per flush of a worker, and each flush holds points of one work unit, a range of one
-/// source's points: so the runs cover disjoint key ranges, and putting them in order of first
-/// key orders every item, with no per-item sort ([`disjoint_runs`] finds them). Input too
-/// interleaved for that is sorted key by key. Keys are unique, so either way there is one order.
-/// `release` is called with parts of `items` that are no longer read.
-fn in_key_order<T: Sync, U: Copy + Send + Sync + bytemuck::Zeroable>(
-    items: &[T],
-    key: impl Fn(&T) -> u64 + Sync,
-    f: impl Fn(&T) -> U + Sync,
-    release: impl Fn(&[T]) + Sync,
-) -> Vec<U> {
-    match disjoint_runs(items, &key, &release) {
-        Some(runs) => {
-            let mut out = vec![U::zeroed(); items.len()];
-            let mut rest = &mut out[..];
-            let mut parts = Vec::with_capacity(runs.len());
-            for r in runs {
-                let (part, tail) = rest.split_at_mut(r.len());
-                parts.push((r, part));
-                rest = tail;
-            }
-            let copy = |(r, part): (std::ops::Range<usize>, &mut [U])| {
-                for (o, i) in part.iter_mut().zip(&items[r.clone()]) {
-                    *o = f(i);
-                }
-                release(&items[r]);
-            };
-            if items.len() > 1 << 16 {
-                parts.into_par_iter().for_each(copy);
-            } else {
-                parts.into_iter().for_each(copy);
-            }
-            out
-        }
-        None => {
-            tracing::debug!("{} spilled items in no few runs: sorting them", items.len());
-            let mut order: Vec<(u64, u32)> = items
-                .iter()
-                .enumerate()
-                .map(|(i, k)| (key(k), i as u32))
-                .collect();
-            order.par_sort_unstable_by_key(|o| o.0);
-            order.iter().map(|o| f(&items[o.1 as usize])).collect()
-        }
-    }
-}
-
-/// Ranges of `items` whose keys ascend, ordered by first key and covering disjoint key
-/// ranges, if there are few of them. Starts from the maximal ascending runs; where one overlaps
-/// the next (two flushes appended one after the other can form one ascending run with a gap
-/// that a later flush fills), it is cut at the next one's first key, until none overlaps.
-fn disjoint_runs<T>(
-    items: &[T],
-    key: impl Fn(&T) -> u64,
-    release: impl Fn(&[T]),
-) -> Option<Vec<std::ops::Range<usize>>> {
-    type Run = std::ops::Range<usize>;
-    const BLOCK: usize = 1 << 16;
-    let mut runs: Vec<Run> = Vec::new();
-    let mut start = 0;
-    for i in 1..items.len() {
-        if key(&items[i]) <= key(&items[i - 1]) {
-            runs.push(start..i);
-            start = i;
-        }
-        if i % BLOCK == 0 {
-            release(&items[i - BLOCK..i]);
-        }
-    }
-    if !items.is_empty() {
-        runs.push(start..items.len());
-    }
-    // Beyond this many pieces, sorting every key is as cheap (and input this disordered is
-    // not what binning writes).
-    let most = (items.len() / 64).max(64);
-    loop {
-        runs.sort_unstable_by_key(|r| key(&items[r.start]));
-        let mut cut: Vec<Run> = Vec::with_capacity(runs.len());
-        for (i, r) in runs.iter().enumerate() {
-            let next = runs.get(i + 1).map(|n| key(&items[n.start]));
-            match next {
-                Some(f) if key(&items[r.end - 1]) > f => {
-                    let at = r.start + items[r.clone()].partition_point(|x| key(x) < f);
-                    cut.extend(
-                        [r.start..at, at..r.end]
-                            .into_iter()
-                            .filter(|p| !p.is_empty()),
-                    );
-                }
-                _ => cut.push(r.clone()),
-            }
-        }
-        if cut.len() == runs.len() {
-            return Some(runs);
-        }
-        if cut.len() > most {
-            return None;
-        }
-        runs = cut;
-    }
-}
-
-/// Records handed on per block (112 KiB: the copy stays in cache).
+/// Records handed on per block (112 KiB: each block stays in cache while it is bounded,
+/// digested and written).
 const BLOCK: usize = 4096;
 
-/// A tile's records in key order.
-enum Ordered<'a> {
-    /// The spill's runs, in order: read in place, block by block, never copied whole.
-    Runs(&'a [SpillRecord], Vec<std::ops::Range<usize>>),
-    /// Sorted copies (a tile with normals, or runs too interleaved), and the normals in the
-    /// same order.
-    Sorted(Vec<PointRecord>, Option<Vec<[f32; 3]>>),
+/// A tile's records in key order: its spill's runs, sorted, read in place.
+struct Ordered<'a> {
+    runs: Vec<Run<'a>>,
+    count: usize,
+    /// The normal of every record (zero for those without one), if any record has one.
+    normals: Option<Vec<[f32; 3]>>,
 }
 
 impl Ordered<'_> {
     fn len(&self) -> usize {
-        match self {
-            Ordered::Runs(recs, _) => recs.len(),
-            Ordered::Sorted(recs, _) => recs.len(),
-        }
+        self.count
     }
 
     fn normals(&self) -> Option<&[[f32; 3]]> {
-        match self {
-            Ordered::Runs(..) => None,
-            Ordered::Sorted(_, normals) => normals.as_deref(),
-        }
+        self.normals.as_deref()
     }
 
     /// Calls `f` with the records in key order, a block at a time; `release` gets each run of
@@ -279,90 +154,59 @@ impl Ordered<'_> {
         release: &(dyn Fn(&[u8]) + Sync),
         mut f: impl FnMut(&[PointRecord]) -> Result<()>,
     ) -> Result<()> {
-        match self {
-            Ordered::Runs(recs, runs) => {
-                let mut block = Vec::with_capacity(BLOCK);
-                for r in runs {
-                    for part in recs[r.clone()].chunks(BLOCK) {
-                        block.clear();
-                        block.extend(part.iter().map(|s| s.rec));
-                        f(&block)?;
-                    }
-                    release(bytemuck::cast_slice(&recs[r.clone()]));
-                }
-                Ok(())
-            }
-            Ordered::Sorted(recs, _) => recs.chunks(BLOCK).try_for_each(f),
+        for r in &self.runs {
+            r.records.chunks(BLOCK).try_for_each(&mut f)?;
+            release(r.bytes);
         }
+        Ok(())
     }
 }
 
-/// A spill's records in sequence order, and the normals spill (if any) with them. Without
-/// normals (LAS/LAZ) the spill's runs are read in place, so finalising a tile needs no memory
-/// in proportion to its points: `release` drops each part of the mapping once read.
-fn ordered<'a>(
-    map: &'a [u8],
-    normals_map: Option<&[u8]>,
-    release: &(dyn Fn(&[u8]) + Sync),
-) -> Result<Ordered<'a>> {
-    let recs: &[SpillRecord] = bytemuck::try_cast_slice(map)
-        .map_err(|e| Error::Internal(format!("spill mapping: {e}")))?;
-    if recs.len() > u32::MAX as usize {
+/// The runs of a tile's spill (see [`RunHeader`]) in key order, and the normals in the same
+/// order if any run has some. The records stay in the mapping: finalising a tile needs no
+/// memory in proportion to its points (but for normals).
+fn ordered<'a>(map: &'a [u8], path: &Path) -> Result<Ordered<'a>> {
+    let internal = |m: String| Error::Internal(format!("{}: {m}", path.display()));
+    let mut runs = runs(map).map_err(internal)?;
+    runs.sort_unstable_by_key(|r| r.first);
+    if runs.windows(2).any(|w| w[0].first == w[1].first) {
+        return Err(internal("two runs start at the same point".into()));
+    }
+    let count: usize = runs.iter().map(|r| r.records.len()).sum();
+    if count > u32::MAX as usize {
         return Err(Error::Input(format!(
-            "a tile holds {} points, more than 4.29 billion; use smaller tiles",
-            recs.len()
+            "a tile holds {count} points, more than 4.29 billion; use smaller tiles"
         )));
     }
-    let key = |r: &SpillRecord| seq_of(r.seq);
-    let release_recs = |part: &[SpillRecord]| release(bytemuck::cast_slice(part));
-    if normals_map.is_none() {
-        if let Some(runs) = disjoint_runs(recs, key, release_recs) {
-            return Ok(Ordered::Runs(recs, runs));
+    let normals = if runs.iter().any(|r| !r.normals.is_empty()) {
+        let mut out = Vec::with_capacity(count);
+        for r in &runs {
+            let mut next = r.normals.iter();
+            for rec in r.records {
+                let n = if rec.flags & FLAG_HAS_NORMAL != 0 {
+                    *next.next().ok_or_else(|| {
+                        internal("a run holds fewer normals than flagged points".into())
+                    })?
+                } else {
+                    [0.0; 3]
+                };
+                out.push(n);
+            }
+            if next.next().is_some() {
+                return Err(internal(
+                    "a run holds more normals than flagged points".into(),
+                ));
+            }
         }
-    }
-    let records = in_key_order(recs, key, |r| r.rec, release_recs);
-    let normals = match normals_map {
-        Some(m) => {
-            let spilled: &[SpillNormal] = bytemuck::try_cast_slice(m)
-                .map_err(|e| Error::Internal(format!("normals spill mapping: {e}")))?;
-            Some(normals_in_order(&records, spilled, release)?)
-        }
-        None => None,
+        Some(out)
+    } else {
+        None
     };
-    Ok(Ordered::Sorted(records, normals))
-}
-
-/// The normal of every record in order (zero for those without one), from the spilled
-/// normals, which are those of the records flagged [`FLAG_HAS_NORMAL`], in any order.
-fn normals_in_order(
-    records: &[PointRecord],
-    spilled: &[SpillNormal],
-    release: &(dyn Fn(&[u8]) + Sync),
-) -> Result<Vec<[f32; 3]>> {
-    let sorted = in_key_order(
-        spilled,
-        |n| seq_of(n.seq),
-        |n| n.normal,
-        |part| release(bytemuck::cast_slice(part)),
-    );
-    let mut next = sorted.into_iter();
-    let mut out = Vec::with_capacity(records.len());
-    for r in records {
-        if r.flags & FLAG_HAS_NORMAL != 0 {
-            let n = next.next().ok_or_else(|| {
-                Error::Internal("normals spill holds fewer normals than flagged points".into())
-            })?;
-            out.push(n);
-        } else {
-            out.push([0.0; 3]);
-        }
-    }
-    if next.next().is_some() {
-        return Err(Error::Internal(
-            "normals spill holds more normals than flagged points".into(),
-        ));
-    }
-    Ok(out)
+    Ok(Ordered {
+        runs,
+        count,
+        normals,
+    })
 }
 
 /// Writes one tile's chunk (returned pending), or finds it already written, in one pass over
@@ -503,7 +347,7 @@ impl LocalBounds {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::bins::seq_words;
+    use crate::ingest::bins::{seq, RunHeader};
 
     fn rec(x: f32, normal: bool) -> PointRecord {
         PointRecord {
@@ -513,110 +357,94 @@ mod tests {
         }
     }
 
-    /// Two spilled runs (as two workers' flushes leave them), points with and without normals
-    /// mixed: records come out in key order, each with its own normal, zero for the others.
+    /// Reads the spill of tile 0 as the store does: (positions' x, normals' x if any).
+    fn read(dir: &SpillDir) -> Result<(Vec<f32>, Option<Vec<f32>>)> {
+        let map = map_spill(&dir.path(0))?;
+        let o = ordered(&map, &dir.path(0))?;
+        let mut xs = Vec::new();
+        o.blocks(&|part| release_pages(&map, part), |b| {
+            xs.extend(b.iter().map(|r| r.pos[0]));
+            Ok(())
+        })?;
+        assert_eq!(o.len(), xs.len());
+        Ok((xs, o.normals().map(|n| n.iter().map(|v| v[0]).collect())))
+    }
+
+    /// Runs appended out of order (as two workers' flushes leave them), points with and
+    /// without normals mixed: records come out in key order, each with its own normal, zero
+    /// for the others; without normals the same order.
     #[test]
     fn records_and_their_normals_come_out_in_key_order() {
-        // (key, has normal), in spill order: run 1 is keys 10..13, run 2 keys 0..3.
-        let spilled = [
-            (10, true),
-            (11, false),
-            (12, true),
-            (0, false),
-            (1, true),
-            (2, true),
-        ];
-        let recs: Vec<SpillRecord> = spilled
-            .iter()
-            .map(|&(k, n)| SpillRecord {
-                seq: seq_words(k | 1 << 40),
-                rec: rec(k as f32, n),
-            })
-            .collect();
-        // Normals spill in its own order: by run, but the runs swapped.
-        let normals: Vec<SpillNormal> = [1u64, 2, 10, 12]
-            .iter()
-            .map(|&k| SpillNormal {
-                seq: seq_words(k | 1 << 40),
-                normal: [k as f32, 0.0, 1.0],
-            })
-            .collect();
-        let read = |recs: &[SpillRecord], normals: Option<&[SpillNormal]>| {
-            let o = ordered(
-                bytemuck::cast_slice(recs),
-                normals.map(bytemuck::cast_slice),
-                &|_| {},
-            )?;
-            let mut xs = Vec::new();
-            o.blocks(&|_| {}, |b| {
-                xs.extend(b.iter().map(|r| r.pos[0]));
-                Ok(())
-            })?;
-            Ok::<_, Error>((xs, o.normals().map(|n| n.to_vec())))
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = SpillDir::create(tmp.path()).unwrap();
+        // (key, has normal) per run, in spill order: keys 10..13, then 0..3.
+        let append = |keys: &[(u64, bool)], with_normals: bool| {
+            let recs: Vec<PointRecord> = keys.iter().map(|&(k, n)| rec(k as f32, n)).collect();
+            let normals: Vec<[f32; 3]> = keys
+                .iter()
+                .filter(|k| with_normals && k.1)
+                .map(|&(k, _)| [k as f32, 0.0, 1.0])
+                .collect();
+            dir.append(0, seq(1, keys[0].0), recs.iter(), &normals, || {})
+                .unwrap();
         };
-        let (xs, ns) = read(&recs, Some(&normals)).unwrap();
-        let ns = ns.unwrap();
+        append(&[(10, true), (11, false), (12, true)], true);
+        append(&[(0, false), (1, true), (2, true)], true);
+        let (xs, ns) = read(&dir).unwrap();
         assert_eq!(xs, [0.0, 1.0, 2.0, 10.0, 11.0, 12.0]);
-        let nx: Vec<f32> = ns.iter().map(|n| n[0]).collect();
-        assert_eq!(nx, [0.0, 1.0, 2.0, 10.0, 0.0, 12.0]);
-        assert_eq!(ns[1][2], 1.0);
-        assert_eq!(ns[4], [0.0; 3]);
-        // Without normals, the runs are read in place, in the same order.
-        let (xs, ns) = read(&recs, None).unwrap();
-        assert_eq!(xs, [0.0, 1.0, 2.0, 10.0, 11.0, 12.0]);
+        assert_eq!(ns.unwrap(), [0.0, 1.0, 2.0, 10.0, 0.0, 12.0]);
+
+        let dir = SpillDir::create(&tmp.path().join("plain")).unwrap();
+        let append = |keys: std::ops::Range<u64>| {
+            let recs: Vec<PointRecord> = keys.clone().map(|k| rec(k as f32, false)).collect();
+            dir.append(0, seq(1, keys.start), recs.iter(), &[], || {})
+                .unwrap();
+        };
+        for r in [20..25, 0..7, 10..12, 7..9] {
+            append(r);
+        }
+        let (xs, ns) = read(&dir).unwrap();
+        let want: Vec<f32> = [0..12, 20..25]
+            .into_iter()
+            .flatten()
+            .filter(|&k| k != 9)
+            .map(|k| k as f32)
+            .collect();
+        assert_eq!(xs, want);
         assert!(ns.is_none());
-        // A normal missing or extra is an internal error, not a shifted normal.
-        assert!(read(&recs, Some(&normals[..3])).is_err());
-        let mut extra = normals.clone();
-        extra.push(normals[0]);
-        let long = read(&recs, Some(&extra));
-        assert!(long.is_err());
     }
 
-    /// Runs covering disjoint key ranges, spilled in any order (and appended so that two
-    /// form one ascending run around a third), come out in key order by moving whole runs;
-    /// keys too interleaved for that are sorted one by one; all give a full sort's order.
+    /// A run whose normals do not match its flagged points, or two runs starting at the same
+    /// point, are internal errors, not shifted normals or a guessed order.
     #[test]
-    fn items_come_out_in_key_order_whether_runs_are_disjoint_or_not() {
-        let sorted = |keys: &[u64]| {
-            let mut k = keys.to_vec();
-            k.sort_unstable();
-            k
+    fn inconsistent_runs_are_errors() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = SpillDir::create(tmp.path()).unwrap();
+        let recs = [rec(0.0, true), rec(1.0, true)];
+        dir.append(0, seq(1, 0), recs.iter(), &[[1.0; 3]], || {})
+            .unwrap();
+        assert!(matches!(read(&dir), Err(Error::Internal(_))));
+        let dir = SpillDir::create(&tmp.path().join("more")).unwrap();
+        dir.append(0, seq(1, 0), recs[..1].iter(), &[[1.0; 3]; 2], || {})
+            .unwrap();
+        assert!(matches!(read(&dir), Err(Error::Internal(_))));
+        let dir = SpillDir::create(&tmp.path().join("twice")).unwrap();
+        for _ in 0..2 {
+            dir.append(0, seq(1, 0), recs.iter(), &[[1.0; 3]; 2], || {})
+                .unwrap();
+        }
+        assert!(matches!(read(&dir), Err(Error::Internal(_))));
+    }
+
+    #[test]
+    fn run_headers_keep_records_aligned() {
+        assert_eq!(std::mem::size_of::<RunHeader>(), 16);
+        assert_eq!(std::mem::size_of::<PointRecord>(), 28);
+        let h = RunHeader {
+            first: [0x89ab_cdef, 0x0123_4567],
+            count: 0,
+            normals: 0,
         };
-        let disjoint: Vec<u64> = [20..25, 0..7, 10..12, 7..9].into_iter().flatten().collect();
-        assert!(disjoint_runs(&disjoint, |&k| k, |_| {}).is_some());
-        assert_eq!(
-            in_key_order(&disjoint, |&k| k, |&k| k, |_| {}),
-            sorted(&disjoint)
-        );
-        // Runs that interleave are cut where the next begins.
-        let overlapping: Vec<u64> = [0u64, 4, 8, 1, 5, 9, 2].to_vec();
-        assert!(disjoint_runs(&overlapping, |&k| k, |_| {}).is_some());
-        assert_eq!(
-            in_key_order(&overlapping, |&k| k, |&k| k, |_| {}),
-            sorted(&overlapping)
-        );
-        // Too many pieces: every key is sorted.
-        let interleaved: Vec<u64> = (0..5000u64)
-            .map(|i| 2 * i)
-            .chain((0..5000).map(|i| 2 * i + 1))
-            .collect();
-        assert!(disjoint_runs(&interleaved, |&k| k, |_| {}).is_none());
-        assert_eq!(
-            in_key_order(&interleaved, |&k| k, |&k| k, |_| {}),
-            sorted(&interleaved)
-        );
-        // Large enough for the parallel copy.
-        let big: Vec<u64> = (1u64 << 17..1 << 18).chain(0..1 << 17).collect();
-        assert_eq!(in_key_order(&big, |&k| k, |&k| k, |_| {}), sorted(&big));
-        assert!(in_key_order(&[] as &[u64], |&k| k, |&k| k, |_| {}).is_empty());
-    }
-
-    #[test]
-    fn spill_records_pack_without_padding() {
-        assert_eq!(std::mem::size_of::<SpillRecord>(), 36);
-        assert_eq!(std::mem::size_of::<SpillNormal>(), 20);
-        let k = 0x0123_4567_89ab_cdef;
-        assert_eq!(crate::ingest::bins::seq_of(seq_words(k)), k);
+        assert_eq!(h.first_seq(), 0x0123_4567_89ab_cdef);
     }
 }
