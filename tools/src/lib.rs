@@ -149,10 +149,14 @@ pub fn run_build(dir: &Path) -> anyhow::Result<(f64, serde_json::Value)> {
 }
 
 /// Runs `citytile <command> region.toml --json --quiet` in `dir` (the release binary of this
-/// workspace) and returns the wall time (s) and the JSON summary.
+/// workspace, or `$CITYTILE_BIN` for an A/B comparison of two builds) and returns the wall
+/// time (s) and the JSON summary.
 pub fn run_citytile(dir: &Path, command: &str) -> anyhow::Result<(f64, serde_json::Value)> {
     use anyhow::Context;
-    let bin = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/citytile");
+    let bin = std::env::var_os("CITYTILE_BIN").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/citytile"),
+        std::path::PathBuf::from,
+    );
     let t = std::time::Instant::now();
     let out = std::process::Command::new(bin)
         .args([command, "region.toml", "--json", "--quiet"])

@@ -4,7 +4,7 @@
 //!   ranges and the same thread pool as the ingest (the reference);
 //! - `citytile ingest` (a child process, all cores): points/s and peak RSS;
 //!
-//! Raw decode and ingest alternate three times per dataset; it prints the median ingest /
+//! Raw decode and ingest alternate five times per dataset; it prints the median ingest /
 //! raw-decode ratio with every round's (target ≥ 0.7), and peak RSS 20M / 2M (target ≤ 1.2).
 //!
 //! Run: `cargo run --release -p citytile-tools --bin bench_ingest` (data go to tools/data/).
@@ -135,7 +135,7 @@ fn durable_write(stored: u64) -> anyhow::Result<(f64, u64)> {
 }
 
 /// Rounds of raw decode + ingest per dataset.
-const ROUNDS: usize = 3;
+const ROUNDS: usize = 5;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
