@@ -64,6 +64,11 @@ struct Row {
     ingest: f64,
     /// ingest / raw decode of each round.
     ratios: Vec<f64>,
+    /// LAS only: ingest / the least time for the raw decode and for writing and fsyncing the
+    /// chunk bytes, overlapped, of each round.
+    durable_ratios: Vec<f64>,
+    /// LAS only: seconds to write and fsync the chunk bytes alone, each round.
+    durable_secs: Vec<f64>,
     rss: u64,
     /// Points in the chunk store (skirts store some twice).
     stored: u64,
@@ -81,6 +86,7 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
     // Raw decode and ingest alternate, ROUNDS times: this machine's speed drifts by ±20%
     // over minutes, and each ratio compares two runs a few seconds apart.
     let (mut raws, mut ingests, mut ratios, mut rss, mut stored) = (vec![], vec![], vec![], 0, 0);
+    let (mut durable_ratios, mut durable_secs) = (vec![], vec![]);
     for _ in 0..ROUNDS {
         let t = Instant::now();
         let n2 = citytile_tools::raw_decode(&data, UNIT)?;
@@ -91,6 +97,15 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
         ingests.push(ingest);
         ratios.push(ingest / raw);
         rss = rss.max(peak);
+        if !compressed {
+            // The least any ingest of these points must do: decode them, and get the chunk
+            // bytes durably to disk (measured now: this disk's speed drifts too), the two
+            // overlapping perfectly.
+            let (secs, _) = durable_write(kept)?;
+            let least = n as f64 / (n as f64 / raw).max(secs);
+            durable_ratios.push(ingest / least);
+            durable_secs.push(secs);
+        }
     }
     Ok(Row {
         name: format!(
@@ -108,6 +123,8 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
         raw: median(raws),
         ingest: median(ingests),
         ratios,
+        durable_ratios,
+        durable_secs,
         rss,
         stored,
     })
@@ -197,20 +214,25 @@ fn main() -> anyhow::Result<()> {
     }
     println!();
     // What uncompressed LAS is up against: its raw decode is a memory copy, while an ingest
-    // must at least write its chunks durably. The 20M LAS set's chunk bytes, written and fsynced
-    // alone, give a ceiling on its ratio whatever the CPU work.
-    let las = &rows[1];
-    let (secs, bytes) = durable_write(las.stored)?;
-    let floor = las.points as f64 / secs;
-    println!(
-        "writing {}'s chunk bytes ({:.0} MB) and fsyncing them alone: {:.2} s = {:.1} M points/s, \
-         a ceiling of {:.2}× its raw decode\n",
-        las.name,
-        bytes as f64 / 1e6,
-        secs,
-        floor / 1e6,
-        floor / las.raw
-    );
+    // must at least write its chunks durably. Against decoding and writing and fsyncing the
+    // same chunk bytes alone, perfectly overlapped (the least any ingest must do), by round:
+    for r in rows.iter().filter(|r| !r.durable_ratios.is_empty()) {
+        let all: Vec<String> = r.durable_ratios.iter().map(|x| format!("{x:.2}")).collect();
+        let secs = median(r.durable_secs.clone());
+        println!(
+            "{}: writing its chunk bytes ({:.0} MB) and fsyncing them alone: {:.2} s (median), \
+             {:.1} M points/s, a ceiling of {:.2}× its raw decode; ingest / the slower of raw \
+             decode and that write: {:.2} (median; {})",
+            r.name,
+            r.stored as f64 * 28.0 / 1e6,
+            secs,
+            r.points as f64 / secs / 1e6,
+            r.points as f64 / secs / r.raw,
+            median(r.durable_ratios.clone()),
+            all.join(" ")
+        );
+    }
+    println!();
     for pair in rows.chunks(2) {
         println!(
             "peak RSS {} / {}: {:.2} (target ≤ 1.2)",
