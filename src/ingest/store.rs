@@ -1,4 +1,4 @@
-//! From spill files to the chunk store: sort each tile's points into their defined order, write
+//! From spill files to the chunk store: put each tile's points in their defined order, write
 //! the chunk file (named by its content digest, so an unchanged tile is not rewritten and an
 //! interrupted ingest never touches a file the current manifest uses), then the manifest.
 
@@ -47,7 +47,7 @@ impl Budget {
 /// A finalised tile: its manifest entry and, if its chunk is new, the file on its way to disk.
 pub type Finalised = (TileEntry, Option<PendingFile>);
 
-/// Sorts a tile's spill into its chunk file, within the memory budget. The spill file stays
+/// Writes a tile's spill, its runs in order, into its chunk file, within the memory budget. The spill file stays
 /// (the tile may receive more points if a source's header understated its bounds).
 /// `mark` runs under the tile's spill lock just before the spill is read.
 pub fn finalise_tile(

@@ -100,8 +100,20 @@ pub fn scale_fixture(
 }
 
 /// Reads every point of every LAS/LAZ file in `dir` with the `las` crate and discards it,
-/// in ranges of `unit` points spread over the current rayon pool: the raw decode rate.
+/// in ranges of `unit` points spread over the current rayon pool: the raw decode rate. The
+/// points go into the crate's `PointData` (for LAZ, every field decompressed; for LAS, a copy
+/// of the records) and their x is summed.
 pub fn raw_decode(dir: &Path, unit: u64) -> anyhow::Result<u64> {
+    decode(dir, unit, false)
+}
+
+/// Like [`raw_decode`], but every field of every point is decoded, as a `las::Point` each
+/// (`PointData::points`).
+pub fn raw_decode_points(dir: &Path, unit: u64) -> anyhow::Result<u64> {
+    decode(dir, unit, true)
+}
+
+fn decode(dir: &Path, unit: u64, rows: bool) -> anyhow::Result<u64> {
     use rayon::prelude::*;
     let mut files: Vec<_> = std::fs::read_dir(dir)?
         .map(|e| e.map(|e| e.path()))
@@ -132,7 +144,14 @@ pub fn raw_decode(dir: &Path, unit: u64) -> anyhow::Result<u64> {
                 if n == 0 {
                     break;
                 }
-                sum += pd.x().sum::<f64>();
+                if rows {
+                    for p in pd.points() {
+                        let p = p?;
+                        sum += p.x + p.gps_time.unwrap_or(0.0) + f64::from(p.intensity);
+                    }
+                } else {
+                    sum += pd.x().sum::<f64>();
+                }
                 left -= n;
             }
             std::hint::black_box(sum);

@@ -64,11 +64,15 @@ struct Row {
     ingest: f64,
     /// ingest / raw decode of each round.
     ratios: Vec<f64>,
+    /// Ingest points/s of each round.
+    ingests: Vec<f64>,
     /// LAS only: ingest / the least time for the raw decode and for writing and fsyncing the
     /// chunk bytes, overlapped, of each round.
     durable_ratios: Vec<f64>,
     /// LAS only: seconds to write and fsync the chunk bytes alone, each round.
     durable_secs: Vec<f64>,
+    /// LAS only: every field of every point decoded (`las::Point`s), points/s, each round.
+    rows: Vec<f64>,
     rss: u64,
     /// Points in the chunk store (skirts store some twice).
     stored: u64,
@@ -86,7 +90,7 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
     // Raw decode and ingest alternate, ROUNDS times: this machine's speed drifts by ±20%
     // over minutes, and each ratio compares two runs a few seconds apart.
     let (mut raws, mut ingests, mut ratios, mut rss, mut stored) = (vec![], vec![], vec![], 0, 0);
-    let (mut durable_ratios, mut durable_secs) = (vec![], vec![]);
+    let (mut durable_ratios, mut durable_secs, mut rows) = (vec![], vec![], vec![]);
     for _ in 0..ROUNDS {
         let t = Instant::now();
         let n2 = citytile_tools::raw_decode(&data, UNIT)?;
@@ -105,6 +109,9 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
             let least = n as f64 / (n as f64 / raw).max(secs);
             durable_ratios.push(ingest / least);
             durable_secs.push(secs);
+            let t = Instant::now();
+            let n3 = citytile_tools::raw_decode_points(&data, UNIT)?;
+            rows.push(n3 as f64 / t.elapsed().as_secs_f64());
         }
     }
     Ok(Row {
@@ -121,10 +128,12 @@ fn measure(copies: usize, layout: Layout, compressed: bool) -> anyhow::Result<Ro
         points: n,
         raw_1t,
         raw: median(raws),
-        ingest: median(ingests),
+        ingest: median(ingests.clone()),
+        ingests,
         ratios,
         durable_ratios,
         durable_secs,
+        rows,
         rss,
         stored,
     })
@@ -229,6 +238,16 @@ fn main() -> anyhow::Result<()> {
             r.points as f64 / secs / 1e6,
             r.points as f64 / secs / r.raw,
             median(r.durable_ratios.clone()),
+            all.join(" ")
+        );
+        let ratios: Vec<f64> = r.rows.iter().zip(&r.ingests).map(|(d, i)| i / d).collect();
+        let all: Vec<String> = ratios.iter().map(|x| format!("{x:.2}")).collect();
+        println!(
+            "{}: every field of every point decoded (las::Point): {:.1} M points/s (median); \
+             ingest / that: {:.2} (median; {})",
+            r.name,
+            median(r.rows.clone()) / 1e6,
+            median(ratios.clone()),
             all.join(" ")
         );
     }
