@@ -86,8 +86,8 @@ pub fn html(name: &str, r: &BuildReport) -> String {
             "LOD",
             l.seconds,
             format!(
-                "{} levels, {} nodes built, {} reused; root error {:.2} m",
-                l.levels, l.built, l.reused, l.root_error
+                "leaves {} → {} faces (largest deviation {:.3} m); {} levels, {} nodes built, {} reused; root error {:.2} m",
+                l.leaf_faces[0], l.leaf_faces[1], l.leaf_error, l.levels, l.built, l.reused, l.root_error
             ),
         );
     }

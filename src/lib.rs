@@ -33,6 +33,7 @@ pub mod remote;
 pub mod report_image;
 pub mod seams;
 pub mod serve;
+pub mod simplify;
 pub mod skirts;
 pub mod texture;
 pub mod tiles3d;

@@ -35,6 +35,7 @@ use crate::mesh::distance::TriangleGrid;
 use crate::mesh::{ply, Mesh, INTERMEDIATE_EXT};
 use crate::meshing::{MeshIndex, WorldGrid};
 use crate::plan::Plan;
+use crate::simplify::to_budget;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -43,7 +44,7 @@ use std::path::{Path, PathBuf};
 use tiling::{QuadKey, TileKey};
 
 /// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 5;
+pub const LOD_VERSION: u32 = 6;
 
 /// A leaf gets a proxy only above this many times the budget; below, it enters its parent
 /// itself. Simplifying costs about its input size, so with a proxy a clean build pays for the
@@ -74,6 +75,10 @@ pub struct LodOptions {
     pub metric: ErrorMetric,
     /// How a leaf enters its parent.
     pub method: ProxyMethod,
+    /// `[mesh] simplify_error`: the error bound (m) of the published leaves.
+    pub leaf_error: f64,
+    /// `[mesh] vegetation_error`: the bound (m) where the nearest point is vegetation.
+    pub vegetation_error: f64,
 }
 
 /// How a full-resolution tile enters its parent (`[lod] method`).
@@ -126,11 +131,38 @@ impl LodOptions {
             }
             v => v.as_ref().map(|v| *v.get_ref()),
         };
+        let bound = |e: &toml::Spanned<f64>, key: &str, default: f64| {
+            let v = *e.get_ref();
+            if v.is_finite() && v > 0.0 {
+                Ok(v)
+            } else {
+                Err(region.error_at(
+                    e,
+                    format!(
+                        "[mesh] {key} must be a distance > 0 in metres (an error bound of the \
+                         published leaves; default {default})"
+                    ),
+                ))
+            }
+        };
+        let m = &region.file.mesh;
+        let leaf_error = bound(
+            &m.simplify_error,
+            "simplify_error",
+            crate::config::DEFAULT_SIMPLIFY_ERROR,
+        )?;
+        let vegetation_error = bound(
+            &m.vegetation_error,
+            "vegetation_error",
+            crate::config::DEFAULT_VEGETATION_ERROR,
+        )?;
         Ok(LodOptions {
             triangles,
             levels,
             metric,
             method,
+            leaf_error,
+            vegetation_error,
         })
     }
 }
@@ -158,6 +190,17 @@ pub struct LodNode {
     /// `[lod] method = "extract"`.
     #[serde(default)]
     pub skirt: f64,
+    /// Leaves: the measured deviation (m, under `[lod] error_metric`) of the published leaf
+    /// from the stitched tile it was simplified from. Not in `error`, which 3D Tiles defines
+    /// against a tile's children (a leaf has none, so 0); 0 above the leaves.
+    #[serde(default)]
+    pub simplification: f64,
+    /// Leaves: faces of the stitched tile before simplification; 0 above the leaves.
+    #[serde(default)]
+    pub stitched_faces: usize,
+    /// Leaves: digest of the stitched tile (`meshes/index.json`); empty above the leaves.
+    #[serde(default)]
+    pub stitched_digest: String,
 }
 
 /// `lod/index.json`.
@@ -222,6 +265,12 @@ pub struct LodSummary {
     pub triangles: [usize; 2],
     /// Root geometric error (m).
     pub root_error: f64,
+    /// Leaf faces: stitched, published (simplified).
+    pub leaf_faces: [usize; 2],
+    /// Largest measured deviation of a published leaf from its stitched tile (m).
+    pub leaf_error: f64,
+    /// Leaves simplified now (the others were reused).
+    pub leaves_built: usize,
     /// Wall time (s).
     pub seconds: f64,
 }
@@ -253,31 +302,28 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         })
         .unwrap_or_default();
 
-    // Leaves: bounds from the mesh, or from the last build when the mesh has not changed.
+    // Leaves: the stitched tiles simplified to `[mesh] simplify_error`, reused while the
+    // tile and the bound are unchanged.
+    pb.set_length(meshes.tiles.len() as u64);
+    pb.set_position(0);
+    pb.set_message("simplifying leaves");
+    let chunks: HashMap<String, String> =
+        tiling::manifest::Manifest::load(&plan.store_dir().join("manifest.json"))
+            .map(|m| {
+                m.tiles
+                    .into_iter()
+                    .map(|t| (t.key.to_string(), t.file))
+                    .collect()
+            })
+            .unwrap_or_default();
     let mut nodes: Vec<LodNode> = meshes
         .tiles
         .par_iter()
         .map(|e| {
-            let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
-            let file = format!("meshes/{}", e.file);
-            if let Some(prev) = old.get(&key) {
-                if prev.digest == e.digest && prev.file == file {
-                    return Ok(prev.clone());
-                }
-            }
-            let m = read_mesh(&plan.out_dir.join(&file))?;
-            let (min, max) = m.bounds();
-            Ok(LodNode {
-                key,
-                file,
-                digest: e.digest.clone(),
-                error: 0.0,
-                faces: m.faces.len(),
-                min,
-                max,
-                children: Vec::new(),
-                skirt: 0.0,
-            })
+            let chunk = chunks.get(&e.key).map(String::as_str);
+            let r = make_leaf(plan, world, &dir, e, chunk, opts, &old);
+            pb.inc(1);
+            r
         })
         .collect::<Result<_>>()?;
     nodes.sort_by_key(|n| (n.key.j, n.key.i));
@@ -285,6 +331,14 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         triangles: [usize::MAX, 0],
         ..LodSummary::default()
     };
+    for n in &nodes {
+        summary.leaf_faces[0] += n.stitched_faces;
+        summary.leaf_faces[1] += n.faces;
+        summary.leaf_error = summary.leaf_error.max(n.simplification);
+        if old.get(&n.key).is_none_or(|p| p.digest != n.digest) {
+            summary.leaves_built += 1;
+        }
+    }
     let mut settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
     let extracted: HashMap<QuadKey, (String, usize)> = match opts.method {
         ProxyMethod::Simplify => HashMap::new(),
@@ -493,86 +547,6 @@ pub fn border_planes(plan: &Plan, world: &WorldGrid, key: QuadKey) -> [[f64; 2];
     ]
 }
 
-/// Simplifies `mesh` to about `target` faces with the vertices on `planes` locked; also
-/// returns meshoptimizer's estimate of the deviation (m), logged beside the measured error.
-/// (It is no substitute: on the 2M-point scaled fixture it put the root at 1.4 m where the
-/// measured largest deviation is 25 m.)
-pub fn simplify(mesh: &Mesh, planes: [[f64; 2]; 2], target: usize) -> (Mesh, f64) {
-    if mesh.faces.len() <= target {
-        return (mesh.clone(), 0.0);
-    }
-    let (lo, hi) = mesh.bounds();
-    let c: [f64; 3] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
-    let pos: Vec<[f32; 3]> = mesh
-        .vertices
-        .iter()
-        .map(|v| std::array::from_fn(|a| (v[a] - c[a]) as f32))
-        .collect();
-    let lock: Vec<bool> = mesh
-        .vertices
-        .iter()
-        .map(|v| planes[0].contains(&v[0]) || planes[1].contains(&v[1]))
-        .collect();
-    let idx = weld_equal_positions(&mesh.faces, &pos, &lock);
-    // meshoptimizer does not check the link condition, so a collapse may pinch two sheets
-    // together along an edge (foliage, narrow gaps): about 0.1% of the edges of a Montpellier
-    // node. A pinch is not a crack — every edge keeps faces on both sides — and locking and
-    // re-simplifying around pinches tripled the time without removing them all, so they stay.
-    let mut err = 0.0f32;
-    let out = meshopt::simplify_with_locks_decoder(
-        &idx,
-        &pos,
-        &lock,
-        target * 3,
-        f32::MAX,
-        meshopt::SimplifyOptions::LockBorder | meshopt::SimplifyOptions::ErrorAbsolute,
-        Some(&mut err),
-    );
-    let mut m = Mesh {
-        vertices: mesh.vertices.clone(),
-        faces: out.chunks_exact(3).map(|t| [t[0], t[1], t[2]]).collect(),
-        density: None,
-    };
-    m.compact();
-    (m, f64::from(err))
-}
-
-/// The face indices with unlocked vertices welded to a vertex of equal `pos` (the first
-/// locked one, else the first unlocked one; locked vertices stay, since neighbouring nodes
-/// share them), faces that collapse dropped. meshoptimizer takes f32 positions, in which two
-/// vertices a micrometre apart are one position; marching cubes makes such pairs where a
-/// node's value is within rounding of the iso-value (two crossings at the node), and
-/// meshoptimizer reads equal positions as an attribute seam, which on the Montpellier build
-/// opened a 0.3 m hole in a simplified node. Welding them is the collapse of a zero-length edge.
-fn weld_equal_positions(faces: &[[u32; 3]], pos: &[[f32; 3]], lock: &[bool]) -> Vec<u32> {
-    // `+ 0.0` makes -0.0 and 0.0 one key.
-    let key = |p: &[f32; 3]| p.map(|x| (x + 0.0).to_bits());
-    // Per position: the first locked vertex, else the first unlocked one.
-    let mut first: std::collections::HashMap<[u32; 3], u32> =
-        std::collections::HashMap::with_capacity(pos.len());
-    for (i, p) in pos.iter().enumerate() {
-        let e = first.entry(key(p)).or_insert(i as u32);
-        if lock[i] && !lock[*e as usize] {
-            *e = i as u32;
-        }
-    }
-    let rep: Vec<u32> = (0..pos.len())
-        .map(|i| {
-            if lock[i] {
-                i as u32
-            } else {
-                first[&key(&pos[i])]
-            }
-        })
-        .collect();
-    faces
-        .iter()
-        .map(|f| f.map(|v| rep[v as usize]))
-        .filter(|f| f[0] != f[1] && f[1] != f[2] && f[0] != f[2])
-        .flatten()
-        .collect()
-}
-
 /// The distance between `node` and `children` both ways under `metric`: from every child
 /// vertex to the node's triangles and from every node face centroid to the children's
 /// triangles. Exact, but most points are searched only until a triangle within a floor is
@@ -633,6 +607,97 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
     }
 }
 
+/// A published leaf: the stitched tile `e` simplified to `opts.leaf_error` with its tile
+/// border locked (`lod/leaf_<key>.ply.zst`), its deviation from the tile measured. Reused when
+/// the tile and the bound have not changed.
+fn make_leaf(
+    plan: &Plan,
+    world: &WorldGrid,
+    dir: &Path,
+    e: &crate::meshing::MeshEntry,
+    chunk: Option<&str>,
+    opts: &LodOptions,
+    old: &HashMap<QuadKey, LodNode>,
+) -> Result<LodNode> {
+    let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
+    let text = format!(
+        "{LOD_VERSION} leaf {:?} {:?} {:?} {}",
+        opts.leaf_error, opts.vegetation_error, opts.metric, e.digest
+    );
+    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let name = format!("leaf_{}.{INTERMEDIATE_EXT}", stem(&key));
+    let file = format!("lod/{name}");
+    let path = dir.join(&name);
+    if let Some(prev) = old.get(&key) {
+        if prev.digest == digest && prev.file == file && path.exists() {
+            return Ok(prev.clone());
+        }
+    }
+    let full = read_mesh(&plan.out_dir.join("meshes").join(&e.file))?;
+    let t0 = std::time::Instant::now();
+    let bounds = vertex_bounds(plan, chunk, &full, opts)?;
+    let s = crate::simplify::to_bounds(&full, Some(border_planes(plan, world, key)), &bounds);
+    let t1 = std::time::Instant::now();
+    let simplification = deviation(&s.mesh, &full, opts.metric);
+    tracing::debug!(
+        tile = %e.key,
+        stitched = full.faces.len(),
+        faces = s.mesh.faces.len(),
+        error = simplification,
+        estimate = s.estimate,
+        simplify_s = (t1 - t0).as_secs_f64(),
+        measure_s = t1.elapsed().as_secs_f64(),
+        "leaf simplified"
+    );
+    write_mesh(&path, &s.mesh, &format!("citytile leaf {}", stem(&key)))?;
+    let (min, max) = s.mesh.bounds();
+    Ok(LodNode {
+        key,
+        file,
+        digest,
+        error: 0.0,
+        faces: s.mesh.faces.len(),
+        min,
+        max,
+        children: Vec::new(),
+        skirt: 0.0,
+        simplification,
+        stitched_faces: full.faces.len(),
+        stitched_digest: e.digest.clone(),
+    })
+}
+
+/// Each vertex's error bound: `opts.vegetation_error` where the nearest point of the tile's
+/// chunk (`chunk`, in the store) is vegetation (ASPRS 3–5), `opts.leaf_error` elsewhere.
+fn vertex_bounds(
+    plan: &Plan,
+    chunk: Option<&str>,
+    mesh: &Mesh,
+    opts: &LodOptions,
+) -> Result<Vec<f64>> {
+    let mut bounds = vec![opts.leaf_error; mesh.vertices.len()];
+    let Some(file) = chunk.filter(|_| opts.vegetation_error != opts.leaf_error) else {
+        return Ok(bounds);
+    };
+    let path = plan.store_dir().join("tiles").join(file);
+    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
+    let Some(first) = c.records().first() else {
+        return Ok(bounds);
+    };
+    let o = c.world(first);
+    let local = |p: [f64; 3]| -> [f32; 3] { std::array::from_fn(|a| (p[a] - o[a]) as f32) };
+    let pos: Vec<[f32; 3]> = c.records().iter().map(|r| local(c.world(r))).collect();
+    let tree = crate::normals::PointTree::new(&pos);
+    for (b, v) in bounds.iter_mut().zip(&mesh.vertices) {
+        if let Some((k, _)) = tree.nearest_one(&local(*v)) {
+            if matches!(c.records()[k as usize].class, 3..=5) {
+                *b = opts.vegetation_error;
+            }
+        }
+    }
+    Ok(bounds)
+}
+
 /// A leaf's proxy. By default the leaf simplified alone to the budget with its tile border
 /// locked (the leaf itself up to [`PROXY_ABOVE`] times the budget); with `extracted` (`[lod]
 /// method = "extract"`) the mesh stage's coarser extraction (`meshes/proxy/`), simplified only
@@ -676,13 +741,13 @@ fn make_proxy(
     let full = read_mesh(&plan.out_dir.join(&leaf.file))?;
     let t0 = std::time::Instant::now();
     let simple = match extracted {
-        None => simplify(&full, border_planes(plan, world, leaf.key), opts.triangles).0,
+        None => to_budget(&full, border_planes(plan, world, leaf.key), opts.triangles).0,
         Some((f, faces)) => {
             let coarse = read_mesh(&plan.out_dir.join("meshes").join(f))?;
             if *faces <= PROXY_ABOVE * opts.triangles {
                 coarse
             } else {
-                simplify(
+                to_budget(
                     &coarse,
                     border_planes(plan, world, leaf.key),
                     opts.triangles,
@@ -769,7 +834,7 @@ fn make_node(
     drop(meshes);
     let planes = border_planes(plan, world, key);
     let t1 = std::time::Instant::now();
-    let (simple, estimate) = simplify(&merged, planes, opts.triangles);
+    let (simple, estimate) = to_budget(&merged, planes, opts.triangles);
     let t2 = std::time::Instant::now();
     let child_error = children.iter().map(|c| c.error).fold(0.0, f64::max);
     let error = if simple.faces.len() == merged.faces.len() {
@@ -803,6 +868,9 @@ fn make_node(
             max,
             children: kids,
             skirt: children.iter().map(|c| c.skirt).fold(0.0, f64::max),
+            simplification: 0.0,
+            stitched_faces: 0,
+            stitched_digest: String::new(),
         },
         false,
     ))
@@ -886,24 +954,5 @@ mod tests {
             density: None,
         };
         assert_eq!(merge(&[a, c]).vertices.len(), 5);
-    }
-
-    /// Unlocked vertices at one f32 position are welded (to the locked one where there is
-    /// one), faces that collapse are dropped, and locked vertices are never merged.
-    #[test]
-    fn equal_positions_weld_but_locked_vertices_stay() {
-        let pos = [
-            [0.0, 0.0, 0.0],
-            [1.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0],
-            [1.0, 0.0, 0.0],  // = 1, unlocked
-            [-0.0, 1.0, 0.0], // = 2 (locked), unlocked
-            [2.0, 2.0, 0.0],  // locked
-            [2.0, 2.0, 0.0],  // locked too
-        ];
-        let lock = [false, false, true, false, false, true, true];
-        let faces = [[0, 1, 2], [0, 3, 4], [1, 3, 5], [5, 6, 0], [3, 5, 6]];
-        let idx = weld_equal_positions(&faces, &pos, &lock);
-        assert_eq!(idx, vec![0, 1, 2, 0, 1, 2, 5, 6, 0, 1, 5, 6]);
     }
 }

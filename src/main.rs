@@ -70,6 +70,10 @@ enum Command {
         /// The cloud (.ply, .las, .laz, .xyz).
         #[arg(long, value_name = "CLOUD", requires = "mesh")]
         cloud: Option<PathBuf>,
+        /// With a region: score the stitched full-resolution tiles (`meshes/`) instead of the
+        /// published, simplified leaves.
+        #[arg(long, requires = "region")]
+        stitched: bool,
     },
     /// Texture one mesh from the posed images of a COLMAP text model (in the mesh's frame):
     /// view selection with a depth test, colour levelling, one atlas, a textured GLB.
@@ -181,6 +185,10 @@ struct ReconstructArgs {
     /// solver extends past the data to its box walls).
     #[arg(long)]
     crop: bool,
+    /// Simplify the result to this error bound (m), its border locked, as a build publishes
+    /// its leaves (`[mesh] simplify_error`, default 0.05 there). Default: no simplification.
+    #[arg(long, value_name = "M")]
+    simplify_error: Option<f64>,
     #[command(flatten)]
     interpolating: InterpolatingArgs,
 }
@@ -485,8 +493,9 @@ fn run(cli: &Cli) -> Result<(), Error> {
         } => compare(g, region, algorithms, interpolating, opts)?,
         Command::Eval {
             region: Some(region),
+            stitched,
             ..
-        } => eval_region(g, region)?,
+        } => eval_region(g, region, *stitched)?,
         Command::Eval {
             mesh: Some(mesh),
             cloud: Some(cloud),
@@ -607,6 +616,14 @@ fn build(g: &Global, region: &std::path::Path, mode: Mode, opts: &IngestArgs) ->
         }
         if let Some(l) = &report.lod {
             println!(
+                "leaves: {} stitched faces published as {} ({:.1}× fewer), {} simplified now, largest deviation {:.3} m",
+                l.leaf_faces[0],
+                l.leaf_faces[1],
+                l.leaf_faces[0] as f64 / l.leaf_faces[1].max(1) as f64,
+                l.leaves_built,
+                l.leaf_error
+            );
+            println!(
                 "LOD: {} level(s) above the tiles, {} node(s) built, {} reused, {}–{} triangles per node, root error {:.3} m, {:.2} s",
                 l.levels, l.built, l.reused, l.triangles[0], l.triangles[1], l.root_error, l.seconds
             );
@@ -660,11 +677,11 @@ fn compare(
     Ok(())
 }
 
-fn eval_region(g: &Global, region: &std::path::Path) -> Result<(), Error> {
+fn eval_region(g: &Global, region: &std::path::Path, stitched: bool) -> Result<(), Error> {
     let region = citytile::config::load(region)?;
     let plan = Plan::prepare(&region)?;
     let pb = progress(g);
-    let r = citytile::region_eval::evaluate_region(&plan, &pb)?;
+    let r = citytile::region_eval::evaluate_region(&plan, stitched, &pb)?;
     pb.finish_and_clear();
     if g.json {
         println!("{}", serde_json::to_string_pretty(&r).expect("json"));
@@ -824,6 +841,12 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
             a.plane_tolerance
         )));
     }
+    if let Some(e) = a.simplify_error.filter(|e| !(e.is_finite() && *e > 0.0)) {
+        return Err(Error::Input(format!(
+            "--simplify-error {e}: give a distance > 0 in metres (a build's default is {})",
+            citytile::config::DEFAULT_SIMPLIFY_ERROR
+        )));
+    }
     let settings = Settings {
         resolution,
         poisson: citytile::poisson::Params {
@@ -860,13 +883,25 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
         (lo[2], hi[2]) = (f64::NEG_INFINITY, f64::INFINITY);
         settings.clip = Some((lo, hi));
     }
-    let (mesh, report) = citytile::reconstruct::reconstruct_with(
+    let (mut mesh, mut report) = citytile::reconstruct::reconstruct_with(
         &cloud.points,
         cloud.normals.as_deref(),
         &settings,
         &algorithm,
     )
     .map_err(|e| Error::Input(format!("{}: {e}", a.input.display())))?;
+    if let Some(e) = a.simplify_error {
+        let s = citytile::simplify::to_error(&mesh, None, e);
+        tracing::info!(
+            faces = mesh.faces.len(),
+            simplified = s.mesh.faces.len(),
+            estimate = s.estimate,
+            "simplified to {e} m"
+        );
+        mesh = s.mesh;
+        report.faces = mesh.faces.len();
+        report.vertices = mesh.vertices.len();
+    }
     if mesh.faces.is_empty() {
         tracing::warn!("{}: the reconstruction is empty", a.input.display());
     }

@@ -4,7 +4,9 @@
 //!
 //! Per tile, cloud → mesh uses the chunk store's points in the tile's core (half-open; a point on
 //! the region's outer edge, or in a tile without a surface, goes to the first meshed tile whose
-//! skirt holds it, so each stored point counts once city-wide) against the tile's stitched mesh; mesh → cloud uses area-uniform
+//! skirt holds it, so each stored point counts once city-wide) against the tile's published leaf
+//! (the stitched tile simplified to `[mesh] simplify_error`; the stitched tile itself when the
+//! build stopped before its LOD stage); mesh → cloud uses area-uniform
 //! samples of that mesh against all the tile's points, skirt included (so samples near the
 //! border find the points across it). A point within its distance of the tile border could be
 //! nearer to the neighbour's mesh; its distance is then slightly overstated.
@@ -143,6 +145,9 @@ pub struct CityEval {
 pub struct RegionEval {
     /// Region name.
     pub region: String,
+    /// What was scored: `"published"` (the leaves the tileset serves) or `"stitched"` (the
+    /// full-resolution tiles: asked for, or the build stopped before its LOD stage).
+    pub scored: &'static str,
     /// City-wide figures.
     pub city: CityEval,
     /// Per tile, in key order.
@@ -151,8 +156,45 @@ pub struct RegionEval {
     pub seconds: f64,
 }
 
-/// Evaluates every tile of the last build of `plan` (see the module notes).
-pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
+/// Each tile's published leaf (by tile key) from `lod/index.json`, where that index was made
+/// from the current stitched tiles.
+fn published_leaves(
+    plan: &Plan,
+    index: &MeshIndex,
+) -> std::collections::HashMap<String, std::path::PathBuf> {
+    let Some(lod) = std::fs::read(plan.out_dir.join("lod/index.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice::<crate::lod::LodIndex>(&b).ok())
+        .filter(|i| i.version == crate::lod::LOD_VERSION)
+    else {
+        return Default::default();
+    };
+    let leaves: std::collections::HashMap<(i32, i32), &crate::lod::LodNode> = lod
+        .nodes
+        .iter()
+        .filter(|n| n.key.level == 0)
+        .map(|n| ((n.key.i, n.key.j), n))
+        .collect();
+    let mut out = std::collections::HashMap::new();
+    for e in &index.tiles {
+        let Ok(k) = e.key.parse::<TileKey>() else {
+            continue;
+        };
+        // A leaf made from an older stitched tile is not what the next publish holds: a stale
+        // index means the stitched tiles are scored instead.
+        match leaves.get(&(k.i, k.j)) {
+            Some(n) if n.stitched_digest == e.digest => {
+                out.insert(e.key.clone(), plan.out_dir.join(&n.file));
+            }
+            _ => return Default::default(),
+        }
+    }
+    out
+}
+
+/// Evaluates every tile of the last build of `plan` (see the module notes): the published
+/// leaves, or with `stitched` the stitched full-resolution tiles.
+pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<RegionEval> {
     let t = std::time::Instant::now();
     let store = plan.store_dir();
     let manifest = Manifest::load(&store.join("manifest.json"))
@@ -160,6 +202,11 @@ pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
     let index_path = plan.out_dir.join("meshes/index.json");
     let index = MeshIndex::load(plan, "no meshes to evaluate; run `citytile build` first")?;
     let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
+    let published = if stitched {
+        Default::default()
+    } else {
+        published_leaves(plan, &index)
+    };
     let meshed: HashSet<TileKey> = index
         .tiles
         .iter()
@@ -184,7 +231,10 @@ pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
                     index_path.display()
                 ))
             })?;
-        let mesh_path = plan.out_dir.join("meshes").join(&e.file);
+        let mesh_path = published
+            .get(&e.key)
+            .cloned()
+            .unwrap_or_else(|| plan.out_dir.join("meshes").join(&e.file));
         let mesh = crate::mesh::read_mesh_file(&mesh_path)?;
         let chunk_path = store.join("tiles").join(&entry.file);
         let chunk =
@@ -239,6 +289,11 @@ pub fn evaluate_region(plan: &Plan, pb: &ProgressBar) -> Result<RegionEval> {
         .collect();
     let out = RegionEval {
         region: plan.name.clone(),
+        scored: if published.is_empty() {
+            "stitched"
+        } else {
+            "published"
+        },
         city,
         tiles,
         seconds: t.elapsed().as_secs_f64(),

@@ -181,10 +181,26 @@ pub fn write_tiles(
     let world = meshes.world();
     // A node's skirt stays within its mesh's extent in x and y, and within its depth of the
     // mesh in height (up too: under a canopy, inside the surface is above its border).
+    // Quantization step per level: the power of two of metres at which half a level-L node's
+    // footprint (tile size × 2^L) and half the world grid's height fit 16 bits around the
+    // node's centre (content stays inside its footprint). One step per level, so neighbours on
+    // a level dequantize shared border vertices identically, and it depends on the grid
+    // only, so unchanged nodes keep their bytes.
+    let mut quanta: HashMap<u8, f64> = HashMap::new();
+    if quantize {
+        for n in &index.nodes {
+            let width = plan.grid.tile_size * f64::from(1u32 << n.key.level.min(30));
+            let half = (0.5 * width).max(0.5 * (z_range[1] - z_range[0]));
+            let q = 2f64.powf(((half + 1.0) / 32000.0).log2().ceil());
+            quanta.insert(n.key.level, q);
+        }
+    }
     let skirt = |n: &LodNode, a: usize| if a == 2 { n.skirt } else { 0.0 };
+    // Quantized positions are rounded to the level's step: the box holds them a step wider.
+    let pad = |n: &LodNode| quanta.get(&n.key.level).copied().unwrap_or(0.0);
     let local = |n: &LodNode| Box3 {
-        lo: std::array::from_fn(|a| n.min[a] - origin[a] - skirt(n, a)),
-        hi: std::array::from_fn(|a| n.max[a] - origin[a] + skirt(n, a)),
+        lo: std::array::from_fn(|a| n.min[a] - origin[a] - skirt(n, a) - pad(n)),
+        hi: std::array::from_fn(|a| n.max[a] - origin[a] + skirt(n, a) + pad(n)),
     };
     // Boxes bottom-up: own content and every child's box.
     let mut boxes: HashMap<QuadKey, Box3> = HashMap::new();
@@ -228,20 +244,6 @@ pub fn write_tiles(
     } else {
         "writing GLB tiles"
     });
-    // Quantization step per level: the power of two of metres at which half a level-L node's
-    // footprint (tile size × 2^L) and half the world grid's height fit 16 bits around the
-    // node's centre (content stays inside its footprint). One step per level, so neighbours on
-    // a level dequantize shared border vertices identically, and it depends on the grid
-    // only, so unchanged nodes keep their bytes.
-    let mut quanta: HashMap<u8, f64> = HashMap::new();
-    if quantize {
-        for n in &index.nodes {
-            let width = plan.grid.tile_size * f64::from(1u32 << n.key.level.min(30));
-            let half = (0.5 * width).max(0.5 * (z_range[1] - z_range[0]));
-            let q = 2f64.powf(((half + 1.0) / 32000.0).log2().ceil());
-            quanta.insert(n.key.level, q);
-        }
-    }
     // A GLB's name carries the digest of its node and frame: an existing file is this
     // content, complete (written atomically), and published files are never overwritten.
     let _ = std::fs::remove_file(tiles_dir.join("digests.json")); // before names had digests

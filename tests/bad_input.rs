@@ -222,6 +222,55 @@ fn source_in_feet_without_a_crs_says_what_to_add() {
 }
 
 #[test]
+fn simplify_bounds_that_are_no_distance() {
+    let dir = tempfile::tempdir().unwrap();
+    write_las(&dir.path().join("a.las"), &pts(100), 0.01);
+    let region = |mesh: &str| {
+        write_region(
+            dir.path(),
+            &format!(
+                "{REGION}[[sources]]\npath = \"a.las\"\ncrs = \"EPSG:2154\"\n[tiling]\ntile_size = 50\nskirt = 2\n[mesh]\n{mesh}\n"
+            ),
+        );
+    };
+    for (mesh, key) in [
+        ("simplify_error = 0", "simplify_error"),
+        ("simplify_error = -0.1", "simplify_error"),
+        ("simplify_error = nan", "simplify_error"),
+        ("vegetation_error = 0.0", "vegetation_error"),
+    ] {
+        region(mesh);
+        let e = bad_input(dir.path(), &["build", "region.toml"]);
+        assert!(
+            e.contains("region.toml:")
+                && e.contains(&format!("[mesh] {key} must be a distance > 0")),
+            "{mesh}: {e}"
+        );
+        no_store(dir.path());
+    }
+    region("simplify_error = \"fine\"");
+    let e = bad_input(dir.path(), &["build", "region.toml"]);
+    assert!(
+        e.contains("region.toml:") && e.contains("simplify_error"),
+        "{e}"
+    );
+    let e = bad_input(
+        dir.path(),
+        &[
+            "reconstruct",
+            "--in",
+            "a.las",
+            "--out",
+            "m.ply",
+            "--simplify-error",
+            "0",
+        ],
+    );
+    assert!(e.contains("--simplify-error 0: give a distance > 0"), "{e}");
+    assert!(!dir.path().join("m.ply").exists());
+}
+
+#[test]
 fn plane_tolerance_that_is_no_distance() {
     let dir = tempfile::tempdir().unwrap();
     write_las(&dir.path().join("a.las"), &pts(100), 0.01);

@@ -459,8 +459,11 @@ fn build_report_has_per_tile_quality_and_skips() {
         (tiles.len() as u64, q["measured"].as_u64()),
         (meshed, Some(meshed))
     );
-    let eval: serde_json::Value =
-        serde_json::from_str(&ok(dir.path(), &["--json", "eval", "region.toml"])).unwrap();
+    let eval: serde_json::Value = serde_json::from_str(&ok(
+        dir.path(),
+        &["--json", "eval", "region.toml", "--stitched"],
+    ))
+    .unwrap();
     let times = v["mesh"]["tile_seconds"].as_object().unwrap();
     let html = std::fs::read_to_string(dir.path().join("build/report.html")).unwrap();
     assert!(html.contains("15414_125550") && html.contains("no usable points"));

@@ -358,3 +358,54 @@ fn a_coarser_cut_of_the_solution_is_the_surface_at_twice_the_cell() {
     assert!((0.2..0.3).contains(&ratio), "{ratio}");
     assert!(fine.coarser(fine.levels.len() as u32).is_none());
 }
+
+/// Simplified to a bound (what a build publishes, `citytile::simplify::to_error`): the torus
+/// keeps its genus, the cube collapses its flat faces, two boxes two cells apart are not
+/// pinched together across the gap; every input vertex stays within the bound of the result
+/// and the result stays close to the exact surface.
+#[test]
+fn simplified_shapes_keep_their_topology_within_the_bound() {
+    let check = |mesh: &Mesh,
+                 bound: f64,
+                 components: usize,
+                 genus: i64,
+                 fewer: f64,
+                 dist: &dyn Fn([f64; 3]) -> f64| {
+        let s = citytile::simplify::to_error(mesh, None, bound).mesh;
+        closed(&s, components, genus);
+        assert!(
+            (s.faces.len() as f64) * fewer < mesh.faces.len() as f64,
+            "{} → {} faces",
+            mesh.faces.len(),
+            s.faces.len()
+        );
+        let grid = citytile::mesh::distance::TriangleGrid::new(&s);
+        let worst = mesh
+            .vertices
+            .iter()
+            .map(|&v| grid.distance(v))
+            .fold(0.0, f64::max);
+        assert!(
+            worst <= bound * (1.0 + 1e-9),
+            "input vertex {worst} from the result"
+        );
+        let (before, _) = stats(mesh, dist);
+        let (after, _) = stats(&s, dist);
+        assert!(after < before + bound, "mean distance {before} → {after}");
+    };
+    let mut rng = Rng(3);
+    let (p, n) = torus(60_000, 1.0, 0.35, &mut rng);
+    let (mesh, cell) = run(&p, &n, 7);
+    check(&mesh, 0.1 * cell, 1, 1, 2.0, &torus_dist(1.0, 0.35));
+    let mut rng = Rng(4);
+    let (p, n) = cuboid(60_000, [-1.0; 3], [1.0; 3], &mut rng);
+    let (mesh, cell) = run(&p, &n, 6);
+    check(&mesh, 0.1 * cell, 1, 0, 5.0, &box_dist([-1.0; 3], [1.0; 3]));
+    let (mesh, [a_lo, a_hi, b_lo, b_hi], cell) = two_boxes(2.0);
+    let d = move |v: [f64; 3]| {
+        box_dist(a_lo, a_hi)(v)
+            .abs()
+            .min(box_dist(b_lo, b_hi)(v).abs())
+    };
+    check(&mesh, 0.5 * cell, 2, 0, 5.0, &d);
+}

@@ -41,7 +41,8 @@ fn boxes_inside(child: &[f64], parent: &[f64]) -> bool {
     })
 }
 
-/// The GLB's JSON chunk and its POSITION min/max moved by the node translation, z-up.
+/// The GLB's JSON chunk and its POSITION min/max scaled and moved by the node's transform
+/// (`KHR_mesh_quantization` content stores integers and the step as the node's scale), z-up.
 fn glb_bounds(path: &Path) -> ([f64; 3], [f64; 3]) {
     let b = std::fs::read(path).unwrap();
     assert_eq!(&b[0..4], b"glTF");
@@ -70,7 +71,14 @@ fn glb_bounds(path: &Path) -> ([f64; 3], [f64; 3]) {
             .map(|v| v.as_f64().unwrap())
             .collect()
     };
+    let s: Vec<f64> = j["nodes"][0]["scale"].as_array().map_or(vec![1.0; 3], |a| {
+        a.iter().map(|v| v.as_f64().unwrap()).collect()
+    });
     let (lo, hi) = (v("min"), v("max"));
+    let (lo, hi): (Vec<f64>, Vec<f64>) = (0..3)
+        .map(|a| (lo[a] * s[a], hi[a] * s[a]))
+        .map(|(x, y)| (x.min(y), x.max(y)))
+        .unzip();
     // Y-up (x, y, z) → z-up (x, −z, y).
     let lo_z = [t[0] + lo[0], -(t[2] + hi[2]), t[1] + lo[1]];
     let hi_z = [t[0] + hi[0], -(t[2] + lo[2]), t[1] + hi[1]];
@@ -379,19 +387,30 @@ fn cesium_streams_the_city() {
 }
 
 /// `citytile eval --mesh tileset.json` reads the leaves' GLBs back into the working CRS and
-/// welds their borders: the same mesh as the stitched tiles (`meshes/*.ply.zst`, welded where
-/// their bits are equal), so the same counts, topology and distances up to f32 rounding.
+/// welds their borders: the same mesh as the published leaves (`lod/leaf_*.ply.zst`, welded
+/// where their bits are equal), so the same counts, topology and distances up to f32 rounding.
+/// Unquantized here: 16-bit positions merge vertex pairs closer than their step (below 1 mm).
 #[test]
-fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
+fn eval_reads_the_tileset_back_as_the_published_leaves() {
     let _serial = serial();
-    let dir = build();
+    let copy = common::montpellier_copy();
+    let region = copy.path().join("region.toml");
+    let text = std::fs::read_to_string(&region).unwrap();
+    std::fs::write(
+        &region,
+        text.replace("dir = \"build\"", "dir = \"build\"\nquantize = false"),
+    )
+    .unwrap();
+    ok(copy.path(), &["-q", "build", "region.toml"]);
+    let dir = copy.path();
     let mut tiles = Vec::new();
-    for e in std::fs::read_dir(dir.join("build/meshes"))
-        .unwrap()
-        .flatten()
-    {
+    for e in std::fs::read_dir(dir.join("build/lod")).unwrap().flatten() {
         let p = e.path();
-        if p.to_string_lossy().ends_with(".ply.zst") {
+        if p.file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("leaf_")
+        {
             let m = citytile::mesh::ply::read_any(&p).unwrap();
             tiles.push((p.display().to_string(), m));
         }
@@ -399,7 +418,7 @@ fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
     tiles.sort_by(|a, b| a.0.cmp(&b.0));
     let stitched = union(&tiles);
     let mut bytes = Vec::new();
-    citytile::mesh::ply::write(&mut bytes, &stitched, "stitched tiles").unwrap();
+    citytile::mesh::ply::write(&mut bytes, &stitched, "published leaves").unwrap();
     std::fs::write(dir.join("stitched.ply"), bytes).unwrap();
     let cloud = "data/test_data_77055_627755_LA93_IGN69.laz";
     let eval = |mesh: &str| -> Value {
@@ -422,7 +441,7 @@ fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
     ] {
         assert_eq!(got[k], want[k], "{k}: {got} vs {want}");
     }
-    assert!(want["faces"].as_u64().unwrap() > 1_000_000, "{want}");
+    assert!(want["faces"].as_u64().unwrap() > 100_000, "{want}");
     for k in ["c2m_mean", "c2m_median", "c2m_p95", "c2m_max"] {
         let (g, w) = (got[k].as_f64().unwrap(), want[k].as_f64().unwrap());
         assert!((g - w).abs() < 1e-4, "{k}: {g} vs {w}");
@@ -435,5 +454,5 @@ fn eval_reads_the_tileset_back_as_the_stitched_tiles() {
         .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("0_"))
         .unwrap();
     let m = citytile::mesh::read_mesh_file(&leaf).unwrap();
-    assert!(m.faces.len() > 100_000 && m.topology().non_manifold_edges == 0);
+    assert!(m.faces.len() > 10_000 && m.topology().non_manifold_edges == 0);
 }

@@ -111,8 +111,8 @@ pub struct LodSection {
     /// How a full-resolution tile enters its parent: `"extract"` (the tile's solution
     /// extracted a few levels coarser with the seam mechanism: each level is crack-free on its
     /// own, and skirts close the openings where a leaf meets a coarser node) or `"simplify"`
-    /// (the tile simplified with its border locked: any mix of levels meets exactly, with
-    /// closer proxies, at about 2.5 times the LOD time). Default `"extract"`.
+    /// (the published leaf simplified further with its border locked: any mix of levels
+    /// meets exactly, no skirts, and proxies closer to their tiles). Default `"simplify"`.
     #[serde(default = "default_lod_method")]
     pub method: Spanned<String>,
 }
@@ -128,8 +128,55 @@ impl Default for LodSection {
     }
 }
 
+fn default_simplify_error() -> Spanned<f64> {
+    Spanned::new(0..0, DEFAULT_SIMPLIFY_ERROR)
+}
+
+fn simplify_error_metres<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Spanned<f64>, D::Error> {
+    metres(d, "[mesh] simplify_error")
+}
+
+fn vegetation_error_metres<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Spanned<f64>, D::Error> {
+    metres(d, "[mesh] vegetation_error")
+}
+
+/// A distance in metres (an integer or a float), or an error that names `key`; the range is
+/// checked where the value is used.
+fn metres<'de, D: serde::Deserializer<'de>>(d: D, key: &str) -> Result<Spanned<f64>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum Number {
+        Float(f64),
+        Int(i64),
+        Other(toml::Value),
+    }
+    let v = Spanned::<Number>::deserialize(d)?;
+    let span = v.span();
+    match v.into_inner() {
+        Number::Float(x) => Ok(Spanned::new(span, x)),
+        Number::Int(i) => Ok(Spanned::new(span, i as f64)),
+        Number::Other(other) => Err(serde::de::Error::custom(format!(
+            "{key} must be a distance in metres, not {}",
+            other.type_str()
+        ))),
+    }
+}
+
+fn default_vegetation_error() -> Spanned<f64> {
+    Spanned::new(0..0, DEFAULT_VEGETATION_ERROR)
+}
+
+/// `[mesh] vegetation_error`'s default (m).
+pub const DEFAULT_VEGETATION_ERROR: f64 = 0.2;
+
+/// `[mesh] simplify_error`'s default (m), also `citytile reconstruct --simplify-error`'s
+/// suggestion.
+pub const DEFAULT_SIMPLIFY_ERROR: f64 = 0.04;
+
 fn default_lod_method() -> Spanned<String> {
-    Spanned::new(0..0, "extract".to_string())
+    Spanned::new(0..0, "simplify".to_string())
 }
 
 fn default_lod_triangles() -> Spanned<usize> {
@@ -186,6 +233,22 @@ pub struct MeshSection {
     /// Write the per-vertex `density` property into each tile's PLY. Default false.
     #[serde(default)]
     pub density: bool,
+    /// Published leaves are the stitched tiles simplified to this error (m): flat streets and
+    /// roofs collapse to few triangles, walls, eaves and kerbs keep theirs, tile borders stay
+    /// bit for bit. The stitched full-resolution meshes stay in `meshes/`. Default 0.04.
+    #[serde(
+        default = "default_simplify_error",
+        deserialize_with = "simplify_error_metres"
+    )]
+    pub simplify_error: Spanned<f64>,
+    /// The bound (m) instead of `simplify_error` where the nearest stored point is vegetation
+    /// (ASPRS classes 3, 4, 5): crowns are rough blobs at any resolution, and they held over
+    /// half of the simplified example's triangles at one bound. Default 0.2.
+    #[serde(
+        default = "default_vegetation_error",
+        deserialize_with = "vegetation_error_metres"
+    )]
+    pub vegetation_error: Spanned<f64>,
     /// Tiles meshed at once (each also uses every worker thread). Default 1.
     #[serde(default = "default_parallel_tiles")]
     pub parallel_tiles: usize,
@@ -209,6 +272,8 @@ impl Default for MeshSection {
             plane_tolerance: default_plane_tolerance(),
             outliers: None,
             density: false,
+            simplify_error: default_simplify_error(),
+            vegetation_error: default_vegetation_error(),
             parallel_tiles: default_parallel_tiles(),
             threads: None,
         }
@@ -377,8 +442,9 @@ pub struct OutputSection {
     pub dir: PathBuf,
     /// Write GLB content with `KHR_mesh_quantization` (16-bit positions on a power-of-two
     /// grid shared by every node of a level, 8-bit normals): about a quarter smaller (the
-    /// indices stay 32-bit). Seams stay exact between nodes of one level. Default false.
-    #[serde(default)]
+    /// indices stay 32-bit). Seams stay exact between nodes of one level. Cesium for Unity,
+    /// CesiumJS and glTFast read it. Default true (`false` writes f32 positions and normals).
+    #[serde(default = "default_quantize")]
     pub quantize: bool,
     /// Published versions kept servable (`versions/<tilesetVersion>.json` and their GLBs) for
     /// clients still streaming them; at least 1. Default 3.
@@ -395,11 +461,15 @@ impl Default for OutputSection {
     fn default() -> Self {
         OutputSection {
             dir: default_dir(),
-            quantize: false,
+            quantize: default_quantize(),
             keep_versions: default_keep_versions(),
             publish: None,
         }
     }
+}
+
+fn default_quantize() -> bool {
+    true
 }
 
 fn default_keep_versions() -> Spanned<usize> {

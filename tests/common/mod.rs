@@ -376,17 +376,33 @@ pub struct TexturedGlb {
 /// (x, −z, y) in the local east/north/up frame at `origin` (the glTF index's frame origin).
 pub fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
     let bytes = std::fs::read(path).unwrap();
-    let g = gltf::Gltf::from_slice(&bytes).unwrap();
+    // The gltf crate refuses `KHR_mesh_quantization` (the default content): positions are read
+    // here, as 16-bit integers times the node's scale where quantized.
+    let g = gltf::Gltf::from_slice_without_validation(&bytes).unwrap();
     let blob = g.blob.as_deref().unwrap();
     let node = g.nodes().next().unwrap();
-    let t = node.transform().decomposed().0.map(f64::from);
+    let (t, _, scale) = node.transform().decomposed();
+    let (t, scale) = (t.map(f64::from), scale.map(f64::from));
     let prim = node.mesh().unwrap().primitives().next().unwrap();
     let r = prim.reader(|_| Some(blob));
-    let vertices: Vec<[f64; 3]> = r
-        .read_positions()
-        .unwrap()
-        .map(|p| {
-            let q = [0, 1, 2].map(|a| f64::from(p[a]) + t[a]);
+    let acc = prim.get(&gltf::Semantic::Positions).unwrap();
+    let view = acc.view().unwrap();
+    let stride = view.stride().unwrap_or(acc.size());
+    let base = view.offset() + acc.offset();
+    let vertices: Vec<[f64; 3]> = (0..acc.count())
+        .map(|i| {
+            let at = base + i * stride;
+            let p: [f64; 3] = std::array::from_fn(|a| match acc.data_type() {
+                gltf::accessor::DataType::F32 => f64::from(f32::from_le_bytes(
+                    blob[at + 4 * a..at + 4 * a + 4].try_into().unwrap(),
+                )),
+                gltf::accessor::DataType::I16 => f64::from(i16::from_le_bytes(
+                    blob[at + 2 * a..at + 2 * a + 2].try_into().unwrap(),
+                )),
+                other => panic!("positions as {other:?}"),
+            });
+            // As a renderer computes it: f32 position times scale, plus translation.
+            let q = [0, 1, 2].map(|a| f64::from((p[a] * scale[a]) as f32) + t[a]);
             [q[0] + origin[0], -q[2] + origin[1], q[1] + origin[2]]
         })
         .collect();

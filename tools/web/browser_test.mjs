@@ -1,6 +1,6 @@
 // Loads a citytile build in CesiumJS in headless Chromium (Debian's, driven by playwright-core):
 // waits until every tile is loaded, fails if a tile failed or nothing of the city is drawn,
-// saves a screenshot and prints a JSON summary.
+// saves a screenshot and prints a JSON summary (with `load_seconds`, page open to all tiles loaded).
 //   node tools/web/browser_test.mjs http://127.0.0.1:PORT/ screenshot.png
 import { chromium } from "playwright-core";
 import { mkdtempSync, rmSync } from "node:fs";
@@ -27,10 +27,13 @@ try {
   page.on("requestfailed", (r) => out.requests_failed.push(r.url()));
   page.on("response", (r) => { if (r.status() >= 400) out.requests_failed.push(`${r.status()} ${r.url()}`); });
   page.on("pageerror", (e) => { out.error = out.error ?? String(e); });
+  const start = Date.now();
   await page.goto(url, { waitUntil: "load" });
   await page.waitForFunction(
     () => window.citytile && (window.citytile.ready || window.citytile.error || window.citytile.failed > 0),
     null, { timeout: 480000, polling: 500 });
+  // From opening the page to every tile loaded (to compare the weight of two builds).
+  out.load_seconds = (Date.now() - start) / 1000;
   // A few more frames so the last tiles are drawn.
   await page.waitForTimeout(1500);
   Object.assign(out, await page.evaluate(() => ({ ...window.citytile })));

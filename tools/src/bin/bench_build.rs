@@ -7,6 +7,10 @@
 //! proxies' triangles and measured errors side by side. Then, on the same build (meshes and LOD
 //! reused), the GLBs again with `[output] quantize = true` (size).
 //!
+//! `leaf tri` is the stitched tile's faces, `published` the leaf the tileset serves (the tile
+//! simplified to `[mesh] simplify_error`). `CITYTILE_BIN` runs another build of citytile for an
+//! A/B comparison.
+//!
 //! Run: `cargo build --release && cargo run --release -p citytile-tools --bin bench_build`
 //! (data go to tools/data/; `bench_build 5` runs only the 2M case, `bench_build 50 extract`
 //! only the 20M case with one method).
@@ -52,7 +56,7 @@ fn main() -> anyhow::Result<()> {
         .collect();
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
     println!(
-        "{:>10} {:>6} {:>9} {:>9} {:>8} {:>8} {:>8} {:>11} {:>9} {:>13} {:>12} {:>18} {:>9} {:>15}",
+        "{:>10} {:>6} {:>9} {:>9} {:>8} {:>8} {:>8} {:>11} {:>9} {:>9} {:>13} {:>12} {:>18} {:>9} {:>15}",
         "points",
         "tiles",
         "method",
@@ -62,6 +66,7 @@ fn main() -> anyhow::Result<()> {
         "share",
         "GLB MB/Mpt",
         "leaf tri",
+        "published",
         "node tri",
         "proxy tri",
         "proxy err mean/max",
@@ -77,7 +82,8 @@ fn main() -> anyhow::Result<()> {
         let mut mesh_alone = 0.0;
         let mut points = 0.0;
         for method in methods.iter().map(String::as_str) {
-            let region = format!("{REGION}[lod]\nmethod = \"{method}\"\n");
+            let region =
+                format!("{REGION}[lod]\nmethod = \"{method}\"\n[output]\nquantize = false\n");
             let v = build(&dir, &region)?;
             // The first build ingests and solves; the next ones reuse its solves.
             if points == 0.0 {
@@ -114,7 +120,7 @@ fn main() -> anyhow::Result<()> {
                 .map(|p| p["skirt"].as_f64().unwrap_or(0.0))
                 .collect();
             println!(
-                "{:>10} {:>6} {:>9} {:>9.1} {:>8.1} {:>8.1} {:>7.1}% {:>11.1} {:>9.0} {:>6}–{:<6} {:>12.0} {:>8.3} / {:<7.3} {:>9.3} {:>7.2} / {:<5.2}",
+                "{:>10} {:>6} {:>9} {:>9.1} {:>8.1} {:>8.1} {:>7.1}% {:>11.1} {:>9.0} {:>9.0} {:>6}–{:<6} {:>12.0} {:>8.3} / {:<7.3} {:>9.3} {:>7.2} / {:<5.2}",
                 points,
                 tiles,
                 method,
@@ -124,6 +130,8 @@ fn main() -> anyhow::Result<()> {
                 100.0 * (lod + glb) / mesh_alone,
                 v["tiles"]["glb_bytes"].as_f64().unwrap_or(0.0) / 1e6 / (points / 1e6),
                 faces / tiles.max(1) as f64,
+                // The published (simplified) leaves; builds before them published the tiles.
+                v["lod"]["leaf_faces"][1].as_f64().unwrap_or(faces) / tiles.max(1) as f64,
                 v["lod"]["triangles"][0],
                 v["lod"]["triangles"][1],
                 ptri,
@@ -134,7 +142,7 @@ fn main() -> anyhow::Result<()> {
                 skirt.iter().copied().fold(0.0, f64::max),
             );
             if Some(method) == methods.last().map(String::as_str) {
-                let q = build(&dir, &format!("{region}[output]\nquantize = true\n"))?;
+                let q = build(&dir, &region.replace("quantize = false", "quantize = true"))?;
                 extra.push((points, v, q));
             }
         }

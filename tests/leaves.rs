@@ -1,0 +1,191 @@
+//! Published leaves on the Montpellier example (six 50 m IGN LiDAR HD tiles, default
+//! settings): each stitched tile is simplified to `[mesh] simplify_error` (vegetation to
+//! `vegetation_error`) with its border locked, and that is what the tileset publishes. The
+//! streamable-weight targets hold: at most 20 triangles and 300 MB of leaf GLB per km² of
+//! region, ground and building points (ASPRS 2 and 6) within 0.028 m of the published surface
+//! on average; every leaf keeps its tile's border vertices bit for bit, the leaves' union is
+//! crack-free and edge-manifold, and the output does not depend on the thread count.
+
+mod common;
+
+use citytile::mesh::Mesh;
+use common::{inner_boundary_edges, ok, union};
+use serde_json::Value;
+use std::path::Path;
+
+fn json(path: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+fn read(path: &Path) -> Mesh {
+    citytile::mesh::ply::read(std::fs::File::open(path).unwrap()).unwrap()
+}
+
+/// The vertices of `m` on the border planes of `tile` (its own bounds: the tile's border
+/// vertices lie on them, bit for bit), as bits, sorted.
+fn border_bits(m: &Mesh, tile: &Mesh) -> Vec<[u64; 3]> {
+    let (lo, hi) = tile.bounds();
+    let mut v: Vec<[u64; 3]> = m
+        .vertices
+        .iter()
+        .filter(|p| p[0] == lo[0] || p[0] == hi[0] || p[1] == lo[1] || p[1] == hi[1])
+        .map(|p| p.map(f64::to_bits))
+        .collect();
+    v.sort_unstable();
+    v
+}
+
+/// The leaf GLB files the tileset references.
+fn leaf_glbs(build: &Path) -> Vec<std::path::PathBuf> {
+    fn walk(t: &Value, out: &mut Vec<String>) {
+        if let Some(u) = t["content"]["uri"].as_str() {
+            out.push(u.to_string());
+        }
+        for c in t["children"].as_array().into_iter().flatten() {
+            walk(c, out);
+        }
+    }
+    let mut uris = Vec::new();
+    walk(&json(&build.join("tileset.json"))["root"], &mut uris);
+    uris.sort();
+    uris.dedup();
+    uris.into_iter()
+        .filter(|u| u.starts_with("tiles/0_"))
+        .map(|u| build.join(u))
+        .collect()
+}
+
+#[test]
+fn montpellier_leaves_are_light_close_and_crack_free() {
+    let dir = common::montpellier_copy();
+    let summary: Value = serde_json::from_str(&ok(
+        dir.path(),
+        &["build", "region.toml", "--json", "--quiet"],
+    ))
+    .unwrap();
+    let build = dir.path().join("build");
+    let area_km2 = 6.0 * 50.0 * 50.0 / 1e6;
+
+    // Much lighter than the stitched tiles.
+    let l = &summary["lod"];
+    let (stitched, published) = (
+        l["leaf_faces"][0].as_f64().unwrap(),
+        l["leaf_faces"][1].as_f64().unwrap(),
+    );
+    eprintln!("leaves: {stitched} → {published} faces, {}", l);
+    assert!(published * 5.0 < stitched, "{l}");
+    assert_eq!(l["leaves_built"], 6);
+
+    // What the tileset publishes: triangles and bytes per km² of region.
+    let glbs = leaf_glbs(&build);
+    assert_eq!(glbs.len(), 6);
+    let tiles: Vec<(String, Mesh)> = glbs
+        .iter()
+        .map(|p| {
+            let m = citytile::mesh::read_mesh_file(p).unwrap();
+            (p.display().to_string(), m)
+        })
+        .collect();
+    let triangles: usize = tiles.iter().map(|(_, m)| m.faces.len()).sum();
+    assert_eq!(
+        triangles as f64, published,
+        "the GLBs hold the simplified leaves"
+    );
+    let bytes: u64 = glbs.iter().map(|p| p.metadata().unwrap().len()).sum();
+    let (per_m2, mb_per_km2) = (
+        triangles as f64 / (area_km2 * 1e6),
+        bytes as f64 / 1e6 / area_km2,
+    );
+    eprintln!("{per_m2:.1} triangles/m², {mb_per_km2:.0} MB/km² of leaf GLB");
+    assert!(per_m2 <= 20.0, "{per_m2} triangles per m²");
+    assert!(mb_per_km2 <= 300.0, "{mb_per_km2} MB per km²");
+
+    // Every leaf keeps its tile's border vertices bit for bit; the leaves' union has no crack
+    // and no edge of more than two faces.
+    let lod = json(&build.join("lod/index.json"));
+    let mut leaves = Vec::new();
+    for n in lod["nodes"].as_array().unwrap() {
+        if n["key"]["level"] != 0 {
+            continue;
+        }
+        let leaf = read(&build.join(n["file"].as_str().unwrap()));
+        let key = format!("{}_{}", n["key"]["i"], n["key"]["j"]);
+        let tile = read(&build.join(format!("meshes/{key}.ply.zst")));
+        assert_eq!(
+            border_bits(&leaf, &tile),
+            border_bits(&tile, &tile),
+            "{key}"
+        );
+        let t = leaf.topology();
+        assert_eq!(
+            (t.non_manifold_edges, t.misoriented_edges),
+            (0, 0),
+            "{key}: {t:?}"
+        );
+        let tt = tile.topology();
+        assert_eq!(t.boundary_edges, tt.boundary_edges, "{key}: no hole opened");
+        assert_eq!(t.euler, tt.euler, "{key}: topology kept");
+        let e = n["simplification"].as_f64().unwrap();
+        assert!(e > 0.0 && e < 1.0, "{key}: measured deviation {e}");
+        leaves.push((key, leaf));
+    }
+    let u = union(&leaves);
+    let topo = u.topology();
+    assert_eq!(inner_boundary_edges(&u), 0, "cracks between leaves");
+    assert_eq!(
+        (topo.non_manifold_edges, topo.misoriented_edges),
+        (0, 0),
+        "{topo:?}"
+    );
+
+    // Ground and building points against the published leaves (read back from the tileset).
+    let mut xyz = String::new();
+    for e in std::fs::read_dir(dir.path().join("data")).unwrap() {
+        for (x, y, z, c) in common::read_las(&e.unwrap().path()) {
+            if c == 2 || c == 6 {
+                xyz.push_str(&format!("{x:.3} {y:.3} {z:.3}\n"));
+            }
+        }
+    }
+    std::fs::write(dir.path().join("ground_buildings.xyz"), xyz).unwrap();
+    let eval: Value = serde_json::from_str(&ok(
+        dir.path(),
+        &[
+            "eval",
+            "--mesh",
+            "build/tileset.json",
+            "--cloud",
+            "ground_buildings.xyz",
+            "--json",
+            "--quiet",
+        ],
+    ))
+    .unwrap();
+    eprintln!("classes 2 and 6 → published leaves: {eval}");
+    assert_eq!(eval["faces"].as_f64().unwrap(), published);
+    let c2m = eval["c2m_mean"].as_f64().unwrap();
+    assert!(c2m <= 0.028, "cloud→mesh mean {c2m}");
+
+    // `eval region.toml` scores what is published.
+    let region: Value = serde_json::from_str(&ok(
+        dir.path(),
+        &["eval", "region.toml", "--json", "--quiet"],
+    ))
+    .unwrap();
+    assert_eq!(region["city"]["faces"].as_f64().unwrap(), published);
+
+    // One thread gives the same leaves, byte for byte.
+    let again = common::montpellier_copy();
+    ok(
+        again.path(),
+        &["build", "region.toml", "--quiet", "--threads", "1"],
+    );
+    for n in lod["nodes"].as_array().unwrap() {
+        let f = n["file"].as_str().unwrap();
+        assert_eq!(
+            std::fs::read(build.join(f)).unwrap(),
+            std::fs::read(again.path().join("build").join(f)).unwrap(),
+            "{f}"
+        );
+    }
+}
