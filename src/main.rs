@@ -186,7 +186,7 @@ struct ReconstructArgs {
     #[arg(long)]
     crop: bool,
     /// Simplify the result to this error bound (m), its border locked, as a build publishes
-    /// its leaves (`[mesh] simplify_error`, default 0.05 there). Default: no simplification.
+    /// its leaves (`[mesh] simplify_error`, default 0.035 there). Default: no simplification.
     #[arg(long, value_name = "M")]
     simplify_error: Option<f64>,
     #[command(flatten)]

@@ -169,11 +169,11 @@ fn default_vegetation_error() -> Spanned<f64> {
 }
 
 /// `[mesh] vegetation_error`'s default (m).
-pub const DEFAULT_VEGETATION_ERROR: f64 = 0.2;
+pub const DEFAULT_VEGETATION_ERROR: f64 = 0.4;
 
 /// `[mesh] simplify_error`'s default (m), also `citytile reconstruct --simplify-error`'s
 /// suggestion.
-pub const DEFAULT_SIMPLIFY_ERROR: f64 = 0.04;
+pub const DEFAULT_SIMPLIFY_ERROR: f64 = 0.035;
 
 fn default_lod_method() -> Spanned<String> {
     Spanned::new(0..0, "simplify".to_string())
@@ -235,7 +235,7 @@ pub struct MeshSection {
     pub density: bool,
     /// Published leaves are the stitched tiles simplified to this error (m): flat streets and
     /// roofs collapse to few triangles, walls, eaves and kerbs keep theirs, tile borders stay
-    /// bit for bit. The stitched full-resolution meshes stay in `meshes/`. Default 0.04.
+    /// bit for bit. The stitched full-resolution meshes stay in `meshes/`. Default 0.035.
     #[serde(
         default = "default_simplify_error",
         deserialize_with = "simplify_error_metres"
@@ -243,7 +243,7 @@ pub struct MeshSection {
     pub simplify_error: Spanned<f64>,
     /// The bound (m) instead of `simplify_error` where the nearest stored point is vegetation
     /// (ASPRS classes 3, 4, 5): crowns are rough blobs at any resolution, and they held over
-    /// half of the simplified example's triangles at one bound. Default 0.2.
+    /// half of the simplified example's triangles at one bound. Default 0.4.
     #[serde(
         default = "default_vegetation_error",
         deserialize_with = "vegetation_error_metres"
