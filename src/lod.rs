@@ -1,6 +1,7 @@
 //! The LOD stage of `citytile build`: a quadtree over the stitched tiles. Leaves are the
-//! full-resolution tile meshes; each node above is its (up to) four children merged and
-//! simplified with meshoptimizer to the `[lod]` triangle budget.
+//! published leaves, each stitched tile simplified to `[mesh] simplify_error` with its border
+//! locked ([`crate::simplify::to_bounds`]); each node above is its (up to) four children merged
+//! and simplified with meshoptimizer to the `[lod]` triangle budget.
 //!
 //! A leaf much larger than the budget enters its parent through a *proxy*: the leaf
 //! simplified on its own to the budget, its tile border locked (see [`PROXY_ABOVE`]). So every
@@ -9,7 +10,7 @@
 //! four-tile parent from full resolution (a changed source then costs about its share of the
 //! tiles, not a quarter of the pyramid).
 //!
-//! With `[lod] method = "extract"` (the default) a leaf's proxy is instead its own solution
+//! With `[lod] method = "extract"` a leaf's proxy is instead its own solution
 //! extracted on a coarser grid by the mesh stage, which meets its neighbours' proxies exactly;
 //! every node then records the skirt depth its border needs where a client draws it beside a
 //! full-resolution tile (the measured distance between the two borders, [`crate::skirts`]),
@@ -22,10 +23,10 @@
 //! resolution border and meet exactly on every level (tested).
 //!
 //! Geometric error (3D Tiles 1.1 §6.7: the metric error of rendering this node instead of the
-//! full-resolution surface) is measured: the largest (or 99th percentile) distance between
+//! published leaves) is measured: the largest (or 99th percentile) distance between
 //! the node's surface and its children's, both ways (every child vertex to the node's
 //! triangles, every node face centroid to the children's triangles), plus the children's own
-//! error — an upper bound on the deviation from the full-resolution surface by the triangle
+//! error — an upper bound on the deviation from the published leaves by the triangle
 //! inequality, and never less than a child's.
 
 use crate::config::Region;
@@ -176,7 +177,7 @@ pub struct LodNode {
     pub file: String,
     /// Digest of what it was made from.
     pub digest: String,
-    /// Geometric error (m): deviation from the full-resolution surface (0 for leaves).
+    /// Geometric error (m): deviation from the published leaves (0 for leaves; see `simplification`).
     pub error: f64,
     /// Faces.
     pub faces: usize,
@@ -226,7 +227,7 @@ pub struct Part {
     pub file: String,
     /// Digest of what it was made from.
     pub digest: String,
-    /// Deviation from the full-resolution surface (m).
+    /// Deviation from the published leaves (m).
     pub error: f64,
     /// Faces.
     pub faces: usize,
@@ -280,7 +281,8 @@ pub fn stem(k: &QuadKey) -> String {
     format!("{}_{}_{}", k.level, k.i, k.j)
 }
 
-/// Builds the pyramid over the stitched tiles of `meshes/index.json`.
+/// Builds the pyramid over the stitched tiles of `meshes/index.json`: their published leaves
+/// first, then the levels above.
 pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<LodSummary> {
     let t = std::time::Instant::now();
     let meshes = MeshIndex::load(plan, "run the build again")?;

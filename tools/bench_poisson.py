@@ -101,6 +101,7 @@ def main():
     ap.add_argument("depth", type=int)
     ap.add_argument("--only", default="citytile,open3d,meshlab")
     ap.add_argument("--trim", type=float, default=None, help="also run citytile with --trim")
+    ap.add_argument("--simplify", type=float, default=None, help="also run citytile with --simplify-error (m)")
     ap.add_argument("--measure-only", action="store_true", help="re-measure meshes of an earlier run")
     a = ap.parse_args()
     cloud = os.path.join(a.data, "cloud.ply")
@@ -116,6 +117,8 @@ def main():
     }
     if a.trim is not None:
         runs["citytile-trim"] = runs["citytile"] + ["--trim", str(a.trim), "--min-island", "500"]
+    if a.simplify is not None:
+        runs["citytile-simplified"] = runs["citytile"] + ["--simplify-error", str(a.simplify)]
     rows = {}
     for name in [n for n in runs if n.split("-")[0] in a.only.split(",")]:
         cmd = list(runs[name])

@@ -21,7 +21,7 @@ cargo build --release --bin citytile
 cargo build --release -p citytile-tools --bin gen_city --bin orient_cloud
 D=tools/data
 [ -f $D/city_1m/cloud.ply ] || ./target/release/gen_city $D/city_1m 500 4
-"$PY" tools/bench_poisson.py $D/city_1m 10 --trim 1.0
+"$PY" tools/bench_poisson.py $D/city_1m 10 --trim 1.0 --simplify 0.035
 [ "${1:-}" = quick ] && exit 0
 [ -f $D/city_4m/cloud.ply ] || ./target/release/gen_city $D/city_4m 1000 4
 [ -f $D/city_16m/cloud.ply ] || ./target/release/gen_city $D/city_16m 2000 4

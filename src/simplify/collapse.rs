@@ -121,6 +121,36 @@ fn shape(p: [[f64; 3]; 3]) -> ([f64; 3], f64) {
     (n, q)
 }
 
+/// A face of a candidate fan with its plane (unit normal and offset; zero for a degenerate face,
+/// which then never skips).
+struct FanFace {
+    face: u32,
+    corners: [[f64; 3]; 3],
+    normal: [f64; 3],
+    offset: f64,
+}
+
+impl FanFace {
+    fn new(face: u32, corners: [[f64; 3]; 3]) -> FanFace {
+        let (n, _) = shape(corners);
+        let l = dot(n, n).sqrt();
+        let normal = if l > 0.0 { n.map(|x| x / l) } else { [0.0; 3] };
+        FanFace {
+            face,
+            corners,
+            normal,
+            offset: -dot(normal, corners[0]),
+        }
+    }
+}
+
+/// Buffers reused across candidate collapses.
+#[derive(Default)]
+struct Scratch {
+    nv: Vec<u32>,
+    fan: Vec<FanFace>,
+}
+
 /// The collapse state: positions about a centre, faces, and each vertex's faces.
 struct State {
     pos: Vec<[f64; 3]>,
@@ -162,12 +192,13 @@ impl State {
 
     /// Whether `u → v` keeps the mesh manifold, unflipped and free of new slivers.
     /// On success `assign` holds where each vertex the collapse moves is to be kept.
+    /// `nu` holds `u`'s neighbours ([`State::neighbours`]); `fan` and `nv` are scratch.
     fn can_collapse(
         &self,
         u: u32,
         v: u32,
-        nu: &mut Vec<u32>,
-        nv: &mut Vec<u32>,
+        nu: &[u32],
+        scratch: &mut Scratch,
         assign: &mut Vec<(u32, u32)>,
     ) -> bool {
         let pv = self.pos[v as usize];
@@ -188,7 +219,7 @@ impl State {
                 return false;
             }
         }
-        self.neighbours(u, nu);
+        let nv = &mut scratch.nv;
         self.neighbours(v, nv);
         // Link condition: common neighbours = third vertices of the faces on the edge.
         let mut opposite = 0usize;
@@ -237,33 +268,40 @@ impl State {
         {
             return false;
         }
-        self.within_bound(u, v, assign)
+        self.within_bound(u, v, &mut scratch.fan, assign)
     }
 
-    /// The faces around `v` after `u → v`, as (face, corners).
-    fn new_fan(&self, u: u32, v: u32) -> Vec<(u32, [[f64; 3]; 3])> {
+    /// The faces around `v` after `u → v` into `fan`.
+    fn new_fan(&self, u: u32, v: u32, fan: &mut Vec<FanFace>) {
+        fan.clear();
         let pv = self.pos[v as usize];
-        let mut fan: Vec<(u32, [[f64; 3]; 3])> = Vec::new();
         for &f in &self.around[v as usize] {
             let t = self.faces[f as usize];
             if !t.contains(&u) {
-                fan.push((f, t.map(|w| self.pos[w as usize])));
+                fan.push(FanFace::new(f, t.map(|w| self.pos[w as usize])));
             }
         }
         for &f in &self.around[u as usize] {
             let t = self.faces[f as usize];
             if !t.contains(&v) {
-                fan.push((f, t.map(|w| if w == u { pv } else { self.pos[w as usize] })));
+                let c = t.map(|w| if w == u { pv } else { self.pos[w as usize] });
+                fan.push(FanFace::new(f, c));
             }
         }
-        fan
     }
 
     /// Whether `u` and every vertex held by `u`'s faces lie within the bound of the faces
-    /// around `v` after `u → v`; `assign` gets each one's nearest such face.
-    fn within_bound(&self, u: u32, v: u32, assign: &mut Vec<(u32, u32)>) -> bool {
+    /// around `v` after `u → v`; `assign` gets a face for each: its nearest, or the first
+    /// within half its bound (nearer faces need not be searched for).
+    fn within_bound(
+        &self,
+        u: u32,
+        v: u32,
+        fan: &mut Vec<FanFace>,
+        assign: &mut Vec<(u32, u32)>,
+    ) -> bool {
         assign.clear();
-        let fan = self.new_fan(u, v);
+        self.new_fan(u, v, fan);
         if fan.is_empty() {
             return false;
         }
@@ -274,14 +312,22 @@ impl State {
         );
         for w in held {
             let p = self.pos[w as usize];
-            let (mut best, mut at) = (f64::INFINITY, fan[0].0);
-            for (f, t) in &fan {
-                let d = point_triangle(p, *t);
+            let bound = self.bound[w as usize];
+            let (mut best, mut at) = (f64::INFINITY, fan[0].face);
+            for ff in fan.iter() {
+                // The distance to a triangle is at least the distance to its plane.
+                if (dot(ff.normal, p) + ff.offset).abs() >= best {
+                    continue;
+                }
+                let d = point_triangle(p, ff.corners);
                 if d < best {
-                    (best, at) = (d, *f);
+                    (best, at) = (d, ff.face);
+                    if d <= 0.5 * bound {
+                        break;
+                    }
                 }
             }
-            if best > self.bound[w as usize] {
+            if best > bound {
                 return false;
             }
             assign.push((at, w));
@@ -371,7 +417,8 @@ pub fn collapse_to_error(mesh: &Mesh, lock: &[bool], bound: &[f64]) -> (Vec<[u32
     };
     s.held = vec![Vec::new(); s.faces.len()];
     lock_non_disks(&mut s);
-    let (mut nu, mut nv, mut ring) = (Vec::new(), Vec::new(), Vec::new());
+    let mut ring = Vec::new();
+    let mut scratch = Scratch::default();
     let mut worst = 0.0f64;
     let mut assign = Vec::new();
     let mut targets: Vec<(u64, u32)> = Vec::new();
@@ -392,7 +439,7 @@ pub fn collapse_to_error(mesh: &Mesh, lock: &[bool], bound: &[f64]) -> (Vec<[u32
             targets.sort_unstable();
             let Some(&(cost, v)) = targets
                 .iter()
-                .find(|&&(_, v)| s.can_collapse(u, v, &mut nu, &mut nv, &mut assign))
+                .find(|&&(_, v)| s.can_collapse(u, v, &ring, &mut scratch, &mut assign))
             else {
                 continue;
             };
