@@ -10,6 +10,7 @@
 pub mod ball_pivoting;
 pub mod build;
 pub mod build_html;
+pub mod classes;
 pub mod compare;
 pub mod config;
 pub mod error;
@@ -22,6 +23,7 @@ pub mod mesh;
 pub mod meshing;
 pub mod normals;
 pub mod oriented;
+pub mod pieces;
 pub mod plan;
 pub mod ply_binary;
 pub mod poisson;

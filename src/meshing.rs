@@ -426,6 +426,12 @@ pub fn mesh_tiles(
         .filter(|i: &MeshIndex| i.version == MESH_VERSION);
 
     let (world, settings, settings_text, proxy) = solve_settings(&manifest, plan, opts)?;
+    let rule = crate::classes::SurfaceRule::new(
+        &manifest,
+        &plan.classes,
+        opts.settings.k,
+        opts.settings.plane_tolerance,
+    );
     if plan.grid.skirt < 16.0 * world.cell {
         tracing::warn!(
             skirt = plan.grid.skirt,
@@ -488,6 +494,7 @@ pub fn mesh_tiles(
                 plan,
                 &store.join("tiles").join(&entry.file),
                 &settings,
+                &rule,
                 &world,
                 proxy,
                 &parts,
@@ -757,9 +764,18 @@ fn solve_settings(
         ),
     };
     // Not the proxy: turning `[lod] method = "extract"` off keeps every solve.
+    let rule = crate::classes::SurfaceRule::new(
+        manifest,
+        &plan.classes,
+        opts.settings.k,
+        opts.settings.plane_tolerance,
+    );
     let text = format!(
-        "{MESH_VERSION} {settings:?} cell {} anchor {:?}",
-        world.cell, world.anchor
+        "{MESH_VERSION} {settings:?} cell {} anchor {:?} {} unclassified {:?}",
+        world.cell,
+        world.anchor,
+        plan.classes.digest_text(),
+        rule.unclassified_paths(manifest)
     );
     Ok((world, settings, text, proxy))
 }
@@ -898,10 +914,12 @@ fn read_border(path: &Path) -> std::io::Result<Border> {
 
 /// Solves one chunk file into `parts/<key>.ply.zst` (interior, frame coordinates) and
 /// `parts/<key>.border`; `None` when the tile has no usable points, or none in its core.
+#[allow(clippy::too_many_arguments)]
 fn solve_one(
     plan: &Plan,
     chunk_path: &Path,
     settings: &Settings,
+    rule: &crate::classes::SurfaceRule,
     world: &WorldGrid,
     proxy: Option<u32>,
     parts: &Path,
@@ -911,15 +929,25 @@ fn solve_one(
     let chunk = ChunkFile::open(chunk_path).map_err(|e| Error::io("open", chunk_path, e))?;
     let key = chunk.key();
     let a = world.anchor;
+    let surface = rule.mask(&chunk);
     let points: Vec<[f64; 3]> = chunk
         .records()
         .iter()
-        .map(|r| {
+        .zip(&surface)
+        .filter(|(_, &s)| s)
+        .map(|(r, _)| {
             let w = chunk.world(r);
             [w[0] - a[0], w[1] - a[1], w[2] - a[2]]
         })
         .collect();
-    let normals: Option<Vec<[f32; 3]>> = chunk.normals().map(|n| n.to_vec());
+    let normals: Option<Vec<[f32; 3]>> = chunk.normals().map(|n| {
+        n.iter()
+            .zip(&surface)
+            .filter(|(_, &s)| s)
+            .map(|(n, _)| *n)
+            .collect()
+    });
+    tracing::debug!(tile = %key, stored = surface.len(), surface = points.len(), "surface points");
     // A tile whose core holds no point has only its neighbours' skirt points: their surface
     // is the neighbours' to make, and anything here would be invented.
     let cb = plan.grid.core_bounds(key);

@@ -55,6 +55,8 @@ pub struct Plan {
     pub estimates_complete: bool,
     /// The build folder.
     pub out_dir: PathBuf,
+    /// `[classes]`.
+    pub classes: crate::classes::ClassPolicy,
 }
 
 impl Plan {
@@ -159,6 +161,7 @@ impl Plan {
             estimates,
             estimates_complete,
             out_dir: region.output_dir(),
+            classes: crate::classes::ClassPolicy::from_region(region)?,
         })
     }
 

@@ -14,13 +14,16 @@
 //! City-wide figures are accumulated tile by tile in bounded memory: mean, σ, RMSE and max are
 //! exact; median and p95 come from 1 mm bins ([`Accum`]).
 
+use crate::classes::Role;
 use crate::error::{Error, Result};
 use crate::eval::{self, Stats};
 use crate::meshing::MeshIndex;
+use crate::pieces;
 use crate::plan::Plan;
 use indicatif::ProgressBar;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashSet};
+use std::path::PathBuf;
 use tiling::manifest::Manifest;
 use tiling::{ChunkFile, TileKey};
 
@@ -138,6 +141,32 @@ pub struct CityEval {
     pub non_manifold_edges: usize,
     /// Cloud → mesh by source role.
     pub roles: Vec<RoleStats>,
+    /// Cloud → mesh of the points of `[classes] surface` classes (the points the surface is
+    /// meshed from; unclassified points the planar rule kept are not among them).
+    pub surface_c2m: Stats,
+    /// Cloud → mesh by ASPRS class of the stored points (vegetation and clutter are withheld
+    /// from the surface, so theirs are large by design; noise is not stored).
+    pub classes: Vec<ClassStats>,
+    /// Connected pieces of the city's surface, joined across tile borders.
+    pub pieces: usize,
+    /// Pieces whose lowest point is more than a metre above the largest piece beneath it, or
+    /// over none of it.
+    pub floating_pieces: usize,
+    /// Faces not in the largest piece.
+    pub faces_outside_largest: usize,
+}
+
+/// Cloud → mesh of one class's stored points.
+#[derive(Clone, Debug, Serialize)]
+pub struct ClassStats {
+    /// ASPRS class code.
+    pub class: u8,
+    /// Its role under `[classes]`: `surface`, `vegetation` or `other`.
+    pub role: &'static str,
+    /// Points scored.
+    pub points: u64,
+    /// Distances to the surface.
+    pub c2m: Stats,
 }
 
 /// What `eval region.toml` reports (also written to `<build>/eval.json`).
@@ -214,6 +243,10 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
         .collect();
     let (mut c2m, mut m2c) = (Accum::default(), Accum::default());
     let mut by_role: BTreeMap<String, Accum> = BTreeMap::new();
+    let mut by_class: BTreeMap<u8, Accum> = BTreeMap::new();
+    let mut surface = Accum::default();
+    let mut piece_meshes: Vec<(TileKey, PathBuf)> = Vec::new();
+    let policy = &plan.classes;
     let mut city = CityEval::default();
     let mut tiles = Vec::new();
     pb.set_length(index.tiles.len() as u64);
@@ -240,15 +273,27 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
         let chunk =
             ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
         let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
-        let (own, source): (Vec<[f64; 3]>, Vec<u16>) = all
+        let (own, tags): (Vec<[f64; 3]>, Vec<(u16, u8)>) = all
             .iter()
             .zip(chunk.records())
             .filter(|(p, _)| owner(plan, &meshed, p) == Some(entry.key))
-            .map(|(p, r)| (*p, r.source))
+            .map(|(p, r)| (*p, (r.source, r.class)))
             .unzip();
+        let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
         let d = eval::detailed(&mesh, &own, &all);
         c2m.add(&d.c2m);
         m2c.add(&d.m2c);
+        let mut tile_classes: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
+        for (x, t) in d.c2m.iter().zip(&tags) {
+            tile_classes.entry(t.1).or_default().push(*x);
+        }
+        for (c, v) in tile_classes {
+            if policy.role(c) == Role::Surface {
+                surface.add(&v);
+            }
+            by_class.entry(c).or_default().add(&v);
+        }
+        piece_meshes.push((entry.key, mesh_path.clone()));
         let mut tile_roles: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
         for (x, s) in d.c2m.iter().zip(&source) {
             let role = roles.get(*s as usize).map_or("unknown", String::as_str);
@@ -287,6 +332,26 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
             c2m: a.stats(),
         })
         .collect();
+    city.surface_c2m = surface.stats();
+    city.classes = by_class
+        .into_iter()
+        .map(|(class, a)| ClassStats {
+            class,
+            role: match policy.role(class) {
+                Role::Surface => "surface",
+                Role::Vegetation => "vegetation",
+                Role::Noise => "noise",
+                Role::Other => "other",
+            },
+            points: a.count(),
+            c2m: a.stats(),
+        })
+        .collect();
+    pb.set_message("joining pieces");
+    let p = evaluate_pieces(plan, &piece_meshes)?;
+    city.pieces = p.0;
+    city.floating_pieces = p.1;
+    city.faces_outside_largest = p.2;
     let out = RegionEval {
         region: plan.name.clone(),
         scored: if published.is_empty() {
@@ -302,6 +367,44 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
     let bytes = serde_json::to_vec_pretty(&out).expect("json");
     tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
     Ok(out)
+}
+
+/// Pieces of the city, floating pieces and faces outside the largest (see [`CityEval`]).
+fn evaluate_pieces(plan: &Plan, meshes: &[(TileKey, PathBuf)]) -> Result<(usize, usize, usize)> {
+    let on_border = |key: TileKey| {
+        let b = plan.grid.core_bounds(key);
+        move |p: &[f64; 3]| {
+            let near = |v: f64, e: f64| (v - e).abs() <= 1e-6 * (1.0 + e.abs());
+            near(p[0], b.min[0])
+                || near(p[0], b.max[0])
+                || near(p[1], b.min[1])
+                || near(p[1], b.max[1])
+        }
+    };
+    let mut tiles = Vec::with_capacity(meshes.len());
+    for (key, path) in meshes {
+        let mesh = crate::mesh::read_mesh_file(path)?;
+        let (labels, n) = pieces::label(&mesh);
+        let near = vec![true; mesh.vertices.len()];
+        tiles.push(pieces::summarize(&mesh, &labels, n, on_border(*key), &near));
+    }
+    let j = pieces::join(&tiles);
+    let main = j.main();
+    let mut heights = Vec::with_capacity(meshes.len());
+    for ((_, path), main) in meshes.iter().zip(&main) {
+        let mesh = crate::mesh::read_mesh_file(path)?;
+        let (labels, _) = pieces::label(&mesh);
+        heights.push(pieces::heights_above(&mesh, &labels, main, 0.01));
+    }
+    let floating = pieces::floating(&j, &heights);
+    let outside: usize = (0..j.pieces())
+        .filter(|&c| Some(c as u32) != j.largest)
+        .map(|c| j.faces[c])
+        .sum();
+    let floating = (0..j.pieces())
+        .filter(|&c| Some(c as u32) != j.largest && floating[c])
+        .count();
+    Ok((j.pieces(), floating, outside))
 }
 
 /// The tile a stored point is scored in: the one whose core holds it, or, when that tile has

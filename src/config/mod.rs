@@ -36,6 +36,65 @@ pub struct RegionFile {
     pub lod: LodSection,
     /// `[texture]`: texture every node from posed aerial images. Absent: vertex colours.
     pub texture: Option<TextureSection>,
+    /// `[classes]`: what each ASPRS class becomes (surface, vegetation, noise).
+    #[serde(default)]
+    pub classes: ClassesSection,
+}
+
+/// `[classes]`: the class policy. Points of *surface* classes are meshed into the city surface;
+/// *vegetation* points are kept in the store but withheld from the surface (Poisson turns crowns
+/// into closed balloons); *noise* points are dropped at ingest and counted. Every other code
+/// (0 never classified, 1 unclassified, national codes such as IGN LiDAR HD's 64–67) follows
+/// `other`. Codes are ASPRS LAS 1.4 R15 table 17; a code may be in one list only.
+#[derive(Debug, Deserialize, Clone)]
+#[serde(deny_unknown_fields)]
+pub struct ClassesSection {
+    /// Hard surfaces. Default `[2, 6, 9, 10, 11, 17, 19, 20, 26]`: ground, building, water,
+    /// rail, road surface, bridge deck, overhead structure, ignored ground, and AHN's 26 (civil
+    /// structures: quays, bridges, dams). Wires and towers (13–16) follow `other`.
+    #[serde(default = "default_surface_classes")]
+    pub surface: Spanned<Vec<Spanned<i64>>>,
+    /// Vegetation (low, medium, high). Default `[3, 4, 5]`.
+    #[serde(default = "default_vegetation_classes")]
+    pub vegetation: Spanned<Vec<Spanned<i64>>>,
+    /// Dropped at ingest and counted. Default `[7, 18, 65]`: low and high noise, and IGN LiDAR
+    /// HD's 65 (artefacts).
+    #[serde(default = "default_noise_classes")]
+    pub noise: Spanned<Vec<Spanned<i64>>>,
+    /// Every code not listed: `"planar"` (default: on the surface where the point is a single
+    /// or last return whose neighbourhood is a plane within `[mesh] plane_tolerance`, else
+    /// withheld as clutter — trees, poles, cars' edges; a source with no surface or vegetation
+    /// class at all, such as an MVS cloud, keeps all its points), `"surface"` (all on the
+    /// surface) or `"drop"` (all withheld).
+    #[serde(default = "default_other_classes")]
+    pub other: Spanned<String>,
+}
+
+impl Default for ClassesSection {
+    fn default() -> Self {
+        ClassesSection {
+            surface: default_surface_classes(),
+            vegetation: default_vegetation_classes(),
+            noise: default_noise_classes(),
+            other: default_other_classes(),
+        }
+    }
+}
+
+fn class_list(codes: &[i64]) -> Spanned<Vec<Spanned<i64>>> {
+    Spanned::new(0..0, codes.iter().map(|&c| Spanned::new(0..0, c)).collect())
+}
+fn default_surface_classes() -> Spanned<Vec<Spanned<i64>>> {
+    class_list(&[2, 6, 9, 10, 11, 17, 19, 20, 26])
+}
+fn default_vegetation_classes() -> Spanned<Vec<Spanned<i64>>> {
+    class_list(&[3, 4, 5])
+}
+fn default_noise_classes() -> Spanned<Vec<Spanned<i64>>> {
+    class_list(&[7, 18, 65])
+}
+fn default_other_classes() -> Spanned<String> {
+    Spanned::new(0..0, "planar".to_string())
 }
 
 /// `[texture]`: photo texture for every tile and LOD node from posed images (a COLMAP text
@@ -164,6 +223,10 @@ fn metres<'de, D: serde::Deserializer<'de>>(d: D, key: &str) -> Result<Spanned<f
     }
 }
 
+fn default_min_piece_area() -> Spanned<f64> {
+    Spanned::new(0..0, 25.0)
+}
+
 fn default_vegetation_error() -> Spanned<f64> {
     Spanned::new(0..0, DEFAULT_VEGETATION_ERROR)
 }
@@ -249,6 +312,12 @@ pub struct MeshSection {
         deserialize_with = "vegetation_error_metres"
     )]
     pub vegetation_error: Spanned<f64>,
+    /// Pieces of the published surface apart from the largest are kept only with at least
+    /// this area (m²) and half of it within two cells of a surface point; smaller or
+    /// unsupported ones (clutter, bubbles, sheets over no data) are removed, judged whole
+    /// across tile borders. Default 25.
+    #[serde(default = "default_min_piece_area")]
+    pub min_piece_area: Spanned<f64>,
     /// Tiles meshed at once (each also uses every worker thread). Default 1.
     #[serde(default = "default_parallel_tiles")]
     pub parallel_tiles: usize,
@@ -274,6 +343,7 @@ impl Default for MeshSection {
             density: false,
             simplify_error: default_simplify_error(),
             vegetation_error: default_vegetation_error(),
+            min_piece_area: default_min_piece_area(),
             parallel_tiles: default_parallel_tiles(),
             threads: None,
         }

@@ -93,6 +93,8 @@ struct Counts {
     outside: u64,
     invalid: u64,
     class: u64,
+    /// Valid points read, by class.
+    by_class: [u64; 256],
     /// xy extent of the kept points (empty: min > max).
     lo: [f64; 2],
     hi: [f64; 2],
@@ -106,6 +108,7 @@ impl Default for Counts {
             outside: 0,
             invalid: 0,
             class: 0,
+            by_class: [0; 256],
             lo: [f64::INFINITY; 2],
             hi: [f64::NEG_INFINITY; 2],
         }
@@ -127,6 +130,9 @@ impl Counts {
         self.outside += o.outside;
         self.invalid += o.invalid;
         self.class += o.class;
+        for (a, b) in self.by_class.iter_mut().zip(o.by_class) {
+            *a += b;
+        }
     }
 }
 
@@ -390,6 +396,10 @@ fn source_entries(plan: &Plan, counts: &[Counts], digests: &[String]) -> Vec<Sou
             dropped_outside: c.outside,
             dropped_invalid: c.invalid,
             dropped_class: c.class,
+            classes: (0..=255u8)
+                .filter(|&k| c.by_class[k as usize] > 0)
+                .map(|k| (k, c.by_class[k as usize]))
+                .collect(),
             digest: f.clone(),
             // The kept points' extent, from the data (headers may be wrong).
             bounds: (c.kept > 0).then_some(tiling::Bounds2 {
@@ -523,6 +533,7 @@ fn read_unit(job: &Job, u: &Unit, bins: &mut Bins) -> Result<Counts> {
                 c.invalid += 1;
                 continue;
             }
+            c.by_class[a.class as usize] += 1;
             if !src.keeps_class(a.class) {
                 c.class += 1;
                 continue;

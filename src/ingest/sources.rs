@@ -63,6 +63,7 @@ pub fn resolve(region: &Region) -> Result<Vec<SourceInfo>> {
     let mut out: Vec<SourceInfo> = Vec::new();
     // Parsing a CRS costs PROJ database look-ups; sources usually share one.
     let mut labels: HashMap<String, String> = HashMap::new();
+    let noise = crate::classes::ClassPolicy::from_region(region)?.noise();
     for (entry, s) in region.file.sources.iter().enumerate() {
         let files = expand(region, s)?;
         for path in files {
@@ -82,7 +83,15 @@ pub fn resolve(region: &Region) -> Result<Vec<SourceInfo>> {
                     "more than 65535 source files; merge small files or split the region",
                 ));
             }
-            let info = describe(region, entry, s, path, out.len() as u16, &mut labels)?;
+            let info = describe(
+                region,
+                entry,
+                s,
+                path,
+                out.len() as u16,
+                &noise,
+                &mut labels,
+            )?;
             out.push(info);
         }
     }
@@ -177,6 +186,7 @@ fn describe(
     s: &SourceSection,
     path: PathBuf,
     index: u16,
+    noise: &[u8],
     labels: &mut HashMap<String, String>,
 ) -> Result<SourceInfo> {
     let sniffed = sniff(&path)?;
@@ -328,7 +338,16 @@ fn describe(
         count,
         bounds,
         classes: s.classes.clone(),
-        exclude: s.exclude_classes.clone(),
+        exclude: {
+            // `[classes] noise` never enters the store.
+            let mut e = s.exclude_classes.clone();
+            for c in noise {
+                if !e.contains(c) {
+                    e.push(*c);
+                }
+            }
+            e
+        },
         xyz,
         laz_chunk,
         detail: detail.0,

@@ -58,8 +58,11 @@ pub struct SourceEntry {
     pub dropped_outside: u64,
     /// Points with NaN or infinite coordinates, or that PROJ could not transform.
     pub dropped_invalid: u64,
-    /// Points removed by the class include/exclude lists.
+    /// Points removed by the class include/exclude lists and the `[classes] noise` list.
     pub dropped_class: u64,
+    /// Valid points read, by ASPRS class (classes with none left out).
+    #[serde(default)]
+    pub classes: std::collections::BTreeMap<u8, u64>,
     /// Digest of the file's bytes when it was read ([`file_digest`]).
     #[serde(default)]
     pub digest: String,

@@ -32,6 +32,8 @@
 use crate::config::Region;
 use crate::error::{Error, Result};
 use crate::ingest::store::remove_stale_temporaries;
+
+mod leaf_pieces;
 use crate::mesh::distance::TriangleGrid;
 use crate::mesh::{ply, Mesh, INTERMEDIATE_EXT};
 use crate::meshing::{MeshIndex, WorldGrid};
@@ -45,7 +47,7 @@ use std::path::{Path, PathBuf};
 use tiling::{QuadKey, TileKey};
 
 /// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 6;
+pub const LOD_VERSION: u32 = 7;
 
 /// A leaf gets a proxy only above this many times the budget; below, it enters its parent
 /// itself. Simplifying costs about its input size, so with a proxy a clean build pays for the
@@ -80,6 +82,11 @@ pub struct LodOptions {
     pub leaf_error: f64,
     /// `[mesh] vegetation_error`: the bound (m) where the nearest point is vegetation.
     pub vegetation_error: f64,
+    /// `[mesh] min_piece_area` (m²): see [`leaf_pieces`].
+    pub min_piece_area: f64,
+    /// `[mesh] neighbours` and `plane_tolerance`: the surface rule's (see
+    /// [`crate::classes::surface_mask`]), as the mesh stage used them.
+    pub surface_rule: (usize, f32),
 }
 
 /// How a full-resolution tile enters its parent (`[lod] method`).
@@ -157,6 +164,13 @@ impl LodOptions {
             "vegetation_error",
             crate::config::DEFAULT_VEGETATION_ERROR,
         )?;
+        let min_piece_area = *m.min_piece_area.get_ref();
+        if min_piece_area.is_nan() || min_piece_area < 0.0 {
+            return Err(region.error_at(
+                &m.min_piece_area,
+                "[mesh] min_piece_area must be an area ≥ 0 in m² (default 25)",
+            ));
+        }
         Ok(LodOptions {
             triangles,
             levels,
@@ -164,6 +178,8 @@ impl LodOptions {
             method,
             leaf_error,
             vegetation_error,
+            min_piece_area,
+            surface_rule: (m.neighbours.max(3), m.plane_tolerance),
         })
     }
 }
@@ -215,6 +231,10 @@ pub struct LodIndex {
     pub roots: Vec<QuadKey>,
     /// Each leaf's proxy (what its parent is made from), in leaf order.
     pub proxies: Vec<Part>,
+    /// The simplified leaves before their floating pieces were removed (`lod/simplified_*`),
+    /// in key order.
+    #[serde(default)]
+    pub simplified: Vec<LodNode>,
 }
 
 /// A mesh a node is made from: a child node, or a leaf's proxy (the leaf simplified alone to
@@ -272,6 +292,12 @@ pub struct LodSummary {
     pub leaf_error: f64,
     /// Leaves simplified now (the others were reused).
     pub leaves_built: usize,
+    /// Pieces of the city's surface, joined across tiles, before removal.
+    pub pieces: usize,
+    /// Pieces removed (small or unsupported; see [`leaf_pieces`]).
+    pub pieces_removed: usize,
+    /// Faces those pieces had.
+    pub pieces_removed_faces: usize,
     /// Wall time (s).
     pub seconds: f64,
 }
@@ -295,11 +321,16 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         .ok()
         .and_then(|b| serde_json::from_slice::<LodIndex>(&b).ok())
         .filter(|i| i.version == LOD_VERSION);
-    let (old, old_proxies): (HashMap<QuadKey, LodNode>, HashMap<QuadKey, Part>) = old_index
+    let (old, old_proxies, old_simplified): (
+        HashMap<QuadKey, LodNode>,
+        HashMap<QuadKey, Part>,
+        HashMap<QuadKey, LodNode>,
+    ) = old_index
         .map(|i| {
             (
                 i.nodes.into_iter().map(|n| (n.key, n)).collect(),
                 i.proxies.into_iter().map(|p| (p.key, p)).collect(),
+                i.simplified.into_iter().map(|n| (n.key, n)).collect(),
             )
         })
         .unwrap_or_default();
@@ -309,21 +340,25 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     pb.set_length(meshes.tiles.len() as u64);
     pb.set_position(0);
     pb.set_message("simplifying leaves");
-    let chunks: HashMap<String, String> =
-        tiling::manifest::Manifest::load(&plan.store_dir().join("manifest.json"))
-            .map(|m| {
-                m.tiles
-                    .into_iter()
-                    .map(|t| (t.key.to_string(), t.file))
-                    .collect()
-            })
-            .unwrap_or_default();
+    let manifest = tiling::manifest::Manifest::load(&plan.store_dir().join("manifest.json"))
+        .map_err(|e| Error::Resumable(format!("{e}; run the build again")))?;
+    let rule = crate::classes::SurfaceRule::new(
+        &manifest,
+        &plan.classes,
+        opts.surface_rule.0,
+        opts.surface_rule.1,
+    );
+    let chunks: HashMap<String, String> = manifest
+        .tiles
+        .iter()
+        .map(|t| (t.key.to_string(), t.file.clone()))
+        .collect();
     let mut nodes: Vec<LodNode> = meshes
         .tiles
         .par_iter()
         .map(|e| {
             let chunk = chunks.get(&e.key).map(String::as_str);
-            let r = make_leaf(plan, world, &dir, e, chunk, opts, &old);
+            let r = make_leaf(plan, world, &dir, e, chunk, opts, &rule, &old_simplified);
             pb.inc(1);
             r
         })
@@ -335,12 +370,32 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     };
     for n in &nodes {
         summary.leaf_faces[0] += n.stitched_faces;
-        summary.leaf_faces[1] += n.faces;
         summary.leaf_error = summary.leaf_error.max(n.simplification);
-        if old.get(&n.key).is_none_or(|p| p.digest != n.digest) {
+        if old_simplified
+            .get(&n.key)
+            .is_none_or(|p| p.digest != n.digest)
+        {
             summary.leaves_built += 1;
         }
     }
+    pb.set_message("removing floating pieces");
+    let simplified = nodes;
+    let (mut nodes, pieces) = leaf_pieces::publish_leaves(
+        plan,
+        world,
+        &dir,
+        &simplified,
+        &chunks,
+        &rule,
+        opts.min_piece_area,
+        &old,
+    )?;
+    // A tile whose every piece went has no leaf.
+    nodes.retain(|n| n.faces > 0);
+    summary.leaf_faces[1] = nodes.iter().map(|n| n.faces).sum();
+    summary.pieces = pieces.pieces;
+    summary.pieces_removed = pieces.removed;
+    summary.pieces_removed_faces = pieces.removed_faces;
     let mut settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
     let extracted: HashMap<QuadKey, (String, usize)> = match opts.method {
         ProxyMethod::Simplify => HashMap::new(),
@@ -479,6 +534,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         roots: level.iter().map(|n| n.key).collect(),
         nodes,
         proxies: proxy_list,
+        simplified,
     };
     let bytes = serde_json::to_vec_pretty(&index).expect("json");
     tiling::atomic::write_if_changed(&index_path, &bytes)
@@ -489,10 +545,18 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         .iter()
         .map(|n| &n.file)
         .chain(index.proxies.iter().map(|p| &p.file))
+        .chain(index.simplified.iter().map(|p| &p.file))
         .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
         .collect();
     crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
     crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
+    let mut summaries: std::collections::HashSet<String> = index
+        .simplified
+        .iter()
+        .map(|n| format!("pieces_{}.json", stem(&n.key)))
+        .collect();
+    summaries.insert("index.json".to_string());
+    crate::tiles3d::remove_stale(&dir, "json", &summaries)?;
     summary.seconds = t.elapsed().as_secs_f64();
     Ok(summary)
 }
@@ -612,6 +676,7 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
 /// A published leaf: the stitched tile `e` simplified to `opts.leaf_error` with its tile
 /// border locked (`lod/leaf_<key>.ply.zst`), its deviation from the tile measured. Reused when
 /// the tile and the bound have not changed.
+#[allow(clippy::too_many_arguments)]
 fn make_leaf(
     plan: &Plan,
     world: &WorldGrid,
@@ -619,15 +684,20 @@ fn make_leaf(
     e: &crate::meshing::MeshEntry,
     chunk: Option<&str>,
     opts: &LodOptions,
+    rule: &crate::classes::SurfaceRule,
     old: &HashMap<QuadKey, LodNode>,
 ) -> Result<LodNode> {
     let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
     let text = format!(
-        "{LOD_VERSION} leaf {:?} {:?} {:?} {}",
-        opts.leaf_error, opts.vegetation_error, opts.metric, e.digest
+        "{LOD_VERSION} leaf {:?} {:?} {:?} {} {}",
+        opts.leaf_error,
+        opts.vegetation_error,
+        opts.metric,
+        e.digest,
+        plan.classes.digest_text()
     );
     let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
-    let name = format!("leaf_{}.{INTERMEDIATE_EXT}", stem(&key));
+    let name = format!("simplified_{}.{INTERMEDIATE_EXT}", stem(&key));
     let file = format!("lod/{name}");
     let path = dir.join(&name);
     if let Some(prev) = old.get(&key) {
@@ -637,7 +707,7 @@ fn make_leaf(
     }
     let full = read_mesh(&plan.out_dir.join("meshes").join(&e.file))?;
     let t0 = std::time::Instant::now();
-    let bounds = vertex_bounds(plan, chunk, &full, opts)?;
+    let bounds = vertex_bounds(plan, chunk, &full, opts, rule)?;
     let s = crate::simplify::to_bounds(&full, Some(border_planes(plan, world, key)), &bounds);
     let t1 = std::time::Instant::now();
     let simplification = deviation(&s.mesh, &full, opts.metric);
@@ -669,30 +739,43 @@ fn make_leaf(
     })
 }
 
-/// Each vertex's error bound: `opts.vegetation_error` where the nearest point of the tile's
-/// chunk (`chunk`, in the store) is vegetation (ASPRS 3–5), `opts.leaf_error` elsewhere.
+/// Each vertex's error bound: `opts.vegetation_error` where the nearest surface point of the
+/// tile's chunk (`chunk`, in the store; see [`crate::classes`]) is vegetation (ASPRS 3–5,
+/// meshed only when `[classes]` puts them on the surface), `opts.leaf_error` elsewhere.
 fn vertex_bounds(
     plan: &Plan,
     chunk: Option<&str>,
     mesh: &Mesh,
     opts: &LodOptions,
+    rule: &crate::classes::SurfaceRule,
 ) -> Result<Vec<f64>> {
     let mut bounds = vec![opts.leaf_error; mesh.vertices.len()];
-    let Some(file) = chunk.filter(|_| opts.vegetation_error != opts.leaf_error) else {
+    let meshed = |c: u8| plan.classes.role(c) == crate::classes::Role::Surface;
+    let Some(file) =
+        chunk.filter(|_| opts.vegetation_error != opts.leaf_error && (3..=5).any(meshed))
+    else {
         return Ok(bounds);
     };
     let path = plan.store_dir().join("tiles").join(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
-    let Some(first) = c.records().first() else {
+    let mask = rule.mask(&c);
+    let kept: Vec<&tiling::PointRecord> = c
+        .records()
+        .iter()
+        .zip(&mask)
+        .filter(|(_, &m)| m)
+        .map(|(r, _)| r)
+        .collect();
+    let Some(first) = kept.first() else {
         return Ok(bounds);
     };
     let o = c.world(first);
     let local = |p: [f64; 3]| -> [f32; 3] { std::array::from_fn(|a| (p[a] - o[a]) as f32) };
-    let pos: Vec<[f32; 3]> = c.records().iter().map(|r| local(c.world(r))).collect();
+    let pos: Vec<[f32; 3]> = kept.iter().map(|r| local(c.world(r))).collect();
     let tree = crate::normals::PointTree::new(&pos);
     for (b, v) in bounds.iter_mut().zip(&mesh.vertices) {
         if let Some((k, _)) = tree.nearest_one(&local(*v)) {
-            if matches!(c.records()[k as usize].class, 3..=5) {
+            if matches!(kept[k as usize].class, 3..=5) {
                 *b = opts.vegetation_error;
             }
         }

@@ -1,0 +1,222 @@
+//! The published leaves: the simplified leaves less the pieces of the city that are neither
+//! its main surface nor large and supported by data (see [`crate::pieces`]).
+//!
+//! Each simplified leaf is summarized once (its pieces, their area near a surface point, their
+//! tile-border vertices; `lod/pieces_<key>.json`, reused by digest), the summaries of all
+//! leaves are joined, and each leaf is written less its removed pieces. A piece cut by a tile
+//! border is judged whole, so both sides drop or keep it together.
+
+use super::{read_mesh, stem, write_mesh, LodNode, QuadKey};
+use crate::classes::SurfaceRule;
+use crate::error::{Error, Result};
+use crate::mesh::Mesh;
+use crate::meshing::WorldGrid;
+use crate::pieces::{self, Judgement, Piece, Rule};
+use crate::plan::Plan;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Share of a kept piece's area that must lie near surface points.
+pub const MIN_SUPPORT: f64 = 0.25;
+
+/// How far (m) above a piece's lowest point a surface still counts as beneath it.
+pub const HEIGHT_SLACK: f64 = 0.01;
+
+/// A vertex is near data within this many cells of a surface point.
+const SUPPORT_CELLS: f64 = 2.0;
+
+/// `lod/pieces_<key>.json`.
+#[derive(Serialize, Deserialize)]
+struct Summary {
+    digest: String,
+    pieces: Vec<Piece>,
+}
+
+/// What the pieces pass did.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct PiecesSummary {
+    /// Pieces of the city before.
+    pub pieces: usize,
+    /// Of those, removed.
+    pub removed: usize,
+    /// Faces removed.
+    pub removed_faces: usize,
+}
+
+/// The published leaves from the simplified ones (`simplified`, in key order), with `old` the
+/// last build's published leaves for reuse.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn publish_leaves(
+    plan: &Plan,
+    world: &WorldGrid,
+    dir: &Path,
+    simplified: &[LodNode],
+    chunks: &HashMap<String, String>,
+    rule: &SurfaceRule,
+    min_area: f64,
+    old: &HashMap<QuadKey, LodNode>,
+) -> Result<(Vec<LodNode>, PiecesSummary)> {
+    let reach = SUPPORT_CELLS * world.cell;
+    let summaries: Vec<Vec<Piece>> = simplified
+        .par_iter()
+        .map(|n| summarize(plan, world, dir, n, chunks, rule, reach))
+        .collect::<Result<_>>()?;
+    let joined = pieces::join(&summaries);
+    let main = joined.main();
+    let heights: Vec<_> = simplified
+        .par_iter()
+        .zip(&main)
+        .map(|(n, main)| {
+            let mesh = read_mesh(&plan.out_dir.join(&n.file))?;
+            let (labels, _) = pieces::label(&mesh);
+            Ok(pieces::heights_above(&mesh, &labels, main, HEIGHT_SLACK))
+        })
+        .collect::<Result<_>>()?;
+    let floating = pieces::floating(&joined, &heights);
+    for (c, f) in floating.iter().enumerate() {
+        tracing::debug!(
+            piece = c,
+            area = joined.area[c],
+            support = joined.supported[c] / joined.area[c].max(1e-12),
+            floating = f,
+            "piece"
+        );
+    }
+    let j: Judgement = pieces::decide(
+        &joined,
+        &floating,
+        Rule {
+            min_area,
+            min_support: MIN_SUPPORT,
+        },
+    );
+    let nodes = simplified
+        .par_iter()
+        .zip(&j.keep)
+        .map(|(n, keep)| publish(dir, n, keep, old))
+        .collect::<Result<_>>()?;
+    Ok((
+        nodes,
+        PiecesSummary {
+            pieces: j.pieces,
+            removed: j.removed,
+            removed_faces: j.removed_faces,
+        },
+    ))
+}
+
+/// The pieces of one simplified leaf, from its summary file when it is current.
+fn summarize(
+    plan: &Plan,
+    world: &WorldGrid,
+    dir: &Path,
+    node: &LodNode,
+    chunks: &HashMap<String, String>,
+    rule: &SurfaceRule,
+    reach: f64,
+) -> Result<Vec<Piece>> {
+    let digest = format!("{} support {reach}", node.digest);
+    let path = dir.join(format!("pieces_{}.json", stem(&node.key)));
+    if let Some(s) = std::fs::read(&path)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<Summary>(&b).ok())
+        .filter(|s| s.digest == digest)
+    {
+        return Ok(s.pieces);
+    }
+    let mesh = read_mesh(&plan.out_dir.join(&node.file))?;
+    let near = near_surface_points(plan, chunks, &node.key, &mesh, rule, reach)?;
+    let planes = super::border_planes(plan, world, node.key);
+    let on_border = |p: &[f64; 3]| {
+        (0..2).any(|a| {
+            planes[a]
+                .iter()
+                .any(|&e| (p[a] - e).abs() <= 1e-9 * (1.0 + e.abs()))
+        })
+    };
+    let (labels, count) = pieces::label(&mesh);
+    let out = pieces::summarize(&mesh, &labels, count, on_border, &near);
+    let bytes = serde_json::to_vec(&Summary {
+        digest,
+        pieces: out.clone(),
+    })
+    .expect("json");
+    tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
+    Ok(out)
+}
+
+/// Per vertex: whether a surface point of the tile's chunk lies within `reach`.
+fn near_surface_points(
+    plan: &Plan,
+    chunks: &HashMap<String, String>,
+    key: &QuadKey,
+    mesh: &Mesh,
+    rule: &SurfaceRule,
+    reach: f64,
+) -> Result<Vec<bool>> {
+    let tile = tiling::TileKey { i: key.i, j: key.j };
+    let Some(file) = chunks.get(&tile.to_string()) else {
+        return Ok(vec![false; mesh.vertices.len()]);
+    };
+    let path = plan.store_dir().join("tiles").join(file);
+    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
+    let mask = rule.mask(&c);
+    let o = plan.grid.tile_origin(tile);
+    let local =
+        |p: [f64; 3]| -> [f32; 3] { [(p[0] - o[0]) as f32, (p[1] - o[1]) as f32, p[2] as f32] };
+    let pos: Vec<[f32; 3]> = c
+        .records()
+        .iter()
+        .zip(&mask)
+        .filter(|(_, &m)| m)
+        .map(|(r, _)| r.pos)
+        .collect();
+    if pos.is_empty() {
+        return Ok(vec![false; mesh.vertices.len()]);
+    }
+    let tree = crate::normals::PointTree::new(&pos);
+    let r2 = (reach * reach) as f32;
+    Ok(mesh
+        .vertices
+        .par_iter()
+        .map(|v| tree.nearest_one(&local(*v)).is_some_and(|(_, d)| d <= r2))
+        .collect())
+}
+
+/// One published leaf: the simplified leaf less its removed pieces (`lod/leaf_<key>.ply.zst`).
+fn publish(
+    dir: &Path,
+    node: &LodNode,
+    keep: &[bool],
+    old: &HashMap<QuadKey, LodNode>,
+) -> Result<LodNode> {
+    let removed: Vec<usize> = (0..keep.len()).filter(|&p| !keep[p]).collect();
+    let text = format!("{} published less {removed:?}", node.digest);
+    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let name = format!("leaf_{}.{}", stem(&node.key), crate::mesh::INTERMEDIATE_EXT);
+    let file = format!("lod/{name}");
+    let path = dir.join(&name);
+    if let Some(prev) = old.get(&node.key) {
+        if prev.digest == digest && prev.file == file && path.exists() {
+            return Ok(prev.clone());
+        }
+    }
+    let root = dir.parent().expect("lod/ is in the build folder");
+    let mut mesh = read_mesh(&root.join(&node.file))?;
+    if !removed.is_empty() {
+        let (labels, _) = pieces::label(&mesh);
+        mesh.retain_faces(|i, _| keep[labels[i] as usize]);
+    }
+    write_mesh(&path, &mesh, &format!("citytile leaf {}", stem(&node.key)))?;
+    let (min, max) = mesh.bounds();
+    Ok(LodNode {
+        file,
+        digest,
+        faces: mesh.faces.len(),
+        min,
+        max,
+        ..node.clone()
+    })
+}
