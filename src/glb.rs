@@ -11,6 +11,7 @@ use gltf_json as json;
 use json::validation::Checked::Valid;
 use json::validation::USize64;
 use std::collections::BTreeMap;
+use std::collections::HashMap;
 
 /// Builds the GLB of `mesh` (local z-up coordinates, metres) placed at `centre`, colouring
 /// heights between `z_range`. With `quantum` (a power of two of metres), positions are 16-bit
@@ -69,6 +70,53 @@ pub fn write_glb_skirted(
     quantum: Option<f64>,
     texture: Option<&GlbTexture>,
 ) -> Option<Vec<u8>> {
+    write_glb_shared(mesh, skirt_faces, centre, z_range, quantum, texture, None)
+}
+
+/// Area-weighted normal sums of the vertices two or more meshes share (tile borders), over
+/// the faces of all of them: one value per position, so each mesh gives a shared vertex the
+/// same normal bit for bit and no shading line runs along the border.
+pub type SharedNormals = HashMap<[u64; 3], [f64; 3]>;
+
+/// Adds `mesh`'s faces around its vertices that `shared` says are shared (`on_border`) to
+/// `sums`. Call it for every mesh of a level in one fixed order: the sums are then the same
+/// on every machine.
+pub fn add_shared_normals(
+    mesh: &Mesh,
+    on_border: impl Fn(&[f64; 3]) -> bool,
+    sums: &mut SharedNormals,
+) {
+    let border: Vec<bool> = mesh.vertices.iter().map(&on_border).collect();
+    for f in &mesh.faces {
+        if !f.iter().any(|&v| border[v as usize]) {
+            continue;
+        }
+        let n = mesh.face_cross(f);
+        for &v in f {
+            if border[v as usize] {
+                let s = sums
+                    .entry(crate::pieces::key(&mesh.vertices[v as usize]))
+                    .or_default();
+                for k in 0..3 {
+                    s[k] += n[k];
+                }
+            }
+        }
+    }
+}
+
+/// [`write_glb_skirted`] where vertices at a position in `shared` take its normal
+/// ([`add_shared_normals`]; positions as `mesh` gives them).
+#[allow(clippy::too_many_arguments)]
+pub fn write_glb_shared(
+    mesh: &Mesh,
+    skirt_faces: usize,
+    centre: [f64; 3],
+    z_range: [f64; 2],
+    quantum: Option<f64>,
+    texture: Option<&GlbTexture>,
+    shared: Option<&SharedNormals>,
+) -> Option<Vec<u8>> {
     let n = mesh.vertices.len();
     let to_yup = |p: [f64; 3]| [p[0], p[2], -p[1]];
     let centre = match quantum {
@@ -95,7 +143,14 @@ pub fn write_glb_skirted(
         }
         None => None,
     };
-    let normals = vertex_normals(mesh);
+    let mut normals = vertex_normals(mesh);
+    if let Some(shared) = shared {
+        for (n, v) in normals.iter_mut().zip(&mesh.vertices) {
+            if let Some(s) = shared.get(&crate::pieces::key(v)) {
+                *n = unit_or_up(*s);
+            }
+        }
+    }
     let nrm: Vec<[f32; 3]> = normals
         .iter()
         .map(|v| to_yup(*v).map(|c| c as f32))
@@ -381,16 +436,17 @@ pub fn vertex_normals(mesh: &Mesh) -> Vec<[f64; 3]> {
             }
         }
     }
-    acc.into_iter()
-        .map(|n| {
-            let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if l > 0.0 {
-                n.map(|c| c / l)
-            } else {
-                [0.0, 0.0, 1.0]
-            }
-        })
-        .collect()
+    acc.into_iter().map(unit_or_up).collect()
+}
+
+/// `n` scaled to unit length; straight up when it is zero.
+fn unit_or_up(n: [f64; 3]) -> [f64; 3] {
+    let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    if l > 0.0 {
+        n.map(|c| c / l)
+    } else {
+        [0.0, 0.0, 1.0]
+    }
 }
 
 #[cfg(test)]

@@ -261,17 +261,21 @@ pub fn write_tiles(
             if n.skirt > 0.0 {
                 text += &format!(" skirt {}", n.skirt);
             }
-            // A textured node also depends on the images and on its neighbours (occluders).
             if let Some(d) = &texture_digest {
                 text += &format!(" texture {d}");
-                for k in same_level_neighbours(&by_key, n.key) {
-                    text += &format!(" {}", by_key[&k].digest);
-                }
+            }
+            // Its neighbours share its border normals, and, textured, occlude it.
+            text += &format!(" shared normals {SHARED_NORMALS_VERSION}");
+            for k in same_level_neighbours(&by_key, n.key) {
+                text += &format!(" {}", by_key[&k].digest);
             }
             let h = blake3::hash(text.as_bytes()).to_hex()[..16].to_string();
             (n.key, format!("{}-{h}.glb", stem(&n.key)))
         })
         .collect();
+    let shared = shared_normals(plan, &world, &index, origin, |n| {
+        !tiles_dir.join(&file_of[&n.key]).exists()
+    })?;
     let written: Vec<Result<(u64, Option<Written>)>> = index
         .nodes
         .par_iter()
@@ -340,9 +344,10 @@ pub fn write_tiles(
                 faces_textured: tex.as_ref().map_or(0, |t| t.textured_faces),
                 textured: tex.is_some(),
             };
+            let sh = shared.get(&n.key.level);
             let bytes = match tex {
-                None => glb::write_glb_skirted(&local(m), skirt_faces, c, zr, q, None),
-                Some(t) => glb::write_glb_skirted(
+                None => glb::write_glb_shared(&local(m), skirt_faces, c, zr, q, None, sh),
+                Some(t) => glb::write_glb_shared(
                     &local(t.textured.mesh),
                     skirt_faces,
                     c,
@@ -355,6 +360,7 @@ pub fn write_tiles(
                         mime: t.mime,
                         colours: colours.as_deref(),
                     }),
+                    sh,
                 ),
             }
             .ok_or_else(|| {
@@ -531,6 +537,64 @@ fn read_roots(plan: &Plan, index: &LodIndex) -> Result<crate::mesh::Mesh> {
 }
 
 /// The nodes of `k`'s level that touch it (up to eight), in key order.
+/// Version of the shared border normals (part of every GLB's name).
+const SHARED_NORMALS_VERSION: u32 = 1;
+
+/// Per level with a node to write (`pending`): the shared normals of its nodes' border
+/// vertices, summed over every node of the level in index order, in the GLBs' local frame
+/// (working CRS less `origin`). Neighbouring nodes of a level share their border vertices bit
+/// for bit (the stitch and the locked simplification keep them), so this gives both sides of a
+/// border the same normal.
+fn shared_normals(
+    plan: &Plan,
+    world: &crate::meshing::WorldGrid,
+    index: &LodIndex,
+    origin: [f64; 3],
+    pending: impl Fn(&LodNode) -> bool + Sync,
+) -> Result<HashMap<u8, glb::SharedNormals>> {
+    let levels: std::collections::BTreeSet<u8> = index
+        .nodes
+        .iter()
+        .filter(|n| pending(n))
+        .map(|n| n.key.level)
+        .collect();
+    let mut out = HashMap::new();
+    for level in levels {
+        let nodes: Vec<&LodNode> = index
+            .nodes
+            .iter()
+            .filter(|n| n.key.level == level)
+            .collect();
+        let meshes: Vec<crate::mesh::Mesh> = nodes
+            .par_iter()
+            .map(|n| {
+                let mut m = read_node(plan, n)?;
+                for v in &mut m.vertices {
+                    for a in 0..3 {
+                        v[a] -= origin[a];
+                    }
+                }
+                Ok(m)
+            })
+            .collect::<Result<_>>()?;
+        let mut sums = glb::SharedNormals::new();
+        for (n, m) in nodes.iter().zip(&meshes) {
+            let planes = crate::lod::border_planes(plan, world, n.key);
+            let on = |p: &[f64; 3]| {
+                (0..2).any(|a| {
+                    planes[a].iter().any(|&e| {
+                        let e = e - origin[a];
+                        (p[a] - e).abs() <= 1e-9 * (1.0 + e.abs())
+                    })
+                })
+            };
+            glb::add_shared_normals(m, on, &mut sums);
+        }
+        out.insert(level, sums);
+    }
+    Ok(out)
+}
+
 fn same_level_neighbours<'a>(
     by_key: &'a HashMap<QuadKey, &LodNode>,
     k: QuadKey,

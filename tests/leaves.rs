@@ -111,20 +111,21 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
         let leaf = read(&build.join(n["file"].as_str().unwrap()));
         let key = format!("{}_{}", n["key"]["i"], n["key"]["j"]);
         let tile = read(&build.join(format!("meshes/{key}.ply.zst")));
-        assert_eq!(
-            border_bits(&leaf, &tile),
-            border_bits(&tile, &tile),
-            "{key}"
-        );
+        let (kept, all) = (border_bits(&leaf, &tile), border_bits(&tile, &tile));
+        assert!(kept.iter().all(|b| all.binary_search(b).is_ok()), "{key}");
         let t = leaf.topology();
         assert_eq!(
             (t.non_manifold_edges, t.misoriented_edges),
             (0, 0),
             "{key}: {t:?}"
         );
-        let tt = tile.topology();
-        assert_eq!(t.boundary_edges, tt.boundary_edges, "{key}: no hole opened");
-        assert_eq!(t.euler, tt.euler, "{key}: topology kept");
+        // The simplified leaf keeps the tile's topology; the published one is it less whole
+        // pieces (floating clutter), which takes no border vertex its neighbour keeps.
+        let simplified = read(&build.join(format!("lod/simplified_0_{key}.ply.zst")));
+        let (s, tt) = (simplified.topology(), tile.topology());
+        assert_eq!(s.boundary_edges, tt.boundary_edges, "{key}: no hole opened");
+        assert_eq!(s.euler, tt.euler, "{key}: topology kept");
+        assert!(t.components <= s.components, "{key}");
         let e = n["simplification"].as_f64().unwrap();
         assert!(e > 0.0 && e < 1.0, "{key}: measured deviation {e}");
         leaves.push((key, leaf));
@@ -173,6 +174,45 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     ))
     .unwrap();
     assert_eq!(region["city"]["faces"].as_f64().unwrap(), published);
+    // No clutter on the surface: one main piece, at most one floating piece (the data's),
+    // and almost every face in the main piece.
+    let city = &region["city"];
+    eprintln!(
+        "pieces {} floating {} faces outside the largest {}",
+        city["pieces"], city["floating_pieces"], city["faces_outside_largest"]
+    );
+    assert!(city["floating_pieces"].as_u64().unwrap() <= 1, "{city}");
+    assert!(city["faces_outside_largest"].as_f64().unwrap() < 0.05 * published);
+    assert_eq!(
+        l["pieces_removed"].as_u64().unwrap() + city["pieces"].as_u64().unwrap(),
+        l["pieces"].as_u64().unwrap()
+    );
+
+    // Continuous shading: a vertex two leaves share has the same normal in both, bit for bit.
+    let mut at: std::collections::HashMap<[u64; 3], (usize, [u32; 3])> = Default::default();
+    let mut shared = 0;
+    for (g, path) in glbs.iter().enumerate() {
+        for (p, n) in common::glb_positions_normals(path) {
+            let (k, bits) = (p.map(f64::to_bits), n.map(f32::to_bits));
+            match at.get(&k) {
+                Some(&(h, other)) if h != g => {
+                    assert_eq!(
+                        bits,
+                        other,
+                        "normal at {p:?} in {} and {}",
+                        glbs[h].display(),
+                        path.display()
+                    );
+                    shared += 1;
+                }
+                _ => {
+                    at.insert(k, (g, bits));
+                }
+            }
+        }
+    }
+    eprintln!("{shared} shared border vertices with equal normals");
+    assert!(shared > 1000, "{shared}");
 
     // One thread gives the same leaves, byte for byte.
     let again = common::montpellier_copy();

@@ -434,6 +434,43 @@ pub fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
     }
 }
 
+/// A GLB's vertices as (position in its tileset's local frame, as a renderer computes it from
+/// the f32 or quantized i16 data, node scale and translation; glTF's `NORMAL`).
+pub fn glb_positions_normals(path: &Path) -> Vec<([f64; 3], [f32; 3])> {
+    let bytes = std::fs::read(path).unwrap();
+    let g = gltf::Gltf::from_slice_without_validation(&bytes).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let node = g.nodes().next().unwrap();
+    let (t, _, scale) = node.transform().decomposed();
+    let prim = node.mesh().unwrap().primitives().next().unwrap();
+    let acc = prim.get(&gltf::Semantic::Positions).unwrap();
+    let view = acc.view().unwrap();
+    let stride = view.stride().unwrap_or(acc.size());
+    let base = view.offset() + acc.offset();
+    let normals: Vec<[f32; 3]> = prim
+        .reader(|_| Some(blob))
+        .read_normals()
+        .unwrap()
+        .collect();
+    (0..acc.count())
+        .map(|i| {
+            let at = base + i * stride;
+            let p: [f64; 3] = std::array::from_fn(|a| match acc.data_type() {
+                gltf::accessor::DataType::F32 => f64::from(f32::from_le_bytes(
+                    blob[at + 4 * a..at + 4 * a + 4].try_into().unwrap(),
+                )),
+                gltf::accessor::DataType::I16 => f64::from(i16::from_le_bytes(
+                    blob[at + 2 * a..at + 2 * a + 2].try_into().unwrap(),
+                )),
+                other => panic!("positions as {other:?}"),
+            });
+            let q =
+                [0, 1, 2].map(|a| f64::from((p[a] * f64::from(scale[a])) as f32) + f64::from(t[a]));
+            (q, normals[i])
+        })
+        .collect()
+}
+
 fn read_json(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
