@@ -116,9 +116,24 @@ fn eval_region_scores_every_tile_and_the_city() {
         .map(|t| t["c2m_max"].as_f64().unwrap())
         .fold(0.0, f64::max);
     assert_eq!(city["c2m"]["max"].as_f64(), Some(max));
-    // Real LiDAR with trees and façades: a few centimetres on average (the single-tile
-    // reference run measured 0.025 m), never metres; the stitched tiles are manifold.
-    assert!(mean > 0.005 && mean < 0.1, "{city}");
+    // Real LiDAR with trees and façades: the surface classes' points lie a few centimetres
+    // from the surface on average (the single-tile reference run measured 0.025 m), never
+    // metres; vegetation, withheld from the surface by `[classes]`, lies metres off; the
+    // stitched tiles are manifold.
+    assert!(mean > 0.005, "{city}");
+    let surface = city["surface_c2m"]["mean"].as_f64().unwrap();
+    assert!(surface > 0.005 && surface < 0.1, "{city}");
+    let high_vegetation = city["classes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["class"] == 5)
+        .unwrap();
+    assert_eq!(high_vegetation["role"], "vegetation");
+    assert!(
+        high_vegetation["c2m"]["mean"].as_f64().unwrap() > 1.0,
+        "{city}"
+    );
     let med = city["c2m"]["median"].as_f64().unwrap();
     assert!(med > 0.0 && med <= city["c2m"]["p95"].as_f64().unwrap());
     assert_eq!(city["non_manifold_edges"].as_u64(), Some(0), "{city}");

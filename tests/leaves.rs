@@ -189,10 +189,17 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     );
 
     // Continuous shading: a vertex two leaves share has the same normal in both, bit for bit.
+    // A GLB's vertices are its leaf's, in order; the leaf's f64 positions tell which are shared
+    // (16-bit positions alone would also pair the rare distinct vertices closer than a step).
     let mut at: std::collections::HashMap<[u64; 3], (usize, [u32; 3])> = Default::default();
     let mut shared = 0;
     for (g, path) in glbs.iter().enumerate() {
-        for (p, n) in common::glb_positions_normals(path) {
+        let name = path.file_name().unwrap().to_string_lossy();
+        let stem = name.split('-').next().unwrap();
+        let leaf = read(&build.join(format!("lod/leaf_{stem}.ply.zst")));
+        let vertices = common::glb_positions_normals(path);
+        assert_eq!(vertices.len(), leaf.vertices.len(), "{name}");
+        for (p, (_, n)) in leaf.vertices.iter().zip(vertices) {
             let (k, bits) = (p.map(f64::to_bits), n.map(f32::to_bits));
             match at.get(&k) {
                 Some(&(h, other)) if h != g => {

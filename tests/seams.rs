@@ -337,7 +337,8 @@ fn delft_files_stitch_across_their_seam() {
     let ranges = height_ranges(&dir.path().join("build/meshes"));
     assert!(ranges.len() > 1, "{ranges:?}");
     let u = assert_crack_free(&tiles, outer, 100.0, [0.0, 0.0]);
-    // The seam between the files carries a real surface: many shared vertices at X = 85000.
+    // The seam between the files carries a real surface: many shared vertices at X = 85000
+    // (fewer since `[classes]` withholds AHN's trees and clutter in class 1: 910 measured).
     let on_seam = u.vertices.iter().filter(|v| v[0] == 85_000.0).count();
-    assert!(on_seam > 1000, "{on_seam} vertices on X = 85000");
+    assert!(on_seam > 500, "{on_seam} vertices on X = 85000");
 }

@@ -447,10 +447,23 @@ pub fn glb_positions_normals(path: &Path) -> Vec<([f64; 3], [f32; 3])> {
     let view = acc.view().unwrap();
     let stride = view.stride().unwrap_or(acc.size());
     let base = view.offset() + acc.offset();
-    let normals: Vec<[f32; 3]> = prim
-        .reader(|_| Some(blob))
-        .read_normals()
-        .unwrap()
+    // Quantized content stores normals as normalized i8 (`KHR_mesh_quantization`): compare
+    // those bytes as they are.
+    let na = prim.get(&gltf::Semantic::Normals).unwrap();
+    let nv = na.view().unwrap();
+    let nstride = nv.stride().unwrap_or(na.size());
+    let nbase = nv.offset() + na.offset();
+    let normals: Vec<[f32; 3]> = (0..na.count())
+        .map(|i| {
+            let at = nbase + i * nstride;
+            std::array::from_fn(|a| match na.data_type() {
+                gltf::accessor::DataType::F32 => {
+                    f32::from_le_bytes(blob[at + 4 * a..at + 4 * a + 4].try_into().unwrap())
+                }
+                gltf::accessor::DataType::I8 => f32::from(blob[at + a] as i8) / 127.0,
+                other => panic!("normals as {other:?}"),
+            })
+        })
         .collect();
     (0..acc.count())
         .map(|i| {
