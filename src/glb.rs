@@ -78,15 +78,15 @@ pub fn write_glb_skirted(
 /// same normal bit for bit and no shading line runs along the border.
 pub type SharedNormals = HashMap<[u64; 3], [f64; 3]>;
 
-/// Adds `mesh`'s faces around its vertices that `shared` says are shared (`on_border`) to
-/// `sums`. Call it for every mesh of a level in one fixed order: the sums are then the same
-/// on every machine.
-pub fn add_shared_normals(
+/// One mesh's share of [`SharedNormals`]: for each of its vertices on a border (`on_border`),
+/// the area-weighted normal sum of its own faces there, sorted by position. Add the shares of
+/// every mesh of a level in one fixed order: the sums are then the same on every machine.
+pub fn border_normal_sums(
     mesh: &Mesh,
     on_border: impl Fn(&[f64; 3]) -> bool,
-    sums: &mut SharedNormals,
-) {
+) -> Vec<([u64; 3], [f64; 3])> {
     let border: Vec<bool> = mesh.vertices.iter().map(&on_border).collect();
+    let mut sums: BTreeMap<[u64; 3], [f64; 3]> = BTreeMap::new();
     for f in &mesh.faces {
         if !f.iter().any(|&v| border[v as usize]) {
             continue;
@@ -103,10 +103,11 @@ pub fn add_shared_normals(
             }
         }
     }
+    sums.into_iter().collect()
 }
 
 /// [`write_glb_skirted`] where vertices at a position in `shared` take its normal
-/// ([`add_shared_normals`]; positions as `mesh` gives them).
+/// ([`border_normal_sums`]; positions as `mesh` gives them).
 #[allow(clippy::too_many_arguments)]
 pub fn write_glb_shared(
     mesh: &Mesh,

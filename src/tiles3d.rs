@@ -247,6 +247,8 @@ pub fn write_tiles(
     // A GLB's name carries the digest of its node and frame: an existing file is this
     // content, complete (written atomically), and published files are never overwritten.
     let _ = std::fs::remove_file(tiles_dir.join("digests.json")); // before names had digests
+    let contributions = border_contributions(plan, &world, &index, origin)?;
+    let shared = level_sums(&index, &contributions);
     let file_of: HashMap<QuadKey, String> = index
         .nodes
         .iter()
@@ -264,18 +266,21 @@ pub fn write_tiles(
             if let Some(d) = &texture_digest {
                 text += &format!(" texture {d}");
             }
-            // Its neighbours share its border normals, and, textured, occlude it.
-            text += &format!(" shared normals {SHARED_NORMALS_VERSION}");
-            for k in same_level_neighbours(&by_key, n.key) {
-                text += &format!(" {}", by_key[&k].digest);
+            // Textured, its neighbours occlude it; untextured, they only share its border
+            // normals.
+            if texture_digest.is_some() {
+                for k in same_level_neighbours(&by_key, n.key) {
+                    text += &format!(" {}", by_key[&k].digest);
+                }
             }
+            text += &format!(
+                " shared normals {SHARED_NORMALS_VERSION} {}",
+                border_digest(&contributions[&n.key], &shared[&n.key.level])
+            );
             let h = blake3::hash(text.as_bytes()).to_hex()[..16].to_string();
             (n.key, format!("{}-{h}.glb", stem(&n.key)))
         })
         .collect();
-    let shared = shared_normals(plan, &world, &index, origin, |n| {
-        !tiles_dir.join(&file_of[&n.key]).exists()
-    })?;
     let written: Vec<Result<(u64, Option<Written>)>> = index
         .nodes
         .par_iter()
@@ -540,45 +545,45 @@ fn read_roots(plan: &Plan, index: &LodIndex) -> Result<crate::mesh::Mesh> {
 /// Version of the shared border normals (part of every GLB's name).
 const SHARED_NORMALS_VERSION: u32 = 1;
 
-/// Per level with a node to write (`pending`): the shared normals of its nodes' border
-/// vertices, summed over every node of the level in index order, in the GLBs' local frame
-/// (working CRS less `origin`). Neighbouring nodes of a level share their border vertices bit
-/// for bit (the stitch and the locked simplification keep them), so this gives both sides of a
-/// border the same normal.
-fn shared_normals(
+/// Each node's [`glb::border_normal_sums`] in the GLBs' local frame (working CRS less
+/// `origin`), from `lod/borders/<key>.json` while the node and the frame are unchanged (not in
+/// `tiles/`, whose files are published and never rewritten). A
+/// vertex lies on a node's border when it lies on its border planes; neighbouring nodes of a
+/// level share their border vertices bit for bit (the stitch and the locked simplification keep
+/// them).
+fn border_contributions(
     plan: &Plan,
     world: &crate::meshing::WorldGrid,
     index: &LodIndex,
     origin: [f64; 3],
-    pending: impl Fn(&LodNode) -> bool + Sync,
-) -> Result<HashMap<u8, glb::SharedNormals>> {
-    let levels: std::collections::BTreeSet<u8> = index
+) -> Result<HashMap<QuadKey, Vec<BorderSum>>> {
+    let dir = plan.out_dir.join("lod").join("borders");
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
+    remove_stale_temporaries(&dir)?;
+    #[derive(serde::Serialize, serde::Deserialize)]
+    struct Cached {
+        digest: String,
+        sums: Vec<BorderSum>,
+    }
+    let out: Vec<(QuadKey, Vec<BorderSum>)> = index
         .nodes
-        .iter()
-        .filter(|n| pending(n))
-        .map(|n| n.key.level)
-        .collect();
-    let mut out = HashMap::new();
-    for level in levels {
-        let nodes: Vec<&LodNode> = index
-            .nodes
-            .iter()
-            .filter(|n| n.key.level == level)
-            .collect();
-        let meshes: Vec<crate::mesh::Mesh> = nodes
-            .par_iter()
-            .map(|n| {
-                let mut m = read_node(plan, n)?;
-                for v in &mut m.vertices {
-                    for a in 0..3 {
-                        v[a] -= origin[a];
-                    }
+        .par_iter()
+        .map(|n| {
+            let digest = format!("{SHARED_NORMALS_VERSION} {} {origin:?}", n.digest);
+            let path = dir.join(format!("{}.json", stem(&n.key)));
+            if let Some(c) = std::fs::read(&path)
+                .ok()
+                .and_then(|b| serde_json::from_slice::<Cached>(&b).ok())
+                .filter(|c| c.digest == digest)
+            {
+                return Ok((n.key, c.sums));
+            }
+            let mut m = read_node(plan, n)?;
+            for v in &mut m.vertices {
+                for a in 0..3 {
+                    v[a] -= origin[a];
                 }
-                Ok(m)
-            })
-            .collect::<Result<_>>()?;
-        let mut sums = glb::SharedNormals::new();
-        for (n, m) in nodes.iter().zip(&meshes) {
+            }
             let planes = crate::lod::border_planes(plan, world, n.key);
             let on = |p: &[f64; 3]| {
                 (0..2).any(|a| {
@@ -588,11 +593,56 @@ fn shared_normals(
                     })
                 })
             };
-            glb::add_shared_normals(m, on, &mut sums);
+            let sums = glb::border_normal_sums(&m, on);
+            let bytes = serde_json::to_vec(&Cached {
+                digest,
+                sums: sums.clone(),
+            })
+            .expect("json");
+            tiling::atomic::write_atomic(&path, &bytes)
+                .map_err(|e| Error::io("write", &path, e))?;
+            Ok((n.key, sums))
+        })
+        .collect::<Result<_>>()?;
+    let keep: std::collections::HashSet<String> = index
+        .nodes
+        .iter()
+        .map(|n| format!("{}.json", stem(&n.key)))
+        .collect();
+    remove_stale(&dir, "json", &keep)?;
+    Ok(out.into_iter().collect())
+}
+
+/// A border vertex's position bits and its normal sum.
+type BorderSum = ([u64; 3], [f64; 3]);
+
+/// Per level: the shared normals of its nodes, their contributions added in index order.
+fn level_sums(
+    index: &LodIndex,
+    contributions: &HashMap<QuadKey, Vec<BorderSum>>,
+) -> HashMap<u8, glb::SharedNormals> {
+    let mut out: HashMap<u8, glb::SharedNormals> = HashMap::new();
+    for n in &index.nodes {
+        let sums = out.entry(n.key.level).or_default();
+        for (k, s) in &contributions[&n.key] {
+            let e = sums.entry(*k).or_default();
+            for a in 0..3 {
+                e[a] += s[a];
+            }
         }
-        out.insert(level, sums);
     }
-    Ok(out)
+    out
+}
+
+/// Digest of the shared normals at a node's border vertices: what its neighbours give its GLB.
+fn border_digest(own: &[BorderSum], sums: &glb::SharedNormals) -> String {
+    let mut h = blake3::Hasher::new();
+    for (k, _) in own {
+        for c in sums[k] {
+            h.update(&c.to_bits().to_le_bytes());
+        }
+    }
+    h.finalize().to_hex()[..16].to_string()
 }
 
 fn same_level_neighbours<'a>(
