@@ -321,6 +321,11 @@ impl SurfaceRule {
             .collect()
     }
 
+    /// Whether source `index` (of the manifest) is classified.
+    pub fn classifies(&self, index: u16) -> bool {
+        self.classified.get(index as usize).copied().unwrap_or(true)
+    }
+
     /// Which records of `chunk` are surface points.
     pub fn mask(&self, chunk: &ChunkFile) -> Vec<bool> {
         let records = chunk.records();

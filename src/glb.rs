@@ -60,6 +60,13 @@ pub fn write_glb_with(
 /// that measure the surface ([`crate::mesh::glb_read`]) leave them out.
 pub const SKIRT_EXTRAS_KEY: &str = "citytile_skirt_triangles";
 
+/// The primitive `extras` key naming a primitive's layer (`"vegetation"` for the trees; the
+/// surface primitive, first, has none).
+pub const LAYER_EXTRAS_KEY: &str = "citytile_layer";
+
+/// The trees' colour (sRGB).
+pub const TREE_COLOUR: [u8; 3] = [86, 125, 70];
+
 /// [`write_glb_with`] where the last `skirt_faces` faces of `mesh` are its skirt (recorded in
 /// the primitive's `extras` under [`SKIRT_EXTRAS_KEY`]).
 pub fn write_glb_skirted(
@@ -70,7 +77,16 @@ pub fn write_glb_skirted(
     quantum: Option<f64>,
     texture: Option<&GlbTexture>,
 ) -> Option<Vec<u8>> {
-    write_glb_shared(mesh, skirt_faces, centre, z_range, quantum, texture, None)
+    write_glb_shared(
+        mesh,
+        skirt_faces,
+        centre,
+        z_range,
+        quantum,
+        texture,
+        None,
+        None,
+    )
 }
 
 /// Area-weighted normal sums of the vertices two or more meshes share (tile borders), over
@@ -107,7 +123,9 @@ pub fn border_normal_sums(
 }
 
 /// [`write_glb_skirted`] where vertices at a position in `shared` take its normal
-/// ([`border_normal_sums`]; positions as `mesh` gives them).
+/// ([`border_normal_sums`]; positions as `mesh` gives them), and `trees` (same frame), when
+/// given, is a second primitive with its own plain green material ([`TREE_COLOUR`]), so
+/// clients can style or hide the vegetation layer.
 #[allow(clippy::too_many_arguments)]
 pub fn write_glb_shared(
     mesh: &Mesh,
@@ -117,6 +135,7 @@ pub fn write_glb_shared(
     quantum: Option<f64>,
     texture: Option<&GlbTexture>,
     shared: Option<&SharedNormals>,
+    trees: Option<&Mesh>,
 ) -> Option<Vec<u8>> {
     let n = mesh.vertices.len();
     let to_yup = |p: [f64; 3]| [p[0], p[2], -p[1]];
@@ -219,6 +238,30 @@ pub fn write_glb_shared(
     if let Some(t) = texture {
         add(t.image, 0, None); // an image: no target
     }
+    // The trees: f32 positions in the node's frame (in quantization steps when quantized, as
+    // the node's scale applies to every primitive), normals, colours, u32 indices.
+    let tree_views = trees.filter(|t| !t.faces.is_empty()).map(|t| {
+        let scale = quantum.unwrap_or(1.0);
+        let tpos: Vec<[f32; 3]> = t
+            .vertices
+            .iter()
+            .map(|v| to_yup(std::array::from_fn(|a| (v[a] - centre[a]) / scale)).map(|c| c as f32))
+            .collect();
+        let tn: Vec<[f32; 3]> = vertex_normals(t)
+            .iter()
+            .map(|v| to_yup(*v).map(|c| c as f32))
+            .collect();
+        let tc: Vec<[u8; 4]> =
+            vec![[TREE_COLOUR[0], TREE_COLOUR[1], TREE_COLOUR[2], 255]; tpos.len()];
+        let ti: Vec<u32> = t.faces.iter().flatten().copied().collect();
+        // After positions, normals, colours, UVs, indices and the image.
+        let first = 4 + 2 * usize::from(texture.is_some());
+        add(bytemuck::cast_slice(&tpos), 34962, None);
+        add(bytemuck::cast_slice(&tn), 34962, None);
+        add(bytemuck::cast_slice(&tc), 34962, None);
+        add(bytemuck::cast_slice(&ti), 34963, None);
+        (first, tpos, ti.len())
+    });
     while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
@@ -356,10 +399,75 @@ pub fn write_glb_shared(
     if let Some(a) = a_uv {
         attributes.insert(Valid(json::mesh::Semantic::TexCoords(0)), a);
     }
+    let tree_primitive = tree_views.map(|(first, tpos, indices)| {
+        let (tlo, thi) = min_max(&tpos);
+        let a_pos = root.push(accessor(
+            first,
+            tpos.len(),
+            T::Vec3,
+            C::F32,
+            false,
+            Some(json::serialize::to_value(tlo).expect("json")),
+            Some(json::serialize::to_value(thi).expect("json")),
+        ));
+        let a_nrm = root.push(accessor(
+            first + 1,
+            tpos.len(),
+            T::Vec3,
+            C::F32,
+            false,
+            None,
+            None,
+        ));
+        let a_col = root.push(accessor(
+            first + 2,
+            tpos.len(),
+            T::Vec4,
+            C::U8,
+            true,
+            None,
+            None,
+        ));
+        let a_idx = root.push(accessor(
+            first + 3,
+            indices,
+            T::Scalar,
+            C::U32,
+            false,
+            None,
+            None,
+        ));
+        let material = root.push(json::Material {
+            pbr_metallic_roughness: json::material::PbrMetallicRoughness {
+                metallic_factor: json::material::StrengthFactor(0.0),
+                roughness_factor: json::material::StrengthFactor(1.0),
+                ..Default::default()
+            },
+            ..Default::default()
+        });
+        let mut attributes = BTreeMap::new();
+        attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
+        attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
+        attributes.insert(Valid(json::mesh::Semantic::Colors(0)), a_col);
+        json::mesh::Primitive {
+            attributes,
+            extensions: None,
+            extras: Some(
+                json::extras::RawValue::from_string(format!(
+                    "{{\"{LAYER_EXTRAS_KEY}\":\"vegetation\"}}"
+                ))
+                .expect("json"),
+            ),
+            indices: Some(a_idx),
+            material: Some(material),
+            mode: Valid(json::mesh::Mode::Triangles),
+            targets: None,
+        }
+    });
     let gmesh = root.push(json::Mesh {
         extensions: None,
         extras: Default::default(),
-        primitives: vec![json::mesh::Primitive {
+        primitives: std::iter::once(json::mesh::Primitive {
             attributes,
             extensions: None,
             extras: (skirt_faces > 0).then(|| {
@@ -372,7 +480,9 @@ pub fn write_glb_shared(
             material: Some(material),
             mode: Valid(json::mesh::Mode::Triangles),
             targets: None,
-        }],
+        })
+        .chain(tree_primitive)
+        .collect(),
         weights: None,
     });
     let c = to_yup(centre);

@@ -39,6 +39,7 @@ pub mod simplify;
 pub mod skirts;
 pub mod texture;
 pub mod tiles3d;
+pub mod trees;
 pub mod vec3;
 
 #[cfg(test)]

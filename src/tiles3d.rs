@@ -266,6 +266,9 @@ pub fn write_tiles(
             if let Some(d) = &texture_digest {
                 text += &format!(" texture {d}");
             }
+            for t in node_trees(&index, n) {
+                text += &format!(" trees {}", t.digest);
+            }
             // Textured, its neighbours occlude it; untextured, they only share its border
             // normals.
             if texture_digest.is_some() {
@@ -350,8 +353,10 @@ pub fn write_tiles(
                 textured: tex.is_some(),
             };
             let sh = shared.get(&n.key.level);
+            let trees = Some(local(tallest_trees(plan, &index, n)?));
+            let tr = trees.as_ref();
             let bytes = match tex {
-                None => glb::write_glb_shared(&local(m), skirt_faces, c, zr, q, None, sh),
+                None => glb::write_glb_shared(&local(m), skirt_faces, c, zr, q, None, sh, tr),
                 Some(t) => glb::write_glb_shared(
                     &local(t.textured.mesh),
                     skirt_faces,
@@ -366,6 +371,7 @@ pub fn write_tiles(
                         colours: colours.as_deref(),
                     }),
                     sh,
+                    tr,
                 ),
             }
             .ok_or_else(|| {
@@ -520,6 +526,80 @@ struct Written {
 }
 
 /// A node's mesh (world coordinates).
+/// Triangles of trees a node above the leaves draws at most (the tallest of its leaves'
+/// trees; the leaves draw all of theirs).
+const TREE_TRIANGLES_PER_NODE: usize = 16_384;
+
+/// The tree layers of the leaves under `n` (its own for a leaf), in index order.
+fn node_trees<'a>(index: &'a LodIndex, n: &LodNode) -> Vec<&'a crate::lod::TreeLayer> {
+    let l = n.key.level;
+    index
+        .nodes
+        .iter()
+        .filter(|m| {
+            m.key.level == 0
+                && m.key.i.div_euclid(1 << l) == n.key.i
+                && m.key.j.div_euclid(1 << l) == n.key.j
+        })
+        .filter_map(|m| m.trees.as_ref())
+        .collect()
+}
+
+/// The trees node `n` draws: a leaf all of its own; a node above, the tallest of its leaves'
+/// up to [`TREE_TRIANGLES_PER_NODE`] (ties by position), so a view that stops above the leaves
+/// still shows the city's trees.
+fn tallest_trees(plan: &Plan, index: &LodIndex, n: &LodNode) -> Result<crate::mesh::Mesh> {
+    let mut all = crate::mesh::Mesh::default();
+    for t in node_trees(index, n).into_iter().filter(|t| t.faces > 0) {
+        all.append(&read_mesh_file(&plan.out_dir.join(&t.file))?);
+    }
+    if n.key.level == 0 || all.faces.len() <= TREE_TRIANGLES_PER_NODE {
+        return Ok(all);
+    }
+    // Every tree is the same number of vertices and faces, one after the other.
+    let (nv, nf) = (
+        crate::trees::VERTICES_PER_TREE,
+        crate::trees::TRIANGLES_PER_TREE,
+    );
+    let count = all.faces.len() / nf;
+    let height = |t: usize| {
+        let v = &all.vertices[t * nv..(t + 1) * nv];
+        let (lo, hi) = v
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), p| {
+                (l.min(p[2]), h.max(p[2]))
+            });
+        (hi - lo, v[0])
+    };
+    let mut order: Vec<usize> = (0..count).collect();
+    order.sort_by(|&a, &b| {
+        let (ha, pa) = height(a);
+        let (hb, pb) = height(b);
+        hb.total_cmp(&ha)
+            .then(pa.map(f64::to_bits).cmp(&pb.map(f64::to_bits)))
+    });
+    order.truncate(TREE_TRIANGLES_PER_NODE / nf);
+    order.sort_unstable();
+    let mut out = crate::mesh::Mesh::default();
+    for t in order {
+        let (from, to) = ((t * nv) as u32, out.vertices.len() as u32);
+        out.vertices
+            .extend_from_slice(&all.vertices[t * nv..(t + 1) * nv]);
+        out.faces.extend(
+            all.faces[t * nf..(t + 1) * nf]
+                .iter()
+                .map(|f| f.map(|v| v - from + to)),
+        );
+    }
+    Ok(out)
+}
+
+fn read_mesh_file(path: &std::path::Path) -> Result<crate::mesh::Mesh> {
+    std::fs::File::open(path)
+        .and_then(ply::read)
+        .map_err(|e| Error::Resumable(format!("{}: {e}; run the build again", path.display())))
+}
+
 fn read_node(plan: &Plan, n: &LodNode) -> Result<crate::mesh::Mesh> {
     let path = plan.out_dir.join(&n.file);
     std::fs::File::open(&path)

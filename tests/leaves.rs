@@ -76,9 +76,35 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     assert!(published * 5.0 < stitched, "{l}");
     assert_eq!(l["leaves_built"], 6);
 
+    // The trees: a vegetation layer of closed low-poly crowns, close to their points.
+    let (trees, tree_faces) = (
+        l["trees"].as_u64().unwrap(),
+        l["tree_faces"].as_u64().unwrap(),
+    );
+    assert!(trees >= 100, "{l}");
+    assert_eq!(
+        tree_faces,
+        trees * citytile::trees::TRIANGLES_PER_TREE as u64
+    );
+    let crown = l["crown_distance"].as_f64().unwrap();
+    assert!(crown > 0.0 && crown < 1.0, "crown to points {crown} m");
+
     // What the tileset publishes: triangles and bytes per km² of region.
     let glbs = leaf_glbs(&build);
     assert_eq!(glbs.len(), 6);
+    common::validate_glbs(&glbs.iter().map(|p| p.as_path()).collect::<Vec<_>>());
+    // Each leaf draws its trees as a second primitive, named by its layer.
+    let mut drawn = 0;
+    for p in &glbs {
+        let g = gltf::Gltf::from_slice_without_validation(&std::fs::read(p).unwrap()).unwrap();
+        let prims: Vec<_> = g.meshes().next().unwrap().primitives().collect();
+        if let Some(t) = prims.get(1) {
+            let extras = t.extras().as_ref().unwrap().get().to_string();
+            assert!(extras.contains("vegetation"), "{extras}");
+            drawn += t.indices().unwrap().count() / 3;
+        }
+    }
+    assert_eq!(drawn as u64, tree_faces);
     let tiles: Vec<(String, Mesh)> = glbs
         .iter()
         .map(|p| {

@@ -34,6 +34,7 @@ use crate::error::{Error, Result};
 use crate::ingest::store::remove_stale_temporaries;
 
 mod leaf_pieces;
+mod leaf_trees;
 use crate::mesh::distance::TriangleGrid;
 use crate::mesh::{ply, Mesh, INTERMEDIATE_EXT};
 use crate::meshing::{MeshIndex, WorldGrid};
@@ -218,6 +219,27 @@ pub struct LodNode {
     /// Leaves: digest of the stitched tile (`meshes/index.json`); empty above the leaves.
     #[serde(default)]
     pub stitched_digest: String,
+    /// Leaves: the vegetation layer (see [`leaf_trees`]); `None` above the leaves and where a
+    /// tile has no surface points.
+    #[serde(default)]
+    pub trees: Option<TreeLayer>,
+}
+
+/// A leaf's trees (`lod/trees_0_<i>_<j>.ply.zst`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct TreeLayer {
+    /// Mesh file, relative to the build folder.
+    pub file: String,
+    /// Digest of what it was made from.
+    pub digest: String,
+    /// Trees.
+    pub trees: usize,
+    /// Faces.
+    pub faces: usize,
+    /// Points of the trees.
+    pub points: usize,
+    /// Mean distance (m) of the trees' points to their tree's mesh.
+    pub crown_distance: f64,
 }
 
 /// `lod/index.json`.
@@ -298,6 +320,12 @@ pub struct LodSummary {
     pub pieces_removed: usize,
     /// Faces those pieces had.
     pub pieces_removed_faces: usize,
+    /// Trees of the vegetation layer.
+    pub trees: usize,
+    /// Their faces.
+    pub tree_faces: usize,
+    /// Mean distance (m) of the trees' points to their tree's mesh.
+    pub crown_distance: f64,
     /// Wall time (s).
     pub seconds: f64,
 }
@@ -392,6 +420,55 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     )?;
     // A tile whose every piece went has no leaf.
     nodes.retain(|n| n.faces > 0);
+    pb.set_message("finding trees");
+    let tile_chunks: HashMap<String, (String, String)> = manifest
+        .tiles
+        .iter()
+        .map(|t| {
+            let points = if t.points.is_empty() {
+                &t.digest
+            } else {
+                &t.points
+            };
+            (t.key.to_string(), (t.file.clone(), points.clone()))
+        })
+        .collect();
+    nodes
+        .par_iter_mut()
+        .map(|n| {
+            let tile = tiling::TileKey {
+                i: n.key.i,
+                j: n.key.j,
+            }
+            .to_string();
+            let chunk = tile_chunks
+                .get(&tile)
+                .map(|(f, d)| (f.as_str(), d.as_str()));
+            let before = old.get(&n.key).and_then(|o| o.trees.as_ref());
+            n.trees = leaf_trees::make_trees(plan, &dir, n.key, chunk, &rule, before)?;
+            if let Some(t) = &n.trees {
+                if t.faces > 0 {
+                    let m = read_mesh(&plan.out_dir.join(&t.file))?;
+                    let (lo, hi) = m.bounds();
+                    for a in 0..3 {
+                        n.min[a] = n.min[a].min(lo[a]);
+                        n.max[a] = n.max[a].max(hi[a]);
+                    }
+                }
+            }
+            Ok(())
+        })
+        .collect::<Result<Vec<()>>>()?;
+    let tree_points: usize = nodes
+        .iter()
+        .filter_map(|n| n.trees.as_ref())
+        .map(|t| t.points)
+        .sum();
+    for t in nodes.iter().filter_map(|n| n.trees.as_ref()) {
+        summary.trees += t.trees;
+        summary.tree_faces += t.faces;
+        summary.crown_distance += t.crown_distance * t.points as f64 / tree_points.max(1) as f64;
+    }
     summary.leaf_faces[1] = nodes.iter().map(|n| n.faces).sum();
     summary.pieces = pieces.pieces;
     summary.pieces_removed = pieces.removed;
@@ -546,6 +623,13 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         .map(|n| &n.file)
         .chain(index.proxies.iter().map(|p| &p.file))
         .chain(index.simplified.iter().map(|p| &p.file))
+        .chain(
+            index
+                .nodes
+                .iter()
+                .filter_map(|n| n.trees.as_ref())
+                .map(|t| &t.file),
+        )
         .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
         .collect();
     crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
@@ -736,6 +820,7 @@ fn make_leaf(
         simplification,
         stitched_faces: full.faces.len(),
         stitched_digest: e.digest.clone(),
+        trees: None,
     })
 }
 
@@ -956,6 +1041,7 @@ fn make_node(
             simplification: 0.0,
             stitched_faces: 0,
             stitched_digest: String::new(),
+            trees: None,
         },
         false,
     ))

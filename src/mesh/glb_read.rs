@@ -29,7 +29,8 @@ fn bad(path: &Path, m: impl std::fmt::Display) -> io::Error {
 }
 
 /// Reads every triangle of the GLB at `path` (Z-up, node transforms applied) but a citytile
-/// skirt's ([`crate::glb::SKIRT_EXTRAS_KEY`]).
+/// skirt's ([`crate::glb::SKIRT_EXTRAS_KEY`]) and its vegetation layer's
+/// ([`crate::glb::LAYER_EXTRAS_KEY`]): the surface.
 pub fn read_glb(path: &Path) -> io::Result<Mesh> {
     let bytes = std::fs::read(path)?;
     glb_mesh(path, &bytes)
@@ -64,7 +65,15 @@ fn glb_mesh(path: &Path, bytes: &[u8]) -> io::Result<Mesh> {
         let m = mul(&parent, &local);
         if let Some(gm) = node.mesh() {
             for prim in gm.primitives() {
-                if prim.mode() != gltf::mesh::Mode::Triangles {
+                let extras = prim
+                    .extras()
+                    .as_ref()
+                    .and_then(|r| serde_json::from_str::<serde_json::Value>(r.get()).ok());
+                // citytile's vegetation layer (`crate::glb::LAYER_EXTRAS_KEY`) is not surface.
+                let layer = extras
+                    .as_ref()
+                    .is_some_and(|v| v[crate::glb::LAYER_EXTRAS_KEY].is_string());
+                if prim.mode() != gltf::mesh::Mode::Triangles || layer {
                     continue;
                 }
                 let pos = prim
@@ -88,10 +97,8 @@ fn glb_mesh(path: &Path, bytes: &[u8]) -> io::Result<Mesh> {
                 };
                 // A citytile skirt (the last triangles, `crate::glb::SKIRT_EXTRAS_KEY`) is not
                 // surface.
-                let skirt = prim
-                    .extras()
+                let skirt = extras
                     .as_ref()
-                    .and_then(|r| serde_json::from_str::<serde_json::Value>(r.get()).ok())
                     .and_then(|v| v[crate::glb::SKIRT_EXTRAS_KEY].as_u64())
                     .unwrap_or(0) as usize;
                 let surface = (idx.len() / 3)
