@@ -223,8 +223,13 @@ pub fn area_samples(mesh: &Mesh, n: usize, seed: u64) -> Vec<[f64; 3]> {
         .collect()
 }
 
+/// How far (m) a vertex may lie off the outer box and still be on it: GLB content read back
+/// holds f32 positions relative to each node's centre, a few µm apart from one GLB to the next
+/// along the region's edge.
+pub const ON_BOX: f64 = 1e-4;
+
 /// Boundary loops (connected sets of boundary edges) with a vertex off the mesh's outer box in
-/// x and y: holes, as opposed to the border a tile or region is cut at.
+/// x and y (by more than [`ON_BOX`]): holes, as opposed to the border a tile or region is cut at.
 pub fn holes(mesh: &Mesh) -> usize {
     let mut edges: Vec<(u32, u32)> = mesh
         .faces
@@ -242,7 +247,7 @@ pub fn holes(mesh: &Mesh) -> usize {
     let (lo, hi) = mesh.bounds();
     let on_box = |v: u32| {
         let p = mesh.vertices[v as usize];
-        (0..2).any(|a| (p[a] - lo[a]).abs() < 1e-6 || (hi[a] - p[a]).abs() < 1e-6)
+        (0..2).any(|a| (p[a] - lo[a]).abs() < ON_BOX || (hi[a] - p[a]).abs() < ON_BOX)
     };
     let mut uf = crate::mesh::UnionFind::new(mesh.vertices.len());
     for &(a, b) in &boundary {

@@ -4,7 +4,7 @@
 //! the centre), so city coordinates keep sub-millimetre precision. glTF is Y-up (glTF 2.0
 //! §3.4) and 3D Tiles rotates Y-up content to Z-up (3D Tiles 1.1 §6.8.1), so a local east/
 //! north/up point (x, y, z) is stored as (x, z, −y). Vertex normals are area-weighted face
-//! normals; vertex colours shade by normal and tint by height until textures land.
+//! normals; vertex colours tint by height (no lighting baked in: engines light from the normals).
 
 use crate::mesh::Mesh;
 use gltf_json as json;
@@ -39,7 +39,7 @@ pub struct GlbTexture<'a> {
     /// Its media type: `image/png` or `image/jpeg`.
     pub mime: &'a str,
     /// Per vertex, when given: the `COLOR_0` of an untextured vertex (the point cloud's
-    /// colour); `None` entries, or no list, keep the shading by normal and height.
+    /// colour); `None` entries, or no list, keep the tint by height.
     pub colours: Option<&'a [Option<[u8; 3]>]>,
 }
 
@@ -179,9 +179,8 @@ pub fn write_glb_shared(
     let col: Vec<[u8; 4]> = mesh
         .vertices
         .iter()
-        .zip(&normals)
         .enumerate()
-        .map(|(i, (v, nz))| {
+        .map(|(i, v)| {
             if let Some(t) = texture {
                 if t.textured[i] {
                     return [255; 4];
@@ -190,10 +189,11 @@ pub fn write_glb_shared(
                     return [r, g, b, 255];
                 }
             }
+            // A tint by height over the region's range, and no lighting: the engine lights the
+            // mesh from its normals, and a shade baked in here would light it twice.
             let h = ((v[2] - z_range[0]) / span).clamp(0.0, 1.0);
-            let shade = 0.55 + 0.45 * nz[2].abs();
             let rgb = [200.0 - 70.0 * h, 190.0 - 40.0 * h, 165.0 + 50.0 * h];
-            let c = rgb.map(|x| (x * shade).round().clamp(0.0, 255.0) as u8);
+            let c = rgb.map(|x| x.round().clamp(0.0, 255.0) as u8);
             [c[0], c[1], c[2], 255]
         })
         .collect();

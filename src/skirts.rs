@@ -156,6 +156,13 @@ pub fn border_gap(a: &Mesh, b: &Mesh, planes: Planes) -> f64 {
 /// (its vertices are not shared with `mesh`; its top edge lies on `mesh`'s border edges, bit
 /// for bit). Empty when `depth` is 0.
 pub fn skirt(mesh: &Mesh, planes: Planes, depth: f64) -> Mesh {
+    skirt_sides(mesh, planes, depth, [[true; 2]; 2])
+}
+
+/// [`skirt`] on the border planes `sides` marks only (`sides[axis][0]` the low plane,
+/// `[axis][1]` the high one): a border with nothing beyond it (the region's edge) closes no
+/// opening, and a skirt there would hang below the city's edge.
+pub fn skirt_sides(mesh: &Mesh, planes: Planes, depth: f64, sides: [[bool; 2]; 2]) -> Mesh {
     let mut out = Mesh::default();
     if depth <= 0.0 {
         return out;
@@ -165,8 +172,10 @@ pub fn skirt(mesh: &Mesh, planes: Planes, depth: f64) -> Mesh {
     let extent: Planes =
         std::array::from_fn(|a| [planes[a][0].max(lo[a]), planes[a][1].min(hi[a])]);
     for (axis, values) in planes.iter().enumerate() {
-        for &value in values {
-            add_plane_skirt(&mut out, mesh, extent, axis, value, depth);
+        for (side, &value) in values.iter().enumerate() {
+            if sides[axis][side] {
+                add_plane_skirt(&mut out, mesh, extent, axis, value, depth);
+            }
         }
     }
     out
@@ -328,6 +337,22 @@ mod tests {
         }
         assert_eq!(plus, 32);
         assert!(skirt(&m, PLANES, 0.0).faces.is_empty());
+    }
+
+    #[test]
+    fn a_border_without_a_neighbour_gets_no_skirt() {
+        let m = sheet(8.0, 4, |_, _| 5.0);
+        // Only the low x plane has a neighbour: a quarter of the full skirt, all on x = 0.
+        let s = skirt_sides(&m, PLANES, 2.0, [[true, false], [false, false]]);
+        assert_eq!(s.faces.len(), 16);
+        assert!(
+            s.vertices.iter().all(|v| v[0] == PLANES[0][0]),
+            "{:?}",
+            s.vertices
+        );
+        assert!(skirt_sides(&m, PLANES, 2.0, [[false; 2]; 2])
+            .faces
+            .is_empty());
     }
 
     #[test]

@@ -261,7 +261,7 @@ pub fn write_tiles(
                 env!("CARGO_PKG_VERSION")
             );
             if n.skirt > 0.0 {
-                text += &format!(" skirt {}", n.skirt);
+                text += &format!(" skirt {} {:?}", n.skirt, skirt_sides(&by_key, n.key));
             }
             if let Some(d) = &texture_digest {
                 text += &format!(" texture {d}");
@@ -297,7 +297,8 @@ pub fn write_tiles(
             // The skirt's faces go last (texturing keeps the face order).
             let skirt_faces = if n.skirt > 0.0 {
                 let planes = crate::lod::border_planes(plan, &world, n.key);
-                let s = crate::skirts::skirt(&m, planes, n.skirt);
+                let sides = skirt_sides(&by_key, n.key);
+                let s = crate::skirts::skirt_sides(&m, planes, n.skirt, sides);
                 m.append(&s);
                 s.faces.len()
             } else {
@@ -723,6 +724,19 @@ fn border_digest(own: &[BorderSum], sums: &glb::SharedNormals) -> String {
         }
     }
     h.finalize().to_hex()[..16].to_string()
+}
+
+/// The border planes of node `k` that get a skirt: those with a node of its level beyond (not
+/// the region's edge, where a skirt would close nothing and hang below the city).
+fn skirt_sides(by_key: &HashMap<QuadKey, &LodNode>, k: QuadKey) -> [[bool; 2]; 2] {
+    let beyond = |di: i32, dj: i32| {
+        by_key.contains_key(&QuadKey {
+            level: k.level,
+            i: k.i + di,
+            j: k.j + dj,
+        })
+    };
+    [[beyond(-1, 0), beyond(1, 0)], [beyond(0, -1), beyond(0, 1)]]
 }
 
 fn same_level_neighbours<'a>(
