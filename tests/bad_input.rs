@@ -222,6 +222,38 @@ fn source_in_feet_without_a_crs_says_what_to_add() {
 }
 
 #[test]
+fn class_policies_that_do_not_hold() {
+    let dir = tempfile::tempdir().unwrap();
+    write_las(&dir.path().join("a.las"), &pts(100), 0.01);
+    for (classes, want) in [
+        (
+            "surface = [2, 300]",
+            "[classes] surface: 300 is not a class code (0–255)",
+        ),
+        (
+            "vegetation = [5, 6]",
+            "[classes] vegetation: class 6 is already in `surface`",
+        ),
+        (
+            "other = \"maybe\"",
+            "[classes] other = \"maybe\" is not a rule",
+        ),
+        ("min_piece = 3", "min_piece"),
+    ] {
+        write_region(
+            dir.path(),
+            &format!("{REGION}[[sources]]\npath = \"a.las\"\ncrs = \"EPSG:2154\"\n[classes]\n{classes}\n"),
+        );
+        let e = bad_input(dir.path(), &["build", "region.toml"]);
+        assert!(
+            e.contains("region.toml:") && e.contains(want),
+            "{classes}: {e}"
+        );
+        no_store(dir.path());
+    }
+}
+
+#[test]
 fn simplify_bounds_that_are_no_distance() {
     let dir = tempfile::tempdir().unwrap();
     write_las(&dir.path().join("a.las"), &pts(100), 0.01);
