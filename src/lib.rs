@@ -18,6 +18,7 @@ pub mod eval;
 pub mod glb;
 pub mod greedy;
 pub mod ingest;
+pub mod json_cache;
 pub mod lod;
 pub mod mesh;
 pub mod meshing;

@@ -641,47 +641,27 @@ fn border_contributions(
     let dir = plan.out_dir.join("lod").join("borders");
     std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
     remove_stale_temporaries(&dir)?;
-    #[derive(serde::Serialize, serde::Deserialize)]
-    struct Cached {
-        digest: String,
-        sums: Vec<BorderSum>,
-    }
     let out: Vec<(QuadKey, Vec<BorderSum>)> = index
         .nodes
         .par_iter()
         .map(|n| {
             let digest = format!("{SHARED_NORMALS_VERSION} {} {origin:?}", n.digest);
             let path = dir.join(format!("{}.json", stem(&n.key)));
-            if let Some(c) = std::fs::read(&path)
-                .ok()
-                .and_then(|b| serde_json::from_slice::<Cached>(&b).ok())
-                .filter(|c| c.digest == digest)
-            {
-                return Ok((n.key, c.sums));
-            }
-            let mut m = read_node(plan, n)?;
-            for v in &mut m.vertices {
-                for a in 0..3 {
-                    v[a] -= origin[a];
+            let sums = crate::json_cache::reuse_or_make(&path, &digest, || {
+                let mut m = read_node(plan, n)?;
+                for v in &mut m.vertices {
+                    for a in 0..3 {
+                        v[a] -= origin[a];
+                    }
                 }
-            }
-            let planes = crate::lod::border_planes(plan, world, n.key);
-            let on = |p: &[f64; 3]| {
-                (0..2).any(|a| {
-                    planes[a].iter().any(|&e| {
-                        let e = e - origin[a];
-                        (p[a] - e).abs() <= 1e-9 * (1.0 + e.abs())
-                    })
-                })
-            };
-            let sums = glb::border_normal_sums(&m, on);
-            let bytes = serde_json::to_vec(&Cached {
-                digest,
-                sums: sums.clone(),
-            })
-            .expect("json");
-            tiling::atomic::write_atomic(&path, &bytes)
-                .map_err(|e| Error::io("write", &path, e))?;
+                // The border planes in the same local frame.
+                let world_planes = crate::lod::border_planes(plan, world, n.key);
+                let planes: [[f64; 2]; 2] =
+                    std::array::from_fn(|a| world_planes[a].map(|e| e - origin[a]));
+                Ok(glb::border_normal_sums(&m, |p| {
+                    crate::lod::on_planes(&planes, p)
+                }))
+            })?;
             Ok((n.key, sums))
         })
         .collect::<Result<_>>()?;

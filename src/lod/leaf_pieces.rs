@@ -14,7 +14,7 @@ use crate::meshing::WorldGrid;
 use crate::pieces::{self, Judgement, Piece, Rule};
 use crate::plan::Plan;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -26,13 +26,6 @@ pub const HEIGHT_SLACK: f64 = 0.01;
 
 /// A vertex is near data within this many cells of a surface point.
 const SUPPORT_CELLS: f64 = 2.0;
-
-/// `lod/pieces_<key>.json`.
-#[derive(Serialize, Deserialize)]
-struct Summary {
-    digest: String,
-    pieces: Vec<Piece>,
-}
 
 /// What the pieces pass did.
 #[derive(Clone, Copy, Debug, Default, Serialize)]
@@ -119,32 +112,14 @@ fn summarize(
 ) -> Result<Vec<Piece>> {
     let digest = format!("{} support {reach}", node.digest);
     let path = dir.join(format!("pieces_{}.json", stem(&node.key)));
-    if let Some(s) = std::fs::read(&path)
-        .ok()
-        .and_then(|b| serde_json::from_slice::<Summary>(&b).ok())
-        .filter(|s| s.digest == digest)
-    {
-        return Ok(s.pieces);
-    }
-    let mesh = read_mesh(&plan.out_dir.join(&node.file))?;
-    let near = near_surface_points(plan, chunks, &node.key, &mesh, rule, reach)?;
-    let planes = super::border_planes(plan, world, node.key);
-    let on_border = |p: &[f64; 3]| {
-        (0..2).any(|a| {
-            planes[a]
-                .iter()
-                .any(|&e| (p[a] - e).abs() <= 1e-9 * (1.0 + e.abs()))
-        })
-    };
-    let (labels, count) = pieces::label(&mesh);
-    let out = pieces::summarize(&mesh, &labels, count, on_border, &near);
-    let bytes = serde_json::to_vec(&Summary {
-        digest,
-        pieces: out.clone(),
+    crate::json_cache::reuse_or_make(&path, &digest, || {
+        let mesh = read_mesh(&plan.out_dir.join(&node.file))?;
+        let near = near_surface_points(plan, chunks, &node.key, &mesh, rule, reach)?;
+        let planes = super::border_planes(plan, world, node.key);
+        let (labels, count) = pieces::label(&mesh);
+        let on_border = |p: &[f64; 3]| super::on_planes(&planes, p);
+        Ok(pieces::summarize(&mesh, &labels, count, on_border, &near))
     })
-    .expect("json");
-    tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
-    Ok(out)
 }
 
 /// Per vertex: whether a surface point of the tile's chunk lies within `reach`.

@@ -697,6 +697,16 @@ pub fn border_planes(plan: &Plan, world: &WorldGrid, key: QuadKey) -> [[f64; 2];
     ]
 }
 
+/// Whether `p` lies on one of the border planes `planes` (x planes, then y planes), within
+/// rounding of their coordinates.
+pub fn on_planes(planes: &[[f64; 2]; 2], p: &[f64; 3]) -> bool {
+    (0..2).any(|a| {
+        planes[a]
+            .iter()
+            .any(|&e| (p[a] - e).abs() <= 1e-9 * (1.0 + e.abs()))
+    })
+}
+
 /// The distance between `node` and `children` both ways under `metric`: from every child
 /// vertex to the node's triangles and from every node face centroid to the children's
 /// triangles. Exact, but most points are searched only until a triangle within a floor is
