@@ -164,6 +164,13 @@ fn stages(
             "[output] keep_versions must be at least 1 (the version being published)",
         ));
     }
+    if *out.draco.get_ref() && !out.quantize {
+        return Err(region.error_at(
+            &out.draco,
+            "[output] draco = true needs quantize = true (Draco compresses the quantized \
+             integer positions losslessly); remove quantize = false or set draco = false",
+        ));
+    }
     if let Some(url) = &out.publish {
         if !crate::remote::is_url(url.get_ref()) {
             return Err(region.error_at(
@@ -238,6 +245,7 @@ fn stages(
         plan,
         &TilesOptions {
             quantize: out.quantize,
+            draco: *out.draco.get_ref(),
             keep_versions,
         },
         texturer,

@@ -6,6 +6,8 @@
 //! north/up point (x, y, z) is stored as (x, z, −y). Vertex normals are area-weighted face
 //! normals; vertex colours tint by height (no lighting baked in: engines light from the normals).
 
+pub mod draco;
+
 use crate::mesh::Mesh;
 use gltf_json as json;
 use json::validation::Checked::Valid;

@@ -68,6 +68,8 @@ pub struct TextureSummary {
 pub struct TilesOptions {
     /// GLB content with `KHR_mesh_quantization`.
     pub quantize: bool,
+    /// The quantized content compressed with `KHR_draco_mesh_compression`.
+    pub draco: bool,
     /// Published versions kept servable (`[output] keep_versions`).
     pub keep_versions: usize,
 }
@@ -266,6 +268,9 @@ pub fn write_tiles(
             if let Some(d) = &texture_digest {
                 text += &format!(" texture {d}");
             }
+            if opts.draco {
+                text += &format!(" draco {} {}", glb::draco::VERSION, glb::draco::SPEED);
+            }
             for t in node_trees(&index, n) {
                 text += &format!(" trees {}", t.digest);
             }
@@ -378,6 +383,12 @@ pub fn write_tiles(
             .ok_or_else(|| {
                 Error::Internal(format!("node {}: does not fit 16 bits", stem(&n.key)))
             })?;
+            let bytes = if opts.draco {
+                glb::draco::compress(&bytes, glb::draco::SPEED)
+                    .map_err(|e| Error::Internal(format!("node {}: Draco: {e}", stem(&n.key))))?
+            } else {
+                bytes
+            };
             tiling::atomic::write_atomic(&out, &bytes).map_err(|e| Error::io("write", &out, e))?;
             pb.inc(1);
             Ok((bytes.len() as u64, Some(w)))

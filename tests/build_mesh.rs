@@ -253,6 +253,10 @@ fn bad_mesh_settings_are_named() {
         ("[lod]\nlevels = 0\n", "levels must be between 1 and 24"),
         // Appended to the fixture's last table, [output].
         ("quantise = true\n", "quantize"),
+        (
+            "draco = true\nquantize = false\n",
+            "draco = true needs quantize = true",
+        ),
     ] {
         std::fs::write(&region, format!("{text}\n{extra}")).unwrap();
         let err = bad_input(dir.path(), &["build", "region.toml"]);

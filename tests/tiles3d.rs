@@ -456,3 +456,124 @@ fn eval_reads_the_tileset_back_as_the_published_leaves() {
     let m = citytile::mesh::read_mesh_file(&leaf).unwrap();
     assert!(m.faces.len() > 10_000 && m.topology().non_manifold_edges == 0);
 }
+
+/// `[output] draco = true` on the example: the same leaves and nodes, their quantized content
+/// compressed with `KHR_draco_mesh_compression`. Every GLB passes the Khronos validator, the
+/// GLBs are several times smaller, `eval` reads the tileset back as exactly the quantized
+/// build's surface (Draco codes the 16-bit integers losslessly), and CesiumJS decodes and
+/// draws every tile.
+#[test]
+fn draco_content_validates_reads_back_exactly_and_streams() {
+    let _serial = serial();
+    let copy = common::montpellier_copy();
+    let region = copy.path().join("region.toml");
+    let text = std::fs::read_to_string(&region).unwrap();
+    std::fs::write(
+        &region,
+        text.replace("dir = \"build\"", "dir = \"build\"\ndraco = true"),
+    )
+    .unwrap();
+    ok(copy.path(), &["-q", "build", "region.toml"]);
+    let glbs = |dir: &Path| -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("build/tiles"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|e| e == "glb"))
+            .collect();
+        v.sort();
+        v
+    };
+    let (packed, plain) = (glbs(copy.path()), glbs(build()));
+    assert_eq!(packed.len(), plain.len());
+    let bytes =
+        |v: &[PathBuf]| -> u64 { v.iter().map(|p| std::fs::metadata(p).unwrap().len()).sum() };
+    let (b_packed, b_plain) = (bytes(&packed), bytes(&plain));
+    // Measured 0.146 on the example.
+    assert!(
+        b_packed * 4 < b_plain,
+        "Draco {b_packed} vs quantized {b_plain} bytes"
+    );
+    for p in &packed {
+        let b = std::fs::read(p).unwrap();
+        let n = u32::from_le_bytes(b[12..16].try_into().unwrap()) as usize;
+        let j: Value = serde_json::from_slice(&b[20..20 + n]).unwrap();
+        assert!(
+            j["extensionsRequired"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .any(|e| e == "KHR_draco_mesh_compression"),
+            "{}",
+            p.display()
+        );
+    }
+    // The validator checks the GLBs but not inside the Draco streams (it reports the
+    // extension as one it cannot validate): the decoded GLBs go through it too, which checks
+    // the decoded data against the accessors (counts, bounds, index ranges).
+    let decoded = tempfile::tempdir().unwrap();
+    let mut files = packed.clone();
+    for p in &packed {
+        let plain = citytile::glb::draco::decompress(&std::fs::read(p).unwrap()).unwrap();
+        let out = decoded.path().join(p.file_name().unwrap());
+        std::fs::write(&out, plain).unwrap();
+        files.push(out);
+    }
+    let refs: Vec<&Path> = files.iter().map(PathBuf::as_path).collect();
+    common::validate_glbs(&refs);
+    let cloud = "data/test_data_77055_627755_LA93_IGN69.laz";
+    let eval = |dir: &Path| -> Value {
+        serde_json::from_str(&ok(
+            dir,
+            &[
+                "--json",
+                "eval",
+                "--mesh",
+                "build/tileset.json",
+                "--cloud",
+                &copy.path().join(cloud).display().to_string(),
+            ],
+        ))
+        .unwrap()
+    };
+    let (got, want) = (eval(copy.path()), eval(build()));
+    for k in [
+        "faces",
+        "vertices",
+        "points",
+        "holes",
+        "non_manifold_edges",
+        "components",
+        "c2m_median",
+        "c2m_p95",
+        "c2m_max",
+    ] {
+        assert_eq!(got[k], want[k], "{k}: {got} vs {want}");
+    }
+    // The mean sums in another order; the weld across GLBs meets vertices in another order
+    // and pairs the few that 16-bit positions merge otherwise (measured: 3,800 against 3,802
+    // boundary edges).
+    let (g, w) = (
+        got["c2m_mean"].as_f64().unwrap(),
+        want["c2m_mean"].as_f64().unwrap(),
+    );
+    assert!((g - w).abs() < 1e-9, "c2m_mean {g} vs {w}");
+    let (g, w) = (
+        got["boundary_edges"].as_f64().unwrap(),
+        want["boundary_edges"].as_f64().unwrap(),
+    );
+    assert!((g - w).abs() <= 0.002 * w, "boundary_edges {g} vs {w}");
+    assert!(want["faces"].as_u64().unwrap() > 100_000, "{want}");
+    let artifacts = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts");
+    // Close, with a screen-space error of 1 px: the root refines into the two nodes above the
+    // leaves (which hold the leaves' full geometry: their geometric error is 0).
+    let shot = artifacts.join("cesium-montpellier-draco.png");
+    let r = common::cesium_loads_at(&copy.path().join("build"), &shot, "?sse=1&range=1.2");
+    assert!(
+        r["city_pixels"].as_f64().unwrap() > 0.05,
+        "the city covers too little: {r}"
+    );
+    assert!(
+        r["loaded"].as_u64().unwrap() >= 3,
+        "the root did not refine: {r}"
+    );
+}

@@ -516,6 +516,12 @@ pub struct OutputSection {
     /// CesiumJS and glTFast read it. Default true (`false` writes f32 positions and normals).
     #[serde(default = "default_quantize")]
     pub quantize: bool,
+    /// Compress the quantized GLB content with `KHR_draco_mesh_compression` (lossless on the
+    /// quantized integers, so seams stay exact; [`crate::glb::draco`]): several times smaller,
+    /// decoded by the client (CesiumJS, Cesium for Unity and glTFast ship a Draco decoder).
+    /// Needs `quantize = true`. Default false.
+    #[serde(default = "default_draco")]
+    pub draco: Spanned<bool>,
     /// Published versions kept servable (`versions/<tilesetVersion>.json` and their GLBs) for
     /// clients still streaming them; at least 1. Default 3.
     #[serde(default = "default_keep_versions")]
@@ -532,6 +538,7 @@ impl Default for OutputSection {
         OutputSection {
             dir: default_dir(),
             quantize: default_quantize(),
+            draco: default_draco(),
             keep_versions: default_keep_versions(),
             publish: None,
         }
@@ -540,6 +547,10 @@ impl Default for OutputSection {
 
 fn default_quantize() -> bool {
     true
+}
+
+fn default_draco() -> Spanned<bool> {
+    Spanned::new(0..0, false)
 }
 
 fn default_keep_versions() -> Spanned<usize> {

@@ -42,6 +42,9 @@ fn mul(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
 }
 
 fn glb_mesh(path: &Path, bytes: &[u8]) -> io::Result<Mesh> {
+    // `KHR_draco_mesh_compression` ([`crate::glb::draco`]): decoded to plain buffers first.
+    let plain = crate::glb::draco::decompress(bytes).map_err(|e| bad(path, e))?;
+    let bytes = plain.as_slice();
     // Without validation: the `gltf` crate does not know KHR_mesh_quantization; every index
     // and range used below is checked here instead.
     let doc = gltf::Gltf::from_slice_without_validation(bytes)

@@ -297,6 +297,12 @@ pub fn web_tools() -> PathBuf {
 /// Chromium (`tools/web/browser_test.mjs`), saving a screenshot to `shot`; returns the
 /// browser's JSON summary once every tile is loaded, none failed and nothing errored.
 pub fn cesium_loads(build: &Path, shot: &Path) -> serde_json::Value {
+    cesium_loads_at(build, shot, "")
+}
+
+/// [`cesium_loads`] with the viewer's URL query `query` (`?sse=1&range=1`: see
+/// `src/viewer.html`).
+pub fn cesium_loads_at(build: &Path, shot: &Path, query: &str) -> serde_json::Value {
     use std::io::BufRead;
     let web = web_tools();
     let mut server = Command::new(env!("CARGO_BIN_EXE_citytile"))
@@ -314,7 +320,8 @@ pub fn cesium_loads(build: &Path, shot: &Path) -> serde_json::Value {
     let url = serde_json::from_str::<serde_json::Value>(&line).unwrap()["url"]
         .as_str()
         .unwrap()
-        .to_string();
+        .to_string()
+        + query;
     std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
     let run = || {
         Command::new("node")
