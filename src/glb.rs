@@ -165,6 +165,19 @@ pub fn write_glb_shared(
         }
         None => None,
     };
+    // Vertices closer than the step share one quantized position (marching cubes makes such
+    // pairs where a grid node lies within rounding of the iso-value): faces through two of
+    // them would be zero-area slivers that readers see as holes. Each position keeps one
+    // vertex and faces that lose a corner are left out ([`collapse_quantized`]).
+    let (faces, skirt_faces) = match &qpos {
+        Some(q) => {
+            let on_border =
+                |v: &[f64; 3]| shared.is_some_and(|s| s.contains_key(&crate::pieces::key(v)));
+            let (f, s) = collapse_quantized(mesh, q, skirt_faces, on_border);
+            (std::borrow::Cow::Owned(f), s)
+        }
+        None => (std::borrow::Cow::Borrowed(&mesh.faces), skirt_faces),
+    };
     let mut normals = vertex_normals(mesh);
     if let Some(shared) = shared {
         for (n, v) in normals.iter_mut().zip(&mesh.vertices) {
@@ -231,10 +244,10 @@ pub fn write_glb_shared(
     }
     let wide = n > u16::MAX as usize;
     if wide {
-        let idx: Vec<u32> = mesh.faces.iter().flatten().copied().collect();
+        let idx: Vec<u32> = faces.iter().flatten().copied().collect();
         add(bytemuck::cast_slice(&idx), 34963, None);
     } else {
-        let idx: Vec<u16> = mesh.faces.iter().flatten().map(|&v| v as u16).collect();
+        let idx: Vec<u16> = faces.iter().flatten().map(|&v| v as u16).collect();
         add(bytemuck::cast_slice(&idx), 34963, None);
     }
     if let Some(t) = texture {
@@ -350,7 +363,7 @@ pub fn write_glb_shared(
     let a_uv = uv_view.map(|v| root.push(accessor(v, n, T::Vec2, C::F32, false, None, None)));
     let a_idx = root.push(accessor(
         idx_view,
-        mesh.faces.len() * 3,
+        faces.len() * 3,
         T::Scalar,
         if wide { C::U32 } else { C::U16 },
         false,
@@ -523,6 +536,46 @@ pub fn write_glb_shared(
     Some(out)
 }
 
+/// The faces of `mesh` with every vertex replaced by the one kept for its quantized position
+/// `q` (a border vertex, `on_border`, where there is one, so its shared normal stays; of two,
+/// the smaller position, so both nodes keep the same), less the faces left with two equal
+/// corners; and how many of the last `skirt_faces` remain.
+fn collapse_quantized(
+    mesh: &Mesh,
+    q: &[[i16; 4]],
+    skirt_faces: usize,
+    on_border: impl Fn(&[f64; 3]) -> bool,
+) -> (Vec<[u32; 3]>, usize) {
+    let mut kept: HashMap<[i16; 3], u32> = HashMap::new();
+    for (i, k) in q.iter().enumerate() {
+        let e = kept.entry([k[0], k[1], k[2]]).or_insert(i as u32);
+        let (a, b) = (&mesh.vertices[i], &mesh.vertices[*e as usize]);
+        let better = match (on_border(a), on_border(b)) {
+            (true, false) => true,
+            (true, true) => crate::pieces::key(a) < crate::pieces::key(b),
+            _ => false,
+        };
+        if better {
+            *e = i as u32;
+        }
+    }
+    let rep = |v: u32| {
+        let k = q[v as usize];
+        kept[&[k[0], k[1], k[2]]]
+    };
+    let first_skirt = mesh.faces.len() - skirt_faces;
+    let mut faces = Vec::with_capacity(mesh.faces.len());
+    let mut skirt = 0;
+    for (fi, f) in mesh.faces.iter().enumerate() {
+        let g = f.map(rep);
+        if g[0] != g[1] && g[1] != g[2] && g[0] != g[2] {
+            faces.push(g);
+            skirt += usize::from(fi >= first_skirt);
+        }
+    }
+    (faces, skirt)
+}
+
 fn min_max(p: &[[f32; 3]]) -> ([f32; 3], [f32; 3]) {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
@@ -596,6 +649,33 @@ mod tests {
             faces: vec![[0, 1, 2]],
             density: None,
         }
+    }
+
+    /// A vertex within a fraction of the step of another shares its quantized position: the
+    /// face through both is left out (and no longer counted as skirt), unquantized it stays.
+    #[test]
+    fn faces_through_vertices_of_one_quantized_position_are_left_out() {
+        let q = 2f64.powi(-9);
+        let m = Mesh {
+            vertices: vec![
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0],
+                [1.0 + 0.1 * q, 0.05 * q, 0.0],
+            ],
+            faces: vec![[0, 1, 2], [1, 3, 2]],
+            density: None,
+        };
+        let count = |b: &[u8]| json_chunk(b)["accessors"][3]["count"].as_u64().unwrap();
+        let quantized = write_glb_skirted(&m, 1, [0.0; 3], [0.0, 1.0], Some(q), None).unwrap();
+        assert_eq!(count(&quantized), 3);
+        assert!(json_chunk(&quantized)["meshes"][0]["primitives"][0]["extras"].is_null());
+        let plain = write_glb_skirted(&m, 1, [0.0; 3], [0.0, 1.0], None, None).unwrap();
+        assert_eq!(count(&plain), 6);
+        assert_eq!(
+            json_chunk(&plain)["meshes"][0]["primitives"][0]["extras"][SKIRT_EXTRAS_KEY],
+            1
+        );
     }
 
     /// Two nodes with different centres but one step dequantize a shared vertex to the same

@@ -113,10 +113,16 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
         })
         .collect();
     let triangles: usize = tiles.iter().map(|(_, m)| m.faces.len()).sum();
-    assert_eq!(
-        triangles as f64, published,
-        "the GLBs hold the simplified leaves"
+    // The GLBs hold the published leaves less the slivers between vertex pairs closer than
+    // the 16-bit step (they share one quantized position; measured: 235 of 187,562).
+    assert!(
+        triangles as f64 <= published && triangles as f64 >= published * 0.998,
+        "the GLBs hold the published leaves: {triangles} of {published} triangles"
     );
+    for (name, m) in &tiles {
+        let t = m.topology();
+        assert_eq!(t.non_manifold_edges, 0, "{name}: {t:?}");
+    }
     let bytes: u64 = glbs.iter().map(|p| p.metadata().unwrap().len()).sum();
     let (per_m2, mb_per_km2) = (
         triangles as f64 / (area_km2 * 1e6),
@@ -189,7 +195,10 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     ))
     .unwrap();
     eprintln!("classes 2 and 6 → published leaves: {eval}");
-    assert_eq!(eval["faces"].as_f64().unwrap(), published);
+    assert_eq!(eval["faces"].as_f64().unwrap(), triangles as f64);
+    // No hole and no edge of more than two faces in what a client draws.
+    assert_eq!(eval["holes"].as_u64(), Some(0), "{eval}");
+    assert_eq!(eval["non_manifold_edges"].as_u64(), Some(0), "{eval}");
     let c2m = eval["c2m_mean"].as_f64().unwrap();
     assert!(c2m <= 0.028, "cloud→mesh mean {c2m}");
 

@@ -536,9 +536,10 @@ fn draco_content_validates_reads_back_exactly_and_streams() {
         .unwrap()
     };
     let (got, want) = (eval(copy.path()), eval(build()));
+    // Not `vertices`: a quantized GLB keeps the vertices whose slivers it leaves out
+    // (unreferenced), Draco drops them.
     for k in [
         "faces",
-        "vertices",
         "points",
         "holes",
         "non_manifold_edges",

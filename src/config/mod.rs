@@ -318,7 +318,9 @@ pub struct MeshSection {
     /// across tile borders. Default 25.
     #[serde(default = "default_min_piece_area")]
     pub min_piece_area: Spanned<f64>,
-    /// Tiles meshed at once (each also uses every worker thread). Default 1.
+    /// Tiles meshed at once (each also uses every worker thread). Default 2: one tile's
+    /// solve leaves a core of two idle part of the time (normals and extraction in parallel,
+    /// the rest not), and two at once fill it; the output does not depend on it.
     #[serde(default = "default_parallel_tiles")]
     pub parallel_tiles: usize,
     /// Worker threads for meshing. Default: `--threads`, else all cores.
@@ -372,7 +374,7 @@ fn default_plane_tolerance() -> f32 {
     crate::normals::DEFAULT_TOLERANCE
 }
 fn default_parallel_tiles() -> usize {
-    1
+    2
 }
 
 /// `[region]`.

@@ -90,10 +90,10 @@ fn main() -> anyhow::Result<()> {
                 points = v["ingest"]["points_read"].as_f64().unwrap_or(0.0);
             }
             // The extracted proxies are LOD work done in the mesh stage: the solve pass runs
-            // one tile at a time (its per-tile seconds add up to wall time), the stitch pass
-            // spreads tiles over the threads.
+            // two tiles at a time (the default `parallel_tiles`: two per-tile seconds make
+            // one of wall time), the stitch pass spreads tiles over the threads.
             let p = &v["mesh"]["proxy_seconds"];
-            let proxy = p[0].as_f64().unwrap_or(0.0) + p[1].as_f64().unwrap_or(0.0) / threads;
+            let proxy = p[0].as_f64().unwrap_or(0.0) / 2.0 + p[1].as_f64().unwrap_or(0.0) / threads;
             if mesh_alone == 0.0 {
                 mesh_alone = v["mesh"]["seconds"].as_f64().unwrap_or(0.0) - proxy;
             }
