@@ -152,7 +152,25 @@ pub fn glb(data: &[u8]) {
     let pos = prim.get(&gltf::Semantic::Positions).expect("positions");
     assert_eq!(pos.count(), mesh.vertices.len());
     let indices = prim.indices().expect("indices");
-    assert_eq!(indices.count(), 3 * mesh.faces.len());
+    // A quantized GLB leaves out the faces with two corners on one quantized position.
+    let kept = match quantum {
+        Some(q) => {
+            let c = centre.map(|c| (c / q).round() * q);
+            let key = |v: u32| {
+                let p = mesh.vertices[v as usize];
+                [0, 1, 2].map(|a| ((p[a] - c[a]) / q).round() as i64)
+            };
+            mesh.faces
+                .iter()
+                .filter(|f| {
+                    let k = f.map(key);
+                    k[0] != k[1] && k[1] != k[2] && k[0] != k[2]
+                })
+                .count()
+        }
+        None => mesh.faces.len(),
+    };
+    assert_eq!(indices.count(), 3 * kept);
     if quantum.is_some() {
         return;
     }

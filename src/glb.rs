@@ -168,15 +168,17 @@ pub fn write_glb_shared(
     // Vertices closer than the step share one quantized position (marching cubes makes such
     // pairs where a grid node lies within rounding of the iso-value): faces through two of
     // them would be zero-area slivers that readers see as holes. Each position keeps one
-    // vertex and faces that lose a corner are left out ([`collapse_quantized`]).
+    // vertex and faces that lose a corner are left out ([`collapse_quantized`]). Not with a
+    // texture: its atlas splits vertices at chart borders (one position, two UVs), and a face
+    // must keep its own chart's.
     let (faces, skirt_faces) = match &qpos {
-        Some(q) => {
+        Some(q) if texture.is_none() => {
             let on_border =
                 |v: &[f64; 3]| shared.is_some_and(|s| s.contains_key(&crate::pieces::key(v)));
             let (f, s) = collapse_quantized(mesh, q, skirt_faces, on_border);
             (std::borrow::Cow::Owned(f), s)
         }
-        None => (std::borrow::Cow::Borrowed(&mesh.faces), skirt_faces),
+        _ => (std::borrow::Cow::Borrowed(&mesh.faces), skirt_faces),
     };
     let mut normals = vertex_normals(mesh);
     if let Some(shared) = shared {
@@ -517,11 +519,18 @@ pub fn write_glb_shared(
         nodes: vec![node],
     });
     root.scene = Some(scene);
-    let mut text = json::serialize::to_vec(&root).expect("json");
+    Some(container(
+        json::serialize::to_vec(&root).expect("json"),
+        &bin,
+    ))
+}
+
+/// The GLB container (glTF 2.0 §4.4) of a JSON document and a binary buffer (4-byte aligned):
+/// header, JSON chunk padded with spaces, BIN chunk.
+pub fn container(mut text: Vec<u8>, bin: &[u8]) -> Vec<u8> {
     while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
-    // GLB container (glTF 2.0 §4.4): header, JSON chunk, BIN chunk.
     let total = 12 + 8 + text.len() + 8 + bin.len();
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"glTF");
@@ -532,8 +541,8 @@ pub fn write_glb_shared(
     out.extend_from_slice(&text);
     out.extend_from_slice(&(bin.len() as u32).to_le_bytes());
     out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&bin);
-    Some(out)
+    out.extend_from_slice(bin);
+    out
 }
 
 /// The faces of `mesh` with every vertex replaced by the one kept for its quantized position

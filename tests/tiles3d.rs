@@ -28,6 +28,20 @@ fn build() -> &'static Path {
     .path()
 }
 
+/// A build of a copy of the example with `line` added to its `[output]`.
+fn built_with(line: &str) -> tempfile::TempDir {
+    let copy = common::montpellier_copy();
+    let region = copy.path().join("region.toml");
+    let text = std::fs::read_to_string(&region).unwrap();
+    std::fs::write(
+        &region,
+        text.replace("dir = \"build\"", &format!("dir = \"build\"\n{line}")),
+    )
+    .unwrap();
+    ok(copy.path(), &["-q", "build", "region.toml"]);
+    copy
+}
+
 fn json(path: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
@@ -393,15 +407,7 @@ fn cesium_streams_the_city() {
 #[test]
 fn eval_reads_the_tileset_back_as_the_published_leaves() {
     let _serial = serial();
-    let copy = common::montpellier_copy();
-    let region = copy.path().join("region.toml");
-    let text = std::fs::read_to_string(&region).unwrap();
-    std::fs::write(
-        &region,
-        text.replace("dir = \"build\"", "dir = \"build\"\nquantize = false"),
-    )
-    .unwrap();
-    ok(copy.path(), &["-q", "build", "region.toml"]);
+    let copy = built_with("quantize = false");
     let dir = copy.path();
     let mut tiles = Vec::new();
     for e in std::fs::read_dir(dir.join("build/lod")).unwrap().flatten() {
@@ -465,15 +471,7 @@ fn eval_reads_the_tileset_back_as_the_published_leaves() {
 #[test]
 fn draco_content_validates_reads_back_exactly_and_streams() {
     let _serial = serial();
-    let copy = common::montpellier_copy();
-    let region = copy.path().join("region.toml");
-    let text = std::fs::read_to_string(&region).unwrap();
-    std::fs::write(
-        &region,
-        text.replace("dir = \"build\"", "dir = \"build\"\ndraco = true"),
-    )
-    .unwrap();
-    ok(copy.path(), &["-q", "build", "region.toml"]);
+    let copy = built_with("draco = true");
     let glbs = |dir: &Path| -> Vec<PathBuf> {
         let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("build/tiles"))
             .unwrap()

@@ -81,22 +81,7 @@ fn join(mut g: Glb) -> Vec<u8> {
     if let Some(b) = g.json["buffers"].get_mut(0) {
         b["byteLength"] = json!(g.bin.len());
     }
-    let mut text = serde_json::to_vec(&g.json).expect("json");
-    while !text.len().is_multiple_of(4) {
-        text.push(b' ');
-    }
-    let total = 12 + 8 + text.len() + 8 + g.bin.len();
-    let mut out = Vec::with_capacity(total);
-    out.extend_from_slice(b"glTF");
-    out.extend_from_slice(&2u32.to_le_bytes());
-    out.extend_from_slice(&(total as u32).to_le_bytes());
-    out.extend_from_slice(&(text.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"JSON");
-    out.extend_from_slice(&text);
-    out.extend_from_slice(&(g.bin.len() as u32).to_le_bytes());
-    out.extend_from_slice(b"BIN\0");
-    out.extend_from_slice(&g.bin);
-    out
+    super::container(serde_json::to_vec(&g.json).expect("json"), &g.bin)
 }
 
 fn accessor_mut(json: &mut Value, i: u64) -> Result<&mut Value, String> {
