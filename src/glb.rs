@@ -400,15 +400,7 @@ pub fn write_glb_shared(
             extras: Default::default(),
         }
     });
-    let material = root.push(json::Material {
-        pbr_metallic_roughness: json::material::PbrMetallicRoughness {
-            metallic_factor: json::material::StrengthFactor(0.0),
-            roughness_factor: json::material::StrengthFactor(1.0),
-            base_color_texture,
-            ..Default::default()
-        },
-        ..Default::default()
-    });
+    let material = root.push(matte(base_color_texture));
     let mut attributes = BTreeMap::new();
     attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
     attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
@@ -454,14 +446,7 @@ pub fn write_glb_shared(
             None,
             None,
         ));
-        let material = root.push(json::Material {
-            pbr_metallic_roughness: json::material::PbrMetallicRoughness {
-                metallic_factor: json::material::StrengthFactor(0.0),
-                roughness_factor: json::material::StrengthFactor(1.0),
-                ..Default::default()
-            },
-            ..Default::default()
-        });
+        let material = root.push(matte(None));
         let mut attributes = BTreeMap::new();
         attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
         attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
@@ -523,6 +508,20 @@ pub fn write_glb_shared(
         json::serialize::to_vec(&root).expect("json"),
         &bin,
     ))
+}
+
+/// A rough, non-metallic material: base colour `COLOR_0`, times the texture when given
+/// (glTF 2.0 §3.9.2).
+fn matte(base_color_texture: Option<json::texture::Info>) -> json::Material {
+    json::Material {
+        pbr_metallic_roughness: json::material::PbrMetallicRoughness {
+            metallic_factor: json::material::StrengthFactor(0.0),
+            roughness_factor: json::material::StrengthFactor(1.0),
+            base_color_texture,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
 }
 
 /// The GLB container (glTF 2.0 §4.4) of a JSON document and a binary buffer (4-byte aligned):

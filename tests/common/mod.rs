@@ -388,30 +388,11 @@ pub fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
     let g = gltf::Gltf::from_slice_without_validation(&bytes).unwrap();
     let blob = g.blob.as_deref().unwrap();
     let node = g.nodes().next().unwrap();
-    let (t, _, scale) = node.transform().decomposed();
-    let (t, scale) = (t.map(f64::from), scale.map(f64::from));
     let prim = node.mesh().unwrap().primitives().next().unwrap();
     let r = prim.reader(|_| Some(blob));
-    let acc = prim.get(&gltf::Semantic::Positions).unwrap();
-    let view = acc.view().unwrap();
-    let stride = view.stride().unwrap_or(acc.size());
-    let base = view.offset() + acc.offset();
-    let vertices: Vec<[f64; 3]> = (0..acc.count())
-        .map(|i| {
-            let at = base + i * stride;
-            let p: [f64; 3] = std::array::from_fn(|a| match acc.data_type() {
-                gltf::accessor::DataType::F32 => f64::from(f32::from_le_bytes(
-                    blob[at + 4 * a..at + 4 * a + 4].try_into().unwrap(),
-                )),
-                gltf::accessor::DataType::I16 => f64::from(i16::from_le_bytes(
-                    blob[at + 2 * a..at + 2 * a + 2].try_into().unwrap(),
-                )),
-                other => panic!("positions as {other:?}"),
-            });
-            // As a renderer computes it: f32 position times scale, plus translation.
-            let q = [0, 1, 2].map(|a| f64::from((p[a] * scale[a]) as f32) + t[a]);
-            [q[0] + origin[0], -q[2] + origin[1], q[1] + origin[2]]
-        })
+    let vertices: Vec<[f64; 3]> = rendered_positions(&node, &prim, blob)
+        .into_iter()
+        .map(|q| [q[0] + origin[0], -q[2] + origin[1], q[1] + origin[2]])
         .collect();
     let idx: Vec<u32> = r.read_indices().unwrap().into_u32().collect();
     let uv: Vec<[f32; 2]> = r.read_tex_coords(0).unwrap().into_f32().collect();
@@ -448,12 +429,7 @@ pub fn glb_positions_normals(path: &Path) -> Vec<([f64; 3], [f32; 3])> {
     let g = gltf::Gltf::from_slice_without_validation(&bytes).unwrap();
     let blob = g.blob.as_deref().unwrap();
     let node = g.nodes().next().unwrap();
-    let (t, _, scale) = node.transform().decomposed();
     let prim = node.mesh().unwrap().primitives().next().unwrap();
-    let acc = prim.get(&gltf::Semantic::Positions).unwrap();
-    let view = acc.view().unwrap();
-    let stride = view.stride().unwrap_or(acc.size());
-    let base = view.offset() + acc.offset();
     // Quantized content stores normals as normalized i8 (`KHR_mesh_quantization`): compare
     // those bytes as they are.
     let na = prim.get(&gltf::Semantic::Normals).unwrap();
@@ -472,6 +448,20 @@ pub fn glb_positions_normals(path: &Path) -> Vec<([f64; 3], [f32; 3])> {
             })
         })
         .collect();
+    rendered_positions(&node, &prim, blob)
+        .into_iter()
+        .zip(normals)
+        .collect()
+}
+
+/// The positions of `prim` (f32, or quantized i16) in glTF's frame as a renderer computes them:
+/// the f32 position times the node's scale, plus its translation.
+fn rendered_positions(node: &gltf::Node, prim: &gltf::Primitive, blob: &[u8]) -> Vec<[f64; 3]> {
+    let (t, _, scale) = node.transform().decomposed();
+    let acc = prim.get(&gltf::Semantic::Positions).unwrap();
+    let view = acc.view().unwrap();
+    let stride = view.stride().unwrap_or(acc.size());
+    let base = view.offset() + acc.offset();
     (0..acc.count())
         .map(|i| {
             let at = base + i * stride;
@@ -484,9 +474,7 @@ pub fn glb_positions_normals(path: &Path) -> Vec<([f64; 3], [f32; 3])> {
                 )),
                 other => panic!("positions as {other:?}"),
             });
-            let q =
-                [0, 1, 2].map(|a| f64::from((p[a] * f64::from(scale[a])) as f32) + f64::from(t[a]));
-            (q, normals[i])
+            [0, 1, 2].map(|a| f64::from((p[a] * f64::from(scale[a])) as f32) + f64::from(t[a]))
         })
         .collect()
 }
