@@ -193,7 +193,8 @@ fn stages(
                 0.5 * (b.min[1] + b.max[1]),
                 0.0,
             ];
-            crate::texture::nodes::NodeTexturer::from_region(region, centre)?
+            let extent = [b.min[0], b.min[1], b.max[0], b.max[1]];
+            crate::texture::nodes::NodeTexturer::from_region(region, centre, extent)?
         }
     };
     std::fs::create_dir_all(&plan.out_dir).map_err(|e| Error::io("create", &plan.out_dir, e))?;

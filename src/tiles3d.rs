@@ -309,8 +309,13 @@ pub fn write_tiles(
             } else {
                 0
             };
+            let trees = tallest_trees(plan, &index, n)?;
             let tex = match &texture {
                 Some(t) => {
+                    // The neighbours' surface near the node hides what it hides. (Not the
+                    // trees: their hulls are coarser than the crowns, and as occluders they
+                    // hid a third of the ground the LiDAR sees from above in the orthophoto
+                    // test, ground PSNR 16.8 dB against 26 dB.)
                     let occluders = skirt_occluders(plan, &by_key, n)?;
                     // A parent's footprint holds several tiles: fewer texels per pixel.
                     let area = (n.max[0] - n.min[0]) * (n.max[1] - n.min[1]);
@@ -359,7 +364,7 @@ pub fn write_tiles(
                 textured: tex.is_some(),
             };
             let sh = shared.get(&n.key.level);
-            let trees = Some(local(tallest_trees(plan, &index, n)?));
+            let trees = Some(local(trees));
             let tr = trees.as_ref();
             let bytes = match tex {
                 None => glb::write_glb_shared(&local(m), skirt_faces, c, zr, q, None, sh, tr),
@@ -415,6 +420,14 @@ pub fn write_tiles(
                 t.nodes_untextured += 1;
             }
         }
+    }
+    if let Some(t) = tex_summary.as_ref().filter(|t| t.nodes_untextured > 0) {
+        tracing::warn!(
+            "{} of {} nodes written lie outside every image of [texture] (e.g. beyond the \
+             orthophotos' cover): they keep the point cloud's colours",
+            t.nodes_untextured,
+            t.nodes_untextured + t.nodes_textured
+        );
     }
 
     let version = {

@@ -16,9 +16,7 @@ mod city;
 #[allow(dead_code)]
 mod texture_scene;
 
-use citytile::mesh::Mesh;
-use citytile::texture::atlas::bilinear;
-use citytile::texture::render::{psnr, render};
+use citytile::texture::render::psnr;
 use common::{read_glb, TexturedGlb};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
@@ -85,36 +83,9 @@ fn glbs(build: &Path) -> Vec<(u64, PathBuf, TexturedGlb)> {
         .collect()
 }
 
-/// Renders the given GLBs together from the held-out view: base colour texture (bilinear)
-/// times `COLOR_0`, as glTF defines it.
+/// Renders the given GLBs together from the held-out view.
 fn render_held_out(parts: &[&TexturedGlb]) -> (image::RgbImage, Vec<bool>) {
-    let mut mesh = Mesh::default();
-    // Per face of the merged mesh: (part, face in part).
-    let mut owner = Vec::new();
-    for (k, p) in parts.iter().enumerate() {
-        mesh.append(&p.mesh);
-        owner.extend((0..p.mesh.faces.len()).map(|f| (k, f)));
-    }
-    render(&mesh, &held_out(), |h| {
-        let (k, f) = owner[h.face as usize];
-        let p = parts[k];
-        let tri = p.mesh.faces[f];
-        let (mut u, mut v, mut c) = (0.0, 0.0, [0.0; 3]);
-        for (&w, &vi) in h.bary.iter().zip(&tri) {
-            let vi = vi as usize;
-            u += w * f64::from(p.uv[vi][0]);
-            v += w * f64::from(p.uv[vi][1]);
-            for (a, cc) in c.iter_mut().enumerate() {
-                *cc += w * f64::from(p.colour[vi][a]);
-            }
-        }
-        let t = bilinear(
-            &p.atlas,
-            u * f64::from(p.atlas.width()),
-            v * f64::from(p.atlas.height()),
-        );
-        std::array::from_fn(|a| (f64::from(t[a]) * c[a] / 255.0).round() as u8)
-    })
+    common::render_textured(parts, &held_out())
 }
 
 /// Every node of the pyramid is textured (JPEG atlas), nearly every face takes a view, the
@@ -195,12 +166,9 @@ fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     (0..3).map(|k| (a[k] - b[k]).powi(2)).sum()
 }
 
-/// Measured on this project's machine (held-out PSNR against the ground-truth photograph):
-/// the four leaves 20.43 dB, against 20.55 dB for the same surface meshed and textured as one
-/// untiled mesh in `texture_bake`: tile borders, crops and region-wide levels cost 0.1 dB. The
-/// LOD root (the four tiles simplified to 131,072 faces, half the texels per image pixel)
-/// 20.49 dB: at the held-out view's 0.15–0.2 m pixels neither loss shows. Bounds keep 0.8–1 dB
-/// of margin.
+/// Measured on this project's machine (held-out PSNR against the ground-truth photograph,
+/// 2026-12-21): the four leaves 27.00 dB, the LOD root (the four tiles simplified to 131,072
+/// faces, fewer texels per image pixel) 25.77 dB. Bounds keep about 1 dB of margin.
 #[test]
 fn leaves_match_the_held_out_photograph() {
     let _s = serial();
@@ -234,8 +202,124 @@ fn leaves_match_the_held_out_photograph() {
             .collect(),
     );
     eprintln!("held-out PSNR: leaves {leaves:.2} dB, root {root:.2} dB");
-    assert!(leaves > 19.6, "leaves {leaves:.2} dB");
-    assert!(root > 19.5, "root {root:.2} dB");
+    assert!(leaves > 26.0, "leaves {leaves:.2} dB");
+    assert!(root > 24.8, "root {root:.2} dB");
+}
+
+/// An orthophoto of the exact scene (0.2 m, rendered straight down, written as a GeoTIFF in
+/// the working CRS) textures the reconstruction: alone (`[texture] orthophotos` only) and
+/// together with the eight oblique photographs. From the held-out oblique view the leaves
+/// are scored against the ground-truth photograph, beside the photographs alone: roofs and
+/// ground take the orthophoto wherever it has more pixels on them, and walls, which it cannot
+/// see, take the photographs (or, without them, the point cloud's colours). Seen straight
+/// down through the orthophoto's camera, the orthophoto-only leaves give it back. Measured
+/// 2026-12-21: held-out photographs alone 27.00 dB, orthophoto alone 23.08 dB, both 27.00 dB
+/// (the 0.2 m orthophoto has fewer pixels on every face than the 110 m orbit's photographs,
+/// so no face takes it); from above 33.10 dB.
+#[test]
+fn an_orthophoto_textures_the_scene_alone_and_with_the_photographs() {
+    let _s = serial();
+    let b = built();
+    let exact = truth();
+    let pixel = 0.2;
+    let ortho = texture_scene::orthophoto(&exact, pixel);
+    let o = REGION_OFFSET;
+    let (truth_img, truth_mask) = photograph(&exact, held_out_eye());
+    let held_out_psnr = |build: &Path, name: &str| {
+        let all = glbs(build);
+        let parts: Vec<&TexturedGlb> = all.iter().filter(|g| g.0 == 0).map(|g| &g.2).collect();
+        let (img, mask) = render_held_out(&parts);
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
+        std::fs::create_dir_all(&dir).unwrap();
+        img.save(dir.join(format!("{name}.png"))).unwrap();
+        let both: Vec<bool> = mask
+            .iter()
+            .zip(&truth_mask)
+            .map(|(a, b)| *a && *b)
+            .collect();
+        psnr(&truth_img, &img, &both)
+    };
+    let photos = held_out_psnr(&b.dir.path().join("build"), "leaves-photos");
+    let mut scores = Vec::new();
+    for (name, keep_photos) in [("ortho", false), ("ortho-and-photos", true)] {
+        let dir = tempfile::tempdir().unwrap();
+        write_scene(dir.path());
+        common::write_geotiff(
+            &dir.path().join("ortho.tif"),
+            &ortho,
+            [o[0] - 50.0, o[1] + 50.0],
+            pixel,
+            None,
+        );
+        let region = std::fs::read_to_string(dir.path().join("region.toml")).unwrap();
+        let mut text = String::new();
+        for line in region.lines() {
+            let photo_key = ["model", "images", "similarity", "# The model"]
+                .iter()
+                .any(|k| line.starts_with(k));
+            if keep_photos || !photo_key {
+                text += line;
+                text += "\n";
+            }
+            if line == "[texture]" {
+                text += "orthophotos = \"ortho.tif\"\n";
+            }
+        }
+        std::fs::write(dir.path().join("region.toml"), text).unwrap();
+        let out = common::ok(dir.path(), &["--json", "--quiet", "build", "region.toml"]);
+        let r: Value = serde_json::from_str(&out).unwrap();
+        let tex = &r["tiles"]["texture"];
+        assert_eq!(
+            tex["views"].as_u64(),
+            Some(if keep_photos { 9 } else { 1 }),
+            "{tex}"
+        );
+        let build = dir.path().join("build");
+        scores.push(held_out_psnr(&build, &format!("leaves-{name}")));
+        if !keep_photos {
+            // Straight down, the leaves give the orthophoto back (roofs and ground; walls
+            // are edge-on).
+            let view = citytile::texture::orthophoto::Orthophoto::open(
+                &dir.path().join("ortho.tif"),
+                [0, 1, 2],
+            )
+            .unwrap()
+            .view();
+            let all = glbs(&build);
+            // Scene frame: the view in the working CRS, shifted.
+            let parts: Vec<TexturedGlb> = all
+                .into_iter()
+                .filter(|g| g.0 == 0)
+                .map(|g| {
+                    let mut t = g.2;
+                    for v in &mut t.mesh.vertices {
+                        for a in 0..3 {
+                            v[a] += o[a];
+                        }
+                    }
+                    t
+                })
+                .collect();
+            let refs: Vec<&TexturedGlb> = parts.iter().collect();
+            let (img, shown) = common::render_textured(&refs, &view);
+            let from_above = psnr(&ortho, &img, &shown);
+            eprintln!(
+                "orthophoto-only leaves from above against the orthophoto: {from_above:.2} dB"
+            );
+            assert!(from_above > 31.0, "from above {from_above:.2} dB");
+        }
+    }
+    eprintln!(
+        "held-out PSNR of the leaves: photographs {photos:.2} dB, orthophoto {:.2} dB, \
+         orthophoto and photographs {:.2} dB",
+        scores[0], scores[1]
+    );
+    assert!(scores[0] > 22.0, "orthophoto alone {:.2} dB", scores[0]);
+    assert!(
+        scores[1] > photos - 0.3,
+        "with the photographs {:.2} dB",
+        scores[1]
+    );
 }
 
 /// A second build reuses every GLB and changes no byte; a build with one thread in a copy
@@ -431,31 +515,7 @@ fn cesium_draws_the_textured_city() {
     let shot = dir.join("cesium-textured.png");
     let r = common::cesium_loads(&b.dir.path().join("build"), &shot);
     assert!(r["city_pixels"].as_f64().unwrap() > 0.05, "{r}");
-    let hues = hue_spread(&image::open(&shot).unwrap().to_rgb8());
+    let hues = common::hue_spread(&image::open(&shot).unwrap().to_rgb8());
     eprintln!("hue bins holding ≥ 1% of the coloured pixels: {hues}");
     assert!(hues >= 9, "the city shows {hues} of 12 hue bins: {r}");
-}
-
-/// Of 12 hue bins, how many hold at least 1% of the screenshot's saturated pixels.
-fn hue_spread(img: &image::RgbImage) -> usize {
-    let mut bins = [0usize; 12];
-    let mut n = 0;
-    for p in img.pixels() {
-        let [r, g, b] = p.0.map(|c| f64::from(c) / 255.0);
-        let (mx, mn) = (r.max(g).max(b), r.min(g).min(b));
-        if mx - mn < 0.15 || mx < 0.15 {
-            continue;
-        }
-        let d = mx - mn;
-        let h = if mx == r {
-            ((g - b) / d).rem_euclid(6.0)
-        } else if mx == g {
-            (b - r) / d + 2.0
-        } else {
-            (r - g) / d + 4.0
-        };
-        bins[((h / 6.0 * 12.0) as usize).min(11)] += 1;
-        n += 1;
-    }
-    bins.iter().filter(|&&c| c * 100 >= n.max(1)).count()
 }

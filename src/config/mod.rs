@@ -98,7 +98,8 @@ fn default_other_classes() -> Spanned<String> {
 }
 
 /// `[texture]`: photo texture for every tile and LOD node from posed images (a COLMAP text
-/// model of them) in the working CRS, or placed in it by `similarity` or `control_points`.
+/// model of them) in the working CRS, or placed in it by `similarity` or `control_points`,
+/// and/or from georeferenced orthophotos.
 #[derive(Debug, Deserialize, Clone)]
 #[serde(deny_unknown_fields)]
 pub struct TextureSection {
@@ -108,7 +109,16 @@ pub struct TextureSection {
     /// projection matrix or intrinsics with a position and omega, phi, kappa.
     pub cameras: Option<Spanned<String>>,
     /// Folder the model's image names are relative to (JPEG, PNG or TIFF, 8 or 16 bits).
-    pub images: Spanned<String>,
+    /// Required with `model` or `cameras`.
+    pub images: Option<Spanned<String>>,
+    /// Orthophotos (a glob relative to the region file): GeoTIFFs, or TIFF, JPEG or PNG images
+    /// with a world file (`.tfw`, `.jgw`, `.pgw`, `.wld`), in the region's CRS. Each is a
+    /// camera looking straight down; with `model` or `cameras` too, each face takes whichever
+    /// image sees it with the most pixels.
+    pub orthophotos: Option<Spanned<String>>,
+    /// The orthophotos' bands (1-based) that give red, green and blue. Default `[1, 2, 3]`
+    /// (a grey image: its one band for all three).
+    pub orthophoto_bands: Option<Spanned<Vec<u16>>>,
     /// Use this many views, evenly spaced in azimuth around the region (the paper uses
     /// eight). Default: all.
     pub views: Option<Spanned<usize>>,
@@ -605,5 +615,41 @@ impl Region {
     /// The build folder.
     pub fn output_dir(&self) -> PathBuf {
         self.resolve(&self.file.output.dir)
+    }
+
+    /// The files a glob of the region file (`*`, `?`, `[...]`, `**`, relative to its folder)
+    /// matches, sorted; an error at `key` naming the pattern when it matches none.
+    pub fn glob_files(&self, key: &Spanned<String>) -> crate::Result<Vec<PathBuf>> {
+        let given = key.get_ref();
+        let pattern =
+            if std::path::Path::new(given).is_absolute() || self.dir == std::path::Path::new(".") {
+                given.clone()
+            } else {
+                format!(
+                    "{}/{}",
+                    glob::Pattern::escape(&self.dir.to_string_lossy()),
+                    given
+                )
+            };
+        let paths = glob::glob(&pattern)
+            .map_err(|e| self.error_at(key, format!("bad glob pattern: {e}")))?;
+        let mut files = Vec::new();
+        for p in paths {
+            let p = p.map_err(|e| self.error_at(key, format!("cannot list files: {e}")))?;
+            if p.is_file() {
+                files.push(p);
+            }
+        }
+        files.sort();
+        if files.is_empty() {
+            return Err(self.error_at(
+                key,
+                format!(
+                    "`{given}` matches no file (looked in {}); check the path, it is relative to the region file",
+                    self.dir.display()
+                ),
+            ));
+        }
+        Ok(files)
     }
 }

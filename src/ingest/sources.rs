@@ -128,35 +128,7 @@ fn expand(region: &Region, s: &SourceSection) -> Result<Vec<PathBuf>> {
         }
         return Ok(vec![full]);
     }
-    let pattern = if Path::new(given).is_absolute() || region.dir == Path::new(".") {
-        given.clone()
-    } else {
-        format!(
-            "{}/{}",
-            glob::Pattern::escape(&region.dir.to_string_lossy()),
-            given
-        )
-    };
-    let paths = glob::glob(&pattern)
-        .map_err(|e| region.error_at(&s.path, format!("bad glob pattern: {e}")))?;
-    let mut files = Vec::new();
-    for p in paths {
-        let p = p.map_err(|e| region.error_at(&s.path, format!("cannot list files: {e}")))?;
-        if p.is_file() {
-            files.push(p);
-        }
-    }
-    files.sort();
-    if files.is_empty() {
-        return Err(region.error_at(
-            &s.path,
-            format!(
-                "`{given}` matches no file (looked in {}); check the path, it is relative to the region file",
-                region.dir.display()
-            ),
-        ));
-    }
-    Ok(files)
+    region.glob_files(&s.path)
 }
 
 /// The format a file's first bytes show.

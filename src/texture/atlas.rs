@@ -85,6 +85,22 @@ pub fn bake_levelled(
     levels: &[Level],
     opts: &AtlasOptions,
 ) -> Textured {
+    bake_scaled(mesh, views, images, choice, levels, &[], opts)
+}
+
+/// [`bake_levelled`] with `gains[v]` times the texels per pixel of view `v`'s image (an
+/// image reduced k times takes k times the texels per pixel: the same per metre); empty:
+/// all 1.
+pub fn bake_scaled(
+    mesh: &Mesh,
+    views: &[View],
+    images: &[image::RgbImage],
+    choice: &[Option<u32>],
+    levels: &[Level],
+    gains: &[f64],
+    opts: &AtlasOptions,
+) -> Textured {
+    let gain = |v: u32| gains.get(v as usize).copied().unwrap_or(1.0);
     assert_eq!(views.len(), images.len());
     assert_eq!(views.len(), levels.len());
     assert_eq!(choice.len(), mesh.faces.len());
@@ -96,7 +112,10 @@ pub fn bake_levelled(
     let sizes = |s: f64| -> Vec<[u32; 2]> {
         let mut v: Vec<[u32; 2]> = charts
             .iter()
-            .map(|c| std::array::from_fn(|a| ((c.hi[a] - c.lo[a]) * s).ceil() as u32 + 1 + 2 * PAD))
+            .map(|c| {
+                let s = s * gain(c.view);
+                std::array::from_fn(|a| ((c.hi[a] - c.lo[a]) * s).ceil() as u32 + 1 + 2 * PAD)
+            })
             .collect();
         v.push([4, 4]); // the white patch
         v
@@ -129,6 +148,7 @@ pub fn bake_levelled(
     let mut faces: Vec<(u32, [u32; 3])> = Vec::with_capacity(mesh.faces.len());
     // Texel (x, y) of the atlas for image pixel coordinates p of chart c.
     let to_atlas = |c: &Chart, place: [u32; 2], p: [f64; 2]| -> [f64; 2] {
+        let scale = scale * gain(c.view);
         std::array::from_fn(|a| f64::from(place[a] + PAD) + (p[a] - c.lo[a]) * scale)
     };
     for (ci, c) in charts.iter().enumerate() {
@@ -138,6 +158,7 @@ pub fn bake_levelled(
         let level = &levels[c.view as usize];
         // Copy the crop: each atlas texel centre maps back to image coordinates.
         let s = sizes(scale)[ci];
+        let scale = scale * gain(c.view);
         for ty in 0..s[1] {
             for tx in 0..s[0] {
                 let ix = c.lo[0] + (f64::from(tx) + 0.5 - f64::from(PAD)) / scale;

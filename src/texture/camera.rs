@@ -32,6 +32,10 @@ pub enum Model {
         p1: f64,
         p2: f64,
     },
+    /// `fx, fy, cx, cy`, with `fx`, `fy` in pixels per metre: a parallel projection along the
+    /// camera's z (an orthophoto, `super::orthophoto`), pixel = (fx·x + cx, fy·y + cy) for any
+    /// depth in front of the camera plane.
+    Orthographic { fx: f64, fy: f64, cx: f64, cy: f64 },
 }
 
 impl Model {
@@ -95,25 +99,38 @@ impl Model {
         })
     }
 
-    /// Mean focal length (px).
-    pub fn focal(&self) -> f64 {
+    /// Whether the projection is parallel (an orthophoto) rather than central.
+    pub fn is_orthographic(&self) -> bool {
+        matches!(self, Model::Orthographic { .. })
+    }
+
+    /// The side (m) of one pixel's footprint at camera depth `z`, facing the camera:
+    /// `z / f` for a central projection, `1 / f` for a parallel one.
+    pub fn pixel_size(&self, z: f64) -> f64 {
         match *self {
             Model::SimplePinhole { f, .. }
             | Model::SimpleRadial { f, .. }
-            | Model::Radial { f, .. } => f,
-            Model::Pinhole { fx, fy, .. } | Model::OpenCv { fx, fy, .. } => 0.5 * (fx + fy),
+            | Model::Radial { f, .. } => z / f,
+            Model::Pinhole { fx, fy, .. } | Model::OpenCv { fx, fy, .. } => z / (0.5 * (fx + fy)),
+            Model::Orthographic { fx, fy, .. } => 2.0 / (fx + fy),
         }
     }
 
-    /// Pixel coordinates of a point in camera coordinates; `None` behind the camera.
+    /// Pixel coordinates of a point in camera coordinates; `None` behind the camera (for a
+    /// parallel projection: behind its image plane).
     pub fn project(&self, p: [f64; 3]) -> Option<[f64; 2]> {
         if p[2] <= 0.0 {
             return None;
         }
+        if let Model::Orthographic { fx, fy, cx, cy } = *self {
+            return Some([fx * p[0] + cx, fy * p[1] + cy]);
+        }
         let (u, v) = (p[0] / p[2], p[1] / p[2]);
         // Distortion of the normalised coordinates (COLMAP's `Distortion`).
         let (du, dv) = match *self {
-            Model::SimplePinhole { .. } | Model::Pinhole { .. } => (0.0, 0.0),
+            Model::SimplePinhole { .. } | Model::Pinhole { .. } | Model::Orthographic { .. } => {
+                (0.0, 0.0)
+            }
             Model::SimpleRadial { k, .. } => {
                 let r = k * (u * u + v * v);
                 (u * r, v * r)
@@ -138,9 +155,9 @@ impl Model {
             Model::SimplePinhole { f, cx, cy }
             | Model::SimpleRadial { f, cx, cy, .. }
             | Model::Radial { f, cx, cy, .. } => [f * x + cx, f * y + cy],
-            Model::Pinhole { fx, fy, cx, cy } | Model::OpenCv { fx, fy, cx, cy, .. } => {
-                [fx * x + cx, fy * y + cy]
-            }
+            Model::Pinhole { fx, fy, cx, cy }
+            | Model::OpenCv { fx, fy, cx, cy, .. }
+            | Model::Orthographic { fx, fy, cx, cy } => [fx * x + cx, fy * y + cy],
         })
     }
 }
@@ -168,7 +185,8 @@ impl Camera {
             | Model::Pinhole { cx, cy, .. }
             | Model::SimpleRadial { cx, cy, .. }
             | Model::Radial { cx, cy, .. }
-            | Model::OpenCv { cx, cy, .. } => {
+            | Model::OpenCv { cx, cy, .. }
+            | Model::Orthographic { cx, cy, .. } => {
                 *cx -= dx;
                 *cy -= dy;
             }
@@ -195,7 +213,9 @@ impl Camera {
                 *cx *= sx;
                 *cy *= sy;
             }
-            Model::Pinhole { fx, fy, cx, cy } | Model::OpenCv { fx, fy, cx, cy, .. } => {
+            Model::Pinhole { fx, fy, cx, cy }
+            | Model::OpenCv { fx, fy, cx, cy, .. }
+            | Model::Orthographic { fx, fy, cx, cy } => {
                 *fx *= sx;
                 *fy *= sy;
                 *cx *= sx;

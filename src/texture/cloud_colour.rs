@@ -1,5 +1,5 @@
 //! Colours from the point cloud for the vertices no view textures: each takes the colour of the
-//! nearest stored point that has one, in the tile (core and skirt) under it.
+//! nearest stored point that has one (not all-zero), in the tile (core and skirt) under it.
 
 use crate::error::{Error, Result};
 use crate::normals::PointTree;
@@ -49,7 +49,12 @@ pub fn cloud_colours(
         let (points, colours): (Vec<[f64; 3]>, Vec<[u8; 3]>) = chunk
             .records()
             .iter()
-            .filter(|r| r.flags & FLAG_HAS_RGB != 0 && r.pos.iter().all(|c| c.is_finite()))
+            // All-zero RGB is a LAS file's "not colourised" (IGN LiDAR HD before colouring).
+            .filter(|r| {
+                r.flags & FLAG_HAS_RGB != 0
+                    && r.rgb != [0; 3]
+                    && r.pos.iter().all(|c| c.is_finite())
+            })
             .map(|r| (chunk.world(r), r.rgb.map(|c| (c >> 8) as u8)))
             .unzip();
         nearest_colours(&points, &colours, vertices, &idx, &mut out);

@@ -16,6 +16,7 @@
 use super::atlas::{AtlasOptions, Textured};
 use super::camera::Camera;
 use super::levelling::{estimate_levels, Level, LevelOptions};
+use super::orthophoto::Orthophoto;
 use super::pipeline::{
     evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
 };
@@ -24,17 +25,53 @@ use super::views::{candidates, SelectOptions, View};
 use crate::config::Region;
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Longest side of the downsized images the region's colour levels are estimated on.
 pub const LEVELLING_SIDE: u32 = 1024;
 
+/// Version of how nodes are textured, in every textured GLB's name: a change of the method
+/// (2: orthophotos, steep faces take no orthophoto) re-textures every node.
+const METHOD_VERSION: u32 = 2;
+
 /// Pixels kept around the part of an image a node projects into.
 const CROP_PAD: f64 = 8.0;
 
+/// Where a view's pixels come from.
+#[derive(Clone, Debug)]
+pub enum Source {
+    /// A posed photograph, decoded whole when a node needs it.
+    Photo(PathBuf),
+    /// An orthophoto, read by window.
+    Ortho(Orthophoto),
+}
+
+impl Source {
+    /// The image file.
+    pub fn path(&self) -> &Path {
+        match self {
+            Source::Photo(p) => p,
+            Source::Ortho(o) => &o.path,
+        }
+    }
+
+    /// The pixels `[x0, x1) × [y0, y1)` of the view's image, reduced `step` times (block
+    /// means, [`super::orthophoto::Reduction`]).
+    fn crop(&self, v: &View, [x0, y0, x1, y1]: [u32; 4], step: u32) -> Result<image::RgbImage> {
+        let (w, h) = (x1 - x0, y1 - y0);
+        match self {
+            Source::Photo(path) => {
+                let img = load_image(path, v)?;
+                Ok(super::orthophoto::reduce_crop(&img, [x0, y0, w, h], step))
+            }
+            Source::Ortho(o) => o.read_window(x0, y0, w, h, step),
+        }
+    }
+}
+
 /// The region's texturing inputs and settings, read once per build.
 pub struct NodeTexturer {
-    views: Vec<(PathBuf, View)>,
+    views: Vec<(Source, View)>,
     smooth: f64,
     level: bool,
     max_atlas: u32,
@@ -72,7 +109,12 @@ pub struct NodeTexture {
 impl NodeTexturer {
     /// Reads `[texture]`: the settings, the model (placed in the working CRS) and a digest of
     /// every used image's bytes. `None` without a `[texture]` section.
-    pub fn from_region(region: &Region, region_centre: [f64; 3]) -> Result<Option<NodeTexturer>> {
+    /// `region_box` is the region's `[x0, y0, x1, y1]`: an orthophoto that misses it is an error.
+    pub fn from_region(
+        region: &Region,
+        region_centre: [f64; 3],
+        region_box: [f64; 4],
+    ) -> Result<Option<NodeTexturer>> {
         let Some(t) = &region.file.texture else {
             return Ok(None);
         };
@@ -123,35 +165,98 @@ impl NodeTexturer {
             }
             (None, None) => None,
         };
-        let images_dir = region.resolve(t.images.get_ref());
-        // (image name, view in the source's frame), in the source's order.
+        // (image, view in the working CRS): the posed photographs, then the orthophotos.
+        let mut views: Vec<(Source, View)> = Vec::new();
         let source = match (&t.model, &t.cameras) {
-            (Some(m), None) => CameraSource::Colmap(region.resolve(m.get_ref())),
-            (None, Some(c)) => CameraSource::File(region.resolve(c.get_ref())),
+            (Some(m), None) => Some(CameraSource::Colmap(region.resolve(m.get_ref()))),
+            (None, Some(c)) => Some(CameraSource::File(region.resolve(c.get_ref()))),
             (Some(m), Some(_)) => {
                 return Err(region.error_at(m, "[texture]: give model or cameras, not both"))
             }
-            (None, None) => {
-                return Err(region.error_at(
-                    &t.images,
-                    "[texture] needs the cameras: `model` (a COLMAP text model folder) or \
-                     `cameras` (a JSON or CSV file)",
-                ))
-            }
+            (None, None) => None,
         };
-        let posed = source.read()?;
-        let mut views: Vec<(PathBuf, View)> = posed
-            .into_iter()
-            .map(|(name, v)| {
-                let pose = similarity.map_or(v.pose, |s| s.pose_to_world(&v.pose));
-                (images_dir.join(name), View { pose, ..v })
-            })
-            .collect();
-        if let Some(n) = &t.views {
-            if *n.get_ref() == 0 {
-                return Err(region.error_at(n, "[texture] views: give at least one view"));
+        if let Some(source) = source {
+            let Some(images) = &t.images else {
+                return Err(crate::Error::input(
+                    &region.path,
+                    "[texture] images: give the folder the cameras' image names are relative to",
+                ));
+            };
+            let images_dir = region.resolve(images.get_ref());
+            let posed = source.read()?;
+            let mut photos: Vec<(PathBuf, View)> = posed
+                .into_iter()
+                .map(|(name, v)| {
+                    let pose = similarity.map_or(v.pose, |s| s.pose_to_world(&v.pose));
+                    (images_dir.join(name), View { pose, ..v })
+                })
+                .collect();
+            if let Some(n) = &t.views {
+                if *n.get_ref() == 0 {
+                    return Err(region.error_at(n, "[texture] views: give at least one view"));
+                }
+                photos = evenly_spaced(photos, *n.get_ref(), region_centre);
             }
-            views = evenly_spaced(views, *n.get_ref(), region_centre);
+            views.extend(photos.into_iter().map(|(p, v)| (Source::Photo(p), v)));
+        } else if let Some(images) = &t.images {
+            return Err(region.error_at(
+                images,
+                "[texture] needs the cameras of these images: `model` (a COLMAP text model \
+                 folder) or `cameras` (a JSON or CSV file)",
+            ));
+        } else if let Some(n) = &t.views {
+            return Err(region.error_at(
+                n,
+                "[texture] views chooses among posed photographs: give model or cameras",
+            ));
+        }
+        if let Some(glob) = &t.orthophotos {
+            let bands = match &t.orthophoto_bands {
+                None => [0, 1, 2],
+                Some(b) => match b.get_ref()[..] {
+                    [r, g, bl] if r >= 1 && g >= 1 && bl >= 1 => {
+                        [r, g, bl].map(|x| usize::from(x - 1))
+                    }
+                    _ => {
+                        return Err(region.error_at(
+                            b,
+                            "[texture] orthophoto_bands: give three band numbers from 1, \
+                             for red, green and blue (e.g. [1, 2, 3])",
+                        ))
+                    }
+                },
+            };
+            for path in region.glob_files(glob)? {
+                let o = Orthophoto::open(&path, bands)?;
+                let r = region_box;
+                if let Some(code) = o.epsg {
+                    let at = [0.5 * (r[0] + r[2]), 0.5 * (r[1] + r[3])];
+                    check_crs(&path, code, region.file.region.crs.get_ref(), at)?;
+                }
+                {
+                    let [x0, y0, x1, y1] = o.bounds();
+                    if x1 <= r[0] || x0 >= r[2] || y1 <= r[1] || y0 >= r[3] {
+                        return Err(crate::Error::input(
+                            &path,
+                            format!(
+                                "the orthophoto covers x {x0:.1}–{x1:.1}, y {y0:.1}–{y1:.1}, \
+                                 which misses the region (x {:.1}–{:.1}, y {:.1}–{:.1}); check \
+                                 its CRS and the [texture] orthophotos glob",
+                                r[0], r[2], r[1], r[3]
+                            ),
+                        ));
+                    }
+                }
+                let v = o.view();
+                views.push((Source::Ortho(o), v));
+            }
+        }
+        if views.is_empty() {
+            return Err(crate::Error::input(
+                &region.path,
+                "[texture] needs the images: `orthophotos` (georeferenced images), or `model` \
+                 (a COLMAP text model folder) or `cameras` (a JSON or CSV file) with `images`",
+            ));
         }
         NodeTexturer::new(
             views,
@@ -166,12 +271,12 @@ impl NodeTexturer {
         .map(Some)
     }
 
-    /// A texturer for `views` (image file and view, in the working CRS) with `settings`.
+    /// A texturer for `views` (image source and view, in the working CRS) with `settings`.
     /// Every image's content digest goes into the textures' digest; with `cache` (a folder of
     /// the build) digests and the region's levels are kept there, so a rebuild reads only the
     /// images that changed.
     pub fn new(
-        views: Vec<(PathBuf, View)>,
+        views: Vec<(Source, View)>,
         settings: Settings,
         cache: Option<PathBuf>,
     ) -> Result<NodeTexturer> {
@@ -181,7 +286,8 @@ impl NodeTexturer {
             max_atlas,
             format,
         } = settings;
-        for (path, _) in &views {
+        for (source, _) in &views {
+            let path = source.path();
             if !path.is_file() {
                 return Err(Error::input(
                     path,
@@ -190,7 +296,7 @@ impl NodeTexturer {
                 ));
             }
         }
-        let paths: Vec<&std::path::Path> = views.iter().map(|(p, _)| p.as_path()).collect();
+        let paths: Vec<&Path> = views.iter().map(|(s, _)| s.path()).collect();
         let digests = match &cache {
             Some(dir) => {
                 std::fs::create_dir_all(dir).map_err(|e| Error::io("create", dir, e))?;
@@ -198,9 +304,10 @@ impl NodeTexturer {
             }
             None => crate::plan::cached_digests(&paths, std::path::Path::new(""), false)?,
         };
-        // What the textures are made from: settings, cameras and every used image's bytes.
+        // What the textures are made from: the method, settings, cameras and every used
+        // image's bytes.
         let mut h = blake3::Hasher::new();
-        h.update(format!("{smooth} {level} {max_atlas} {format:?}").as_bytes());
+        h.update(format!("{METHOD_VERSION} {smooth} {level} {max_atlas} {format:?}").as_bytes());
         for ((_, v), d) in views.iter().zip(&digests) {
             h.update(format!("{:?} {:?} {:?} {d}", v.camera, v.pose.r, v.pose.t).as_bytes());
         }
@@ -244,9 +351,17 @@ impl NodeTexturer {
                 }
             }
         }
+        // Photographs are levelled among themselves; an orthophoto (a mosaic its maker has
+        // already balanced) keeps its colours.
         let mut views = Vec::with_capacity(self.views.len());
         let mut images = Vec::with_capacity(self.views.len());
-        for (path, v) in &self.views {
+        let mut photo_of = Vec::with_capacity(self.views.len());
+        for (source, v) in &self.views {
+            let Source::Photo(path) = source else {
+                photo_of.push(None);
+                continue;
+            };
+            photo_of.push(Some(views.len()));
             let img = load_image(path, v)?;
             let s = f64::from(LEVELLING_SIDE) / f64::from(img.width().max(img.height()));
             let (w, h) = if s < 1.0 {
@@ -264,14 +379,21 @@ impl NodeTexturer {
             });
             images.push(small);
         }
-        let cands = candidates(tops, &views, &SelectOptions::default());
-        let levels = estimate_levels(tops, &views, &images, &cands, &LevelOptions::default());
+        let levels = if views.is_empty() {
+            Vec::new()
+        } else {
+            let cands = candidates(tops, &views, &SelectOptions::default());
+            estimate_levels(tops, &views, &images, &cands, &LevelOptions::default())
+        };
         self.levels = Some(
-            levels
-                .into_iter()
-                .map(|l| Level {
-                    gain: l.gain.map(|g| (g * 256.0).round() / 256.0),
-                    offset: l.offset.map(|o| (o * 4.0).round() / 4.0),
+            photo_of
+                .iter()
+                .map(|p| match p {
+                    None => Level::default(),
+                    Some(i) => Level {
+                        gain: levels[*i].gain.map(|g| (g * 256.0).round() / 256.0),
+                        offset: levels[*i].offset.map(|o| (o * 4.0).round() / 4.0),
+                    },
                 })
                 .collect(),
         );
@@ -307,18 +429,31 @@ impl NodeTexturer {
         occluders: &Mesh,
         max_scale: f64,
     ) -> Result<Option<NodeTexture>> {
+        // A parent takes fewer texels per pixel: an orthophoto's window is read reduced by
+        // the whole factor that leaves at most one texel per reduced pixel (block means), so
+        // it costs the reduced pixels, not the node's footprint at full resolution, however
+        // large the node; the atlas takes that factor more texels per reduced pixel.
+        // Photographs are decoded whole anyway and sampled at full resolution.
+        let ortho_step = (1.0 / max_scale.clamp(1e-3, 1.0)).floor() as u32;
         let mut views = Vec::new();
         let mut images = Vec::new();
         let mut levels = Vec::new();
-        for (vi, (path, v)) in self.views.iter().enumerate() {
-            let Some([x0, y0, x1, y1]) = footprint(mesh, v) else {
+        let mut gains = Vec::new();
+        for (vi, (source, v)) in self.views.iter().enumerate() {
+            let Some(rect) = footprint(mesh, v) else {
                 continue;
             };
-            let img = load_image(path, v)?;
-            let crop = image::imageops::crop_imm(&img, x0, y0, x1 - x0, y1 - y0).to_image();
-            drop(img);
+            let step = match source {
+                Source::Ortho(_) => ortho_step,
+                Source::Photo(_) => 1,
+            };
+            gains.push(f64::from(step));
+            let crop = source.crop(v, rect, step)?;
+            // The crop's camera: the rectangle's (grown to whole blocks) reduced `step` times.
+            let [x0, y0, ..] = rect;
+            let (w, h) = (crop.width(), crop.height());
             views.push(View {
-                camera: v.camera.cropped(x0, y0, x1 - x0, y1 - y0),
+                camera: v.camera.cropped(x0, y0, w * step, h * step).resized(w, h),
                 pose: v.pose,
             });
             images.push(crop);
@@ -333,6 +468,7 @@ impl NodeTexturer {
             &views,
             &images,
             Levels::Given(&levels),
+            &gains,
             &Method {
                 smooth: self.smooth,
                 atlas: AtlasOptions {
@@ -352,6 +488,37 @@ impl NodeTexturer {
             textured_faces: out.textured_faces,
         }))
     }
+}
+
+/// An orthophoto whose GeoTIFF keys give EPSG:`code` must be in the region's CRS `region_crs`
+/// horizontally (a compound region CRS such as EPSG:7415 holds EPSG:28992): PROJ maps the
+/// region's centre `at` onto itself within a millimetre.
+fn check_crs(path: &std::path::Path, code: u16, region_crs: &str, at: [f64; 2]) -> Result<()> {
+    use tiling::crs::{Crs, CrsTransform};
+    let have = Crs::parse(&format!("EPSG:{code}")).map_err(|e| {
+        Error::input(
+            path,
+            format!("its GeoTIFF keys give EPSG:{code}, which PROJ does not know ({e})"),
+        )
+    })?;
+    let want = Crs::parse(region_crs)
+        .map_err(|e| Error::Input(format!("[region] crs `{region_crs}`: {e}")))?;
+    let same = CrsTransform::new(&have, &want).ok().is_some_and(|t| {
+        let (mut x, mut y, mut z) = ([at[0]], [at[1]], [0.0]);
+        t.transform(&mut x, &mut y, &mut z).is_ok()
+            && (x[0] - at[0]).abs() < 1e-3
+            && (y[0] - at[1]).abs() < 1e-3
+    });
+    if same {
+        return Ok(());
+    }
+    Err(Error::input(
+        path,
+        format!(
+            "the orthophoto is in EPSG:{code}, not in the region's CRS ({region_crs}); reproject \
+             it to the region's CRS (gdalwarp -t_srs {region_crs})"
+        ),
+    ))
 }
 
 /// The pixel rectangle `[x0, y0, x1, y1)` of `v`'s image that `mesh`'s vertices in front of

@@ -2,7 +2,7 @@
 //! node, once the views and their images are loaded: candidates with the depth test, the
 //! choice (optionally smoothed), colour levels, the atlas and its encoding.
 
-use super::atlas::{bake_levelled, AtlasOptions, Textured};
+use super::atlas::{bake_scaled, AtlasOptions, Textured};
 use super::levelling::{estimate_levels, Level, LevelOptions};
 use super::views::{best_view, candidates_among, smooth_choice, SelectOptions, View};
 use crate::error::{Error, Result};
@@ -79,13 +79,15 @@ pub struct Outcome {
     pub textured_faces: usize,
 }
 
-/// Textures `mesh` from `views` (`images` one per view), with `occluders` in the depth buffers.
+/// Textures `mesh` from `views` (`images` one per view), with `occluders` in the depth buffers;
+/// `gains` (empty: all 1) scale each view's texels per pixel ([`super::atlas::bake_scaled`]).
 pub fn texture_faces(
     mesh: &Mesh,
     occluders: &Mesh,
     views: &[View],
     images: &[image::RgbImage],
     levels: Levels,
+    gains: &[f64],
     method: &Method,
 ) -> Outcome {
     let opts = SelectOptions::default();
@@ -99,7 +101,7 @@ pub fn texture_faces(
         Levels::Given(l) => l.to_vec(),
         Levels::None => vec![Level::default(); views.len()],
     };
-    let textured = bake_levelled(mesh, views, images, &choice, &levels, &method.atlas);
+    let textured = bake_scaled(mesh, views, images, &choice, &levels, gains, &method.atlas);
     Outcome {
         textured,
         levels,

@@ -22,8 +22,9 @@ pub fn visible_faces(mesh: &Mesh, view: &View) -> Vec<Option<Hit>> {
     let (w, h) = (view.camera.width as usize, view.camera.height as usize);
     let mut depth = vec![f32::INFINITY; w * h];
     let mut hits: Vec<Option<Hit>> = vec![None; w * h];
+    let parallel = view.camera.model.is_orthographic();
     for_each_projected_face(mesh, view, 1.0, |fi, [a, b, c]| {
-        raster(w, h, a, b, c, |k, d, bary| {
+        raster(w, h, a, b, c, parallel, |k, d, bary| {
             if d < depth[k] {
                 depth[k] = d;
                 hits[k] = Some(Hit {
@@ -90,13 +91,16 @@ pub fn render(
 /// Calls `f(pixel index, camera depth, perspective-correct corner weights)` for every pixel
 /// of a `w × h` image whose centre (half-integer coordinates) lies in the triangle given by
 /// its corners' pixel coordinates and camera depths; depth from `1/z` interpolated linearly
-/// in the image.
+/// in the image, or, for a `parallel` projection, `z` itself (the weights are then the
+/// screen-space ones).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn raster(
     w: usize,
     h: usize,
     a: [f64; 3],
     b: [f64; 3],
     c: [f64; 3],
+    parallel: bool,
     mut f: impl FnMut(usize, f32, [f64; 3]),
 ) {
     let area = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
@@ -117,6 +121,11 @@ pub(crate) fn raster(
             let wb = ((c[0] - px) * (a[1] - py) - (c[1] - py) * (a[0] - px)) / area;
             let wc = 1.0 - wa - wb;
             if wa < 0.0 || wb < 0.0 || wc < 0.0 {
+                continue;
+            }
+            if parallel {
+                let d = wa * a[2] + wb * b[2] + wc * c[2];
+                f(y * w + x, d as f32, [wa, wb, wc]);
                 continue;
             }
             let q = [wa * inv[0], wb * inv[1], wc * inv[2]];

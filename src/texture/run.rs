@@ -100,6 +100,7 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
         } else {
             Levels::None
         },
+        &[],
         &Method {
             smooth: job.smooth,
             atlas: AtlasOptions {

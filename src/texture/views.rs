@@ -13,6 +13,9 @@ use super::camera::{Camera, Pose};
 use crate::mesh::Mesh;
 use rayon::prelude::*;
 
+/// Default [`SelectOptions::max_angle_parallel`] (degrees).
+pub const MAX_ANGLE_PARALLEL: f64 = 70.0;
+
 /// A posed camera.
 #[derive(Clone, Debug)]
 pub struct View {
@@ -20,6 +23,21 @@ pub struct View {
     pub camera: Camera,
     /// World-to-camera pose.
     pub pose: Pose,
+}
+
+impl View {
+    /// The unit direction from world point `g` towards the camera: to its centre for a
+    /// central projection, against the viewing axis (the camera's z) for a parallel one.
+    pub fn towards_camera(&self, g: [f64; 3]) -> [f64; 3] {
+        let d: [f64; 3] = if self.camera.model.is_orthographic() {
+            std::array::from_fn(|k| -self.pose.r[2][k])
+        } else {
+            let c = self.pose.centre();
+            std::array::from_fn(|k| c[k] - g[k])
+        };
+        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-300);
+        d.map(|c| c / l)
+    }
 }
 
 /// Selection settings.
@@ -31,6 +49,9 @@ pub struct SelectOptions {
     pub buffer_scale: f64,
     /// Faces seen more obliquely than this (degrees) are not candidates.
     pub max_angle: f64,
+    /// The same for a parallel projection (an orthophoto): steeper faces, walls above all,
+    /// would take a few pixels stretched over their height.
+    pub max_angle_parallel: f64,
     /// Depth slack beyond the buffer's own resolution, as a fraction of the depth.
     pub depth_tolerance: f64,
 }
@@ -41,6 +62,7 @@ impl Default for SelectOptions {
             occlusion: true,
             buffer_scale: 0.25,
             max_angle: 80.0,
+            max_angle_parallel: MAX_ANGLE_PARALLEL,
             depth_tolerance: 0.002,
         }
     }
@@ -65,9 +87,14 @@ impl DepthBuffer {
         let width = ((f64::from(view.camera.width) * scale).ceil() as usize).max(1);
         let height = ((f64::from(view.camera.height) * scale).ceil() as usize).max(1);
         let mut z = vec![f32::INFINITY; width * height];
+        let parallel = view.camera.model.is_orthographic();
         for mesh in meshes {
             super::render::for_each_projected_face(mesh, view, scale, |_, [a, b, c]| {
-                raster(&mut z, width, height, a, b, c);
+                super::render::raster(width, height, a, b, c, parallel, |k, d, _| {
+                    if d < z[k] {
+                        z[k] = d;
+                    }
+                });
             });
         }
         DepthBuffer {
@@ -86,15 +113,6 @@ impl DepthBuffer {
         }
         Some(self.z[j as usize * self.width + i as usize])
     }
-}
-
-/// Fills one triangle (buffer pixel coordinates and camera depth) into `z`.
-fn raster(z: &mut [f32], w: usize, h: usize, a: [f64; 3], b: [f64; 3], c: [f64; 3]) {
-    super::render::raster(w, h, a, b, c, |k, d, _| {
-        if d < z[k] {
-            z[k] = d;
-        }
-    });
 }
 
 /// The view each face takes (`None`: no view sees it), in face order: among its candidates
@@ -141,8 +159,8 @@ pub fn candidates_among(
                 .then(|| DepthBuffer::render_all(&[mesh, occluders], v, opts.buffer_scale))
         })
         .collect();
-    let centres: Vec<[f64; 3]> = views.iter().map(|v| v.pose.centre()).collect();
     let cos_max = opts.max_angle.to_radians().cos();
+    let cos_max_parallel = opts.max_angle_parallel.to_radians().cos();
     mesh.faces
         .par_iter()
         .with_min_len(1024)
@@ -152,9 +170,10 @@ pub fn candidates_among(
             let g: [f64; 3] = std::array::from_fn(|k| (p[0][k] + p[1][k] + p[2][k]) / 3.0);
             let mut out = Vec::new();
             for (vi, v) in views.iter().enumerate() {
-                let d: [f64; 3] = std::array::from_fn(|k| centres[vi][k] - g[k]);
-                let dl = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-                if n.iter().zip(&d).map(|(a, b)| a * b).sum::<f64>() < cos_max * dl {
+                let d = v.towards_camera(g);
+                let cos = n.iter().zip(&d).map(|(a, b)| a * b).sum::<f64>();
+                let parallel = v.camera.model.is_orthographic();
+                if cos < if parallel { cos_max_parallel } else { cos_max } {
                     continue;
                 }
                 let uv: Option<Vec<[f64; 2]>> = p
@@ -177,10 +196,17 @@ pub fn candidates_among(
                     let cy = (uv[0][1] + uv[1][1] + uv[2][1]) / 3.0;
                     // The buffer holds one depth per buffer pixel: across its footprint a face
                     // seen at angle θ changes depth by up to footprint · tan θ.
-                    let cos = (n.iter().zip(&d).map(|(a, b)| a * b).sum::<f64>() / dl).max(0.05);
-                    let footprint = zc / (v.camera.model.focal() * opts.buffer_scale);
+                    // (A parallel projection's depth is measured from a plane far above the
+                    // city: no slack grows with it.)
+                    let cos = cos.max(0.05);
+                    let footprint = v.camera.model.pixel_size(zc) / opts.buffer_scale;
                     let tan = (1.0 - cos * cos).sqrt() / cos;
-                    let slack = footprint * (tan + 1.0) + opts.depth_tolerance * zc;
+                    let relative = if parallel {
+                        0.0
+                    } else {
+                        opts.depth_tolerance * zc
+                    };
+                    let slack = footprint * (tan + 1.0) + relative;
                     match buf.at(cx, cy) {
                         Some(zb) if zc <= f64::from(zb) + slack => {}
                         _ => continue,

@@ -6,6 +6,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+#[path = "../../tools/src/geotiff.rs"]
+pub mod geotiff;
+
 /// The real LiDAR samples beside the repository (`../shared/data`), or `CITYTILE_SHARED_DATA`.
 pub fn shared_data() -> PathBuf {
     let p = std::env::var_os("CITYTILE_SHARED_DATA")
@@ -555,4 +558,85 @@ pub fn assert_every_cut_crack_free(dir: &Path) {
             .collect();
     }
     assert!(cuts >= 3, "{cuts} cuts");
+}
+
+/// Writes `img` as an 8-bit RGB GeoTIFF in strips of 16 rows ([`geotiff`]): the top-left
+/// corner of its top-left pixel at `origin` (x, y), square pixels of `pixel` metres, north up;
+/// `epsg` as the projected CRS key.
+pub fn write_geotiff(
+    path: &Path,
+    img: &image::RgbImage,
+    origin: [f64; 2],
+    pixel: f64,
+    epsg: Option<u16>,
+) {
+    geotiff::write_image(
+        path,
+        img,
+        geotiff::Georef {
+            origin,
+            pixel,
+            epsg,
+        },
+    )
+    .unwrap();
+}
+
+/// Renders textured GLBs (read by [`read_glb`]) together from `view`: base colour texture
+/// (bilinear) times `COLOR_0`, as glTF defines it; also which pixels show them.
+pub fn render_textured(
+    parts: &[&TexturedGlb],
+    view: &citytile::texture::views::View,
+) -> (image::RgbImage, Vec<bool>) {
+    let mut mesh = citytile::mesh::Mesh::default();
+    // Per face of the merged mesh: (part, face in part).
+    let mut owner = Vec::new();
+    for (k, p) in parts.iter().enumerate() {
+        mesh.append(&p.mesh);
+        owner.extend((0..p.mesh.faces.len()).map(|f| (k, f)));
+    }
+    citytile::texture::render::render(&mesh, view, |h| {
+        let (k, f) = owner[h.face as usize];
+        let p = parts[k];
+        let tri = p.mesh.faces[f];
+        let (mut u, mut v, mut c) = (0.0, 0.0, [0.0; 3]);
+        for (&w, &vi) in h.bary.iter().zip(&tri) {
+            let vi = vi as usize;
+            u += w * f64::from(p.uv[vi][0]);
+            v += w * f64::from(p.uv[vi][1]);
+            for (a, cc) in c.iter_mut().enumerate() {
+                *cc += w * f64::from(p.colour[vi][a]);
+            }
+        }
+        let t = citytile::texture::atlas::bilinear(
+            &p.atlas,
+            u * f64::from(p.atlas.width()),
+            v * f64::from(p.atlas.height()),
+        );
+        std::array::from_fn(|a| (f64::from(t[a]) * c[a] / 255.0).round() as u8)
+    })
+}
+
+/// Of 12 hue bins, how many hold at least 1% of the screenshot's saturated pixels.
+pub fn hue_spread(img: &image::RgbImage) -> usize {
+    let mut bins = [0usize; 12];
+    let mut n = 0;
+    for p in img.pixels() {
+        let [r, g, b] = p.0.map(|c| f64::from(c) / 255.0);
+        let (mx, mn) = (r.max(g).max(b), r.min(g).min(b));
+        if mx - mn < 0.15 || mx < 0.15 {
+            continue;
+        }
+        let d = mx - mn;
+        let h = if mx == r {
+            ((g - b) / d).rem_euclid(6.0)
+        } else if mx == g {
+            (b - r) / d + 2.0
+        } else {
+            (r - g) / d + 4.0
+        };
+        bins[((h / 6.0 * 12.0) as usize).min(11)] += 1;
+        n += 1;
+    }
+    bins.iter().filter(|&&c| c * 100 >= n.max(1)).count()
 }

@@ -113,6 +113,33 @@ pub fn photograph(exact: &Mesh, eye: [f64; 3]) -> (image::RgbImage, Vec<bool>) {
     (img, mask)
 }
 
+/// The orthophoto of the exact surface: straight down over the scene's 100 m square at
+/// `pixel` metres (a parallel projection, as an orthophoto mosaic is), rendered at 3 × 3
+/// samples per pixel and filtered down; its top-left corner is at scene (−50, 50).
+pub fn orthophoto(exact: &Mesh, pixel: f64) -> image::RgbImage {
+    const S: u32 = 3;
+    let n = (100.0 / pixel).round() as u32;
+    let f = f64::from(S) / pixel;
+    let fine_view = View {
+        camera: Camera {
+            model: Model::Orthographic {
+                fx: f,
+                fy: f,
+                cx: 50.0 * f,
+                cy: 50.0 * f,
+            },
+            width: n * S,
+            height: n * S,
+        },
+        pose: citytile::texture::camera::Pose {
+            r: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+            t: [0.0, 0.0, 10_000.0],
+        },
+    };
+    let (fine, _) = render(exact, &fine_view, |h| colour(hit_position(exact, h)));
+    image::imageops::resize(&fine, n, n, image::imageops::FilterType::Triangle)
+}
+
 /// Camera centres of the eight views on a circular orbit (radius 110 m, 100 m up).
 pub fn orbit_eyes() -> Vec<[f64; 3]> {
     (0..8)

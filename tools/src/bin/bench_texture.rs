@@ -155,7 +155,10 @@ fn run_files(n: usize, dir: &std::path::Path, quarter: bool) -> anyhow::Result<(
     let rss_start = citytile::ingest::run::peak_rss_bytes().unwrap_or(0);
     let t = Instant::now();
     let mut tx = NodeTexturer::new(
-        posed,
+        posed
+            .into_iter()
+            .map(|(p, v)| (citytile::texture::nodes::Source::Photo(p), v))
+            .collect(),
         Settings {
             smooth: 0.0,
             level: true,

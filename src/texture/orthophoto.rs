@@ -1,0 +1,683 @@
+//! Orthophotos as texture sources (issue 26): a georeferenced image looking straight down is a
+//! camera with a parallel projection ([`Model::Orthographic`]) whose pixel grid is the image's
+//! georeferencing, so view selection, the depth test and the atlas treat it like any photo.
+//!
+//! Georeferencing, in this order: the GeoTIFF tags (GeoTIFF 1.1 §7.3: `ModelPixelScale` with
+//! `ModelTiepoint`, or `ModelTransformation`; `GTRasterTypeGeoKey` = PixelIsPoint moves the
+//! tie point from a pixel's corner to its centre), else a world file beside the image (`.tfw`,
+//! `.tifw`, `.jgw`, `.jpgw`, `.pgw`, `.pngw`, `.wld`: six lines A, D, B, E, C, F with C, F the
+//! centre of the top-left pixel). Only north-up images (no rotation terms) are read.
+//!
+//! Out of core: a TIFF is read by window, decoding only the strips or tiles the window
+//! overlaps, so a node of a city-wide tiled orthophoto costs its own pixels, not the image's.
+//! JPEG and PNG images are decoded whole (give a tiled GeoTIFF for large mosaics).
+
+use super::camera::{Camera, Model, Pose};
+use super::views::View;
+use crate::error::{Error, Result};
+use image::RgbImage;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
+use tiff::decoder::{ChunkType, Decoder, DecodingResult};
+use tiff::tags::Tag;
+
+/// Height (m) of the orthophotos' camera plane: above any city, close enough that the depth
+/// buffers' f32 depths keep millimetres.
+pub const PLANE_HEIGHT: f64 = 10_000.0;
+
+/// GeoTIFF tags and keys (GeoTIFF 1.1, OGC 19-008r4, §7.1 and Annex B).
+const GEO_KEY_DIRECTORY: u16 = 34735;
+const MODEL_PIXEL_SCALE: u16 = 33550;
+const MODEL_TIEPOINT: u16 = 33922;
+const MODEL_TRANSFORMATION: u16 = 34264;
+const GT_RASTER_TYPE: u16 = 1025;
+const PROJECTED_CRS: u16 = 3072;
+const PIXEL_IS_POINT: u16 = 2;
+const USER_DEFINED: u16 = 32767;
+
+/// One georeferenced, north-up image.
+#[derive(Clone, Debug)]
+pub struct Orthophoto {
+    /// The image file.
+    pub path: PathBuf,
+    /// Size (px).
+    pub width: u32,
+    /// Size (px).
+    pub height: u32,
+    /// World x, y of the top-left corner of the top-left pixel.
+    pub origin: [f64; 2],
+    /// Pixel size (m) along x (east) and y (south), both positive.
+    pub pixel: [f64; 2],
+    /// The EPSG code the GeoTIFF keys give for its projected CRS (`None`: none or
+    /// user-defined).
+    pub epsg: Option<u16>,
+    /// Bands (0-based) read as red, green, blue.
+    bands: [usize; 3],
+    /// Decoded by window (TIFF) or whole.
+    tiff: bool,
+}
+
+impl Orthophoto {
+    /// Opens `path` and reads its size and georeferencing; `bands` (0-based) give red, green,
+    /// blue. Every mistake is an input error naming the file.
+    pub fn open(path: &Path, bands: [usize; 3]) -> Result<Orthophoto> {
+        let bytes_len = std::fs::metadata(path)
+            .map_err(|e| Error::io("read", path, e))?
+            .len();
+        let is_tiff = {
+            let mut head = [0u8; 4];
+            use std::io::Read;
+            let mut f = File::open(path).map_err(|e| Error::io("read", path, e))?;
+            let n = f.read(&mut head).map_err(|e| Error::io("read", path, e))?;
+            n == 4
+                && (head == *b"II*\0"
+                    || head == *b"MM\0*"
+                    || head == *b"II+\0"
+                    || head == *b"MM\0+")
+        };
+        let (width, height, geo, samples) = if is_tiff {
+            let mut d = decoder(path)?;
+            let (w, h) = d.dimensions().map_err(|e| bad_tiff(path, e))?;
+            let samples = samples_per_pixel(&mut d, path)?;
+            check_chunks_in_file(&mut d, path, bytes_len)?;
+            (w, h, geotiff_georef(&mut d, path)?, samples)
+        } else {
+            let (w, h) = image::image_dimensions(path).map_err(|e| {
+                Error::input(path, format!("cannot read the image ({e}); give a GeoTIFF, or a TIFF, JPEG or PNG with a world file"))
+            })?;
+            (w, h, None, 3)
+        };
+        let (origin, pixel, epsg) = match geo {
+            Some(g) => g,
+            None => {
+                let (o, p) = world_file(path)?.ok_or_else(|| {
+                    Error::input(
+                        path,
+                        "the image has no georeferencing: no GeoTIFF tags (ModelPixelScale with \
+                         ModelTiepoint, or ModelTransformation) and no world file beside it \
+                         (.tfw, .jgw, .pgw or .wld); add one (gdal_translate -co TFW=YES writes it)",
+                    )
+                })?;
+                (o, p, None)
+            }
+        };
+        if let Some(&b) = bands.iter().find(|&&b| b >= samples) {
+            return Err(Error::input(
+                path,
+                format!(
+                    "[texture] orthophoto_bands asks for band {} but the image has {samples}",
+                    b + 1
+                ),
+            ));
+        }
+        Ok(Orthophoto {
+            path: path.to_path_buf(),
+            width,
+            height,
+            origin,
+            pixel,
+            epsg,
+            bands: if samples == 1 { [0; 3] } else { bands },
+            tiff: is_tiff,
+        })
+    }
+
+    /// The world rectangle `[x0, y0, x1, y1]` the image covers.
+    pub fn bounds(&self) -> [f64; 4] {
+        [
+            self.origin[0],
+            self.origin[1] - self.pixel[1] * f64::from(self.height),
+            self.origin[0] + self.pixel[0] * f64::from(self.width),
+            self.origin[1],
+        ]
+    }
+
+    /// The image as a camera looking straight down from [`PLANE_HEIGHT`]: camera x east,
+    /// y south, z down, pixel (col, row) = ((x − x₀)/sx, (y₀ − y)/sy).
+    pub fn view(&self) -> View {
+        let pose = Pose {
+            r: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+            t: [0.0, 0.0, PLANE_HEIGHT],
+        };
+        let (fx, fy) = (1.0 / self.pixel[0], 1.0 / self.pixel[1]);
+        View {
+            camera: Camera {
+                model: Model::Orthographic {
+                    fx,
+                    fy,
+                    cx: -self.origin[0] * fx,
+                    cy: self.origin[1] * fy,
+                },
+                width: self.width,
+                height: self.height,
+            },
+            pose,
+        }
+    }
+
+    /// The pixels `[x0, x0 + w) × [y0, y0 + h)` (inside the image) as RGB, 8 bits (16-bit
+    /// samples scaled), reduced `step` times: pixel (i, j) of the result is the mean of the
+    /// window's pixels in the `step` × `step` block at (i·step, j·step) (the last blocks are
+    /// cut by the window). A TIFF decodes only the strips or tiles the window overlaps, one at
+    /// a time, so memory holds the result and one of them.
+    pub fn read_window(&self, x0: u32, y0: u32, w: u32, h: u32, step: u32) -> Result<RgbImage> {
+        let step = step.max(1);
+        if x0 + w > self.width || y0 + h > self.height || w == 0 || h == 0 {
+            return Err(Error::Internal(format!(
+                "{}: window {x0},{y0} {w}×{h} outside the {}×{} image",
+                self.path.display(),
+                self.width,
+                self.height
+            )));
+        }
+        let mut acc = Reduction::new(w.div_ceil(step), h.div_ceil(step), step);
+        if !self.tiff {
+            let img = image::open(&self.path)
+                .map_err(|e| Error::input(&self.path, format!("cannot decode the image ({e})")))?
+                .to_rgb8();
+            for y in y0..y0 + h {
+                for x in x0..x0 + w {
+                    acc.add(x - x0, y - y0, img.get_pixel(x, y).0);
+                }
+            }
+            return Ok(acc.finish());
+        }
+        let path = &self.path;
+        let mut d = decoder(path)?;
+        let samples = samples_per_pixel(&mut d, path)?;
+        let (cw, ch) = d.chunk_dimensions();
+        let across = match d.get_chunk_type() {
+            ChunkType::Strip => 1,
+            ChunkType::Tile => self.width.div_ceil(cw),
+        };
+        for cy in y0 / ch..=(y0 + h - 1) / ch {
+            for cx in x0 / cw..=(x0 + w - 1) / cw {
+                let index = cy * across + cx;
+                let (dw, dh) = d.chunk_data_dimensions(index);
+                let data = d
+                    .read_chunk(index)
+                    .map_err(|e| bad_tiff_at(path, format!("chunk {index}"), e))?;
+                let row_samples = chunk_len(&data) / dh.max(1) as usize;
+                let (ox, oy) = (cx * cw, cy * ch);
+                for y in oy.max(y0)..(oy + dh).min(y0 + h) {
+                    for x in ox.max(x0)..(ox + dw).min(x0 + w) {
+                        let at = (y - oy) as usize * row_samples + (x - ox) as usize * samples;
+                        acc.add(x - x0, y - y0, self.bands.map(|b| sample8(&data, at + b)));
+                    }
+                }
+            }
+        }
+        Ok(acc.finish())
+    }
+}
+
+/// Block means of an image reduced `step` times, accumulated pixel by pixel.
+pub struct Reduction {
+    width: u32,
+    step: u32,
+    sum: Vec<[u32; 4]>,
+}
+
+impl Reduction {
+    /// A `width` × `height` result of `step` × `step` blocks.
+    pub fn new(width: u32, height: u32, step: u32) -> Reduction {
+        Reduction {
+            width,
+            step,
+            sum: vec![[0; 4]; (width * height) as usize],
+        }
+    }
+
+    /// Adds source pixel (x, y) (relative to the window).
+    pub fn add(&mut self, x: u32, y: u32, c: [u8; 3]) {
+        let s = &mut self.sum[((y / self.step) * self.width + x / self.step) as usize];
+        for k in 0..3 {
+            s[k] += u32::from(c[k]);
+        }
+        s[3] += 1;
+    }
+
+    /// The block means, rounded.
+    pub fn finish(self) -> RgbImage {
+        let height = self.sum.len() as u32 / self.width.max(1);
+        let px: Vec<u8> = self
+            .sum
+            .iter()
+            .flat_map(|s| {
+                let n = s[3].max(1);
+                [0, 1, 2].map(|k| ((s[k] + n / 2) / n) as u8)
+            })
+            .collect();
+        RgbImage::from_raw(self.width, height, px).expect("size")
+    }
+}
+
+/// `img`'s pixels `[x0, x0 + w) × [y0, y0 + h)` reduced `step` times (block means).
+pub fn reduce_crop(img: &RgbImage, [x0, y0, w, h]: [u32; 4], step: u32) -> RgbImage {
+    let step = step.max(1);
+    if step == 1 {
+        return image::imageops::crop_imm(img, x0, y0, w, h).to_image();
+    }
+    let mut acc = Reduction::new(w.div_ceil(step), h.div_ceil(step), step);
+    for y in y0..y0 + h {
+        for x in x0..x0 + w {
+            acc.add(x - x0, y - y0, img.get_pixel(x, y).0);
+        }
+    }
+    acc.finish()
+}
+
+fn decoder(path: &Path) -> Result<Decoder<BufReader<File>>> {
+    let f = File::open(path).map_err(|e| Error::io("read", path, e))?;
+    Decoder::new(BufReader::new(f)).map_err(|e| bad_tiff(path, e))
+}
+
+fn bad_tiff(path: &Path, e: tiff::TiffError) -> Error {
+    Error::input(
+        path,
+        format!("cannot read the TIFF ({e}); give an 8- or 16-bit GeoTIFF"),
+    )
+}
+
+fn bad_tiff_at(path: &Path, place: String, e: tiff::TiffError) -> Error {
+    Error::input_at(
+        path,
+        place,
+        format!("cannot decode the TIFF ({e}); the file may be truncated or damaged"),
+    )
+}
+
+/// Samples per pixel of an 8- or 16-bit, chunky (interleaved) image.
+fn samples_per_pixel(d: &mut Decoder<BufReader<File>>, path: &Path) -> Result<usize> {
+    use tiff::ColorType as C;
+    let planar = d
+        .find_tag_unsigned::<u16>(Tag::PlanarConfiguration)
+        .map_err(|e| bad_tiff(path, e))?
+        .unwrap_or(1);
+    if planar != 1 {
+        return Err(Error::input(
+            path,
+            "the TIFF stores each band in its own plane (PlanarConfiguration 2); rewrite it \
+             interleaved (gdal_translate -co INTERLEAVE=PIXEL)",
+        ));
+    }
+    let ct = d.colortype().map_err(|e| bad_tiff(path, e))?;
+    let (n, bits) = match ct {
+        C::Gray(b) => (1, b),
+        C::GrayA(b) => (2, b),
+        C::RGB(b) => (3, b),
+        C::RGBA(b) => (4, b),
+        C::Multiband {
+            bit_depth,
+            num_samples,
+        } => (usize::from(num_samples), bit_depth),
+        other => {
+            return Err(Error::input(
+                path,
+                format!("the TIFF's colour type {other:?} is not read; give grey, RGB or bands"),
+            ))
+        }
+    };
+    if bits != 8 && bits != 16 {
+        return Err(Error::input(
+            path,
+            format!("the TIFF has {bits}-bit samples; give 8 or 16 bits"),
+        ));
+    }
+    Ok(n)
+}
+
+/// Every strip or tile must lie inside the file: a truncated TIFF is an error when it is
+/// opened, not halfway through a build.
+fn check_chunks_in_file(d: &mut Decoder<BufReader<File>>, path: &Path, len: u64) -> Result<()> {
+    let (offsets, counts) = match d.get_chunk_type() {
+        ChunkType::Strip => (Tag::StripOffsets, Tag::StripByteCounts),
+        ChunkType::Tile => (Tag::TileOffsets, Tag::TileByteCounts),
+    };
+    let o = d.get_tag_u64_vec(offsets).map_err(|e| bad_tiff(path, e))?;
+    let c = d.get_tag_u64_vec(counts).map_err(|e| bad_tiff(path, e))?;
+    for (i, (o, c)) in o.iter().zip(&c).enumerate() {
+        if o.saturating_add(*c) > len {
+            return Err(Error::input_at(
+                path,
+                format!("chunk {i}"),
+                format!(
+                    "the TIFF is truncated: its data ends at byte {} but the file has {len} \
+                     bytes; copy it again",
+                    o + c
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Origin, pixel size and EPSG code from the GeoTIFF tags; `None` without them.
+#[allow(clippy::type_complexity)]
+fn geotiff_georef(
+    d: &mut Decoder<BufReader<File>>,
+    path: &Path,
+) -> Result<Option<([f64; 2], [f64; 2], Option<u16>)>> {
+    let f64s = |d: &mut Decoder<BufReader<File>>, tag: u16| -> Result<Option<Vec<f64>>> {
+        match d
+            .find_tag(Tag::Unknown(tag))
+            .map_err(|e| bad_tiff(path, e))?
+        {
+            Some(v) => v.into_f64_vec().map(Some).map_err(|e| bad_tiff(path, e)),
+            None => Ok(None),
+        }
+    };
+    let keys: Vec<u16> = match d
+        .find_tag(Tag::Unknown(GEO_KEY_DIRECTORY))
+        .map_err(|e| bad_tiff(path, e))?
+    {
+        Some(v) => v.into_u16_vec().map_err(|e| bad_tiff(path, e))?,
+        None => Vec::new(),
+    };
+    // The key directory: a header of four shorts, then (key, location, count, value) each;
+    // location 0 holds the value itself.
+    let key = |id: u16| -> Option<u16> {
+        keys.get(4..)?
+            .chunks_exact(4)
+            .find(|k| k[0] == id && k[1] == 0)
+            .map(|k| k[3])
+    };
+    let point = key(GT_RASTER_TYPE) == Some(PIXEL_IS_POINT);
+    let epsg = key(PROJECTED_CRS).filter(|&c| c != 0 && c != USER_DEFINED);
+    let scale = f64s(d, MODEL_PIXEL_SCALE)?;
+    let tie = f64s(d, MODEL_TIEPOINT)?;
+    let matrix = f64s(d, MODEL_TRANSFORMATION)?;
+    // (x, y) of raster (0, 0) and the pixel size.
+    let (corner, pixel) = match (scale, tie, matrix) {
+        (Some(s), Some(t), _) if s.len() >= 2 && t.len() >= 6 => {
+            if t.len() > 6 {
+                return Err(Error::input(
+                    path,
+                    "the GeoTIFF is georeferenced by several tie points (a warp); give an \
+                     orthorectified image with one tie point and a pixel scale",
+                ));
+            }
+            ([t[3] - t[0] * s[0], t[4] + t[1] * s[1]], [s[0], s[1]])
+        }
+        (_, _, Some(m)) if m.len() == 16 => {
+            if m[1] != 0.0 || m[4] != 0.0 {
+                return Err(Error::input(
+                    path,
+                    "the GeoTIFF's ModelTransformation rotates the image; give a north-up one \
+                     (gdalwarp without -to SRC_METHOD=NO_GEOTRANSFORM)",
+                ));
+            }
+            ([m[3], m[7]], [m[0], -m[5]])
+        }
+        (None, None, None) => return Ok(None),
+        _ => {
+            return Err(Error::input(
+                path,
+                "the GeoTIFF's georeferencing is incomplete: give ModelPixelScale with \
+                 ModelTiepoint, or ModelTransformation",
+            ))
+        }
+    };
+    check_pixel(path, pixel)?;
+    // PixelIsPoint: raster (0, 0) is the centre of the first pixel.
+    let origin = if point {
+        [corner[0] - 0.5 * pixel[0], corner[1] + 0.5 * pixel[1]]
+    } else {
+        corner
+    };
+    Ok(Some((origin, pixel, epsg)))
+}
+
+fn check_pixel(path: &Path, pixel: [f64; 2]) -> Result<()> {
+    if pixel.iter().all(|p| p.is_finite() && *p > 0.0) {
+        Ok(())
+    } else {
+        Err(Error::input(
+            path,
+            format!(
+                "the georeferencing gives a pixel size of {} × {}; give a north-up image with \
+                 positive pixel sizes",
+                pixel[0], -pixel[1]
+            ),
+        ))
+    }
+}
+
+/// Origin and pixel size from a world file beside `path`; `None` when there is none.
+fn world_file(path: &Path) -> Result<Option<([f64; 2], [f64; 2])>> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let short = match ext.as_str() {
+        "tif" | "tiff" => "tfw",
+        "jpg" | "jpeg" => "jgw",
+        "png" => "pgw",
+        _ => "wld",
+    };
+    let long = format!("{ext}w");
+    let Some(wf) = [short, long.as_str(), "wld"]
+        .iter()
+        .flat_map(|e| [e.to_string(), e.to_ascii_uppercase()])
+        .map(|e| path.with_extension(e))
+        .find(|p| p.is_file())
+    else {
+        return Ok(None);
+    };
+    let text = std::fs::read_to_string(&wf).map_err(|e| Error::io("read", &wf, e))?;
+    let mut v = Vec::new();
+    for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
+        let x: f64 = line.trim().parse().map_err(|_| {
+            Error::input_at(
+                &wf,
+                format!("line {}", i + 1),
+                format!(
+                    "`{}` is not a number; a world file has six numbers, one per line",
+                    line.trim()
+                ),
+            )
+        })?;
+        v.push(x);
+    }
+    if v.len() != 6 {
+        return Err(Error::input(
+            &wf,
+            format!(
+                "a world file has six numbers, one per line; this one has {}",
+                v.len()
+            ),
+        ));
+    }
+    // A, D, B, E, C, F: x = A·col + B·row + C at pixel centres.
+    let [a, d, b, e, c, f] = [v[0], v[1], v[2], v[3], v[4], v[5]];
+    if d != 0.0 || b != 0.0 {
+        return Err(Error::input(
+            &wf,
+            "the world file rotates the image; give a north-up one",
+        ));
+    }
+    let pixel = [a, -e];
+    check_pixel(&wf, pixel)?;
+    Ok(Some(([c - 0.5 * a, f - 0.5 * e], pixel)))
+}
+
+fn chunk_len(d: &DecodingResult) -> usize {
+    match d {
+        DecodingResult::U8(v) => v.len(),
+        DecodingResult::U16(v) => v.len(),
+        _ => 0,
+    }
+}
+
+/// Sample `i` as 8 bits.
+fn sample8(d: &DecodingResult, i: usize) -> u8 {
+    match d {
+        DecodingResult::U8(v) => v.get(i).copied().unwrap_or(0),
+        DecodingResult::U16(v) => v.get(i).map_or(0, |s| (s >> 8) as u8),
+        _ => 0,
+    }
+}
+
+#[cfg(test)]
+#[path = "../../tools/src/geotiff.rs"]
+#[allow(dead_code)]
+mod geotiff;
+
+#[cfg(test)]
+mod tests {
+    use super::geotiff;
+    use super::*;
+
+    fn colour(x: u32, y: u32) -> [u8; 3] {
+        [
+            (x * 7 % 251) as u8,
+            (y * 13 % 253) as u8,
+            ((x + 3 * y) % 255) as u8,
+        ]
+    }
+
+    const GEO: geotiff::Georef = geotiff::Georef {
+        origin: [770_000.0, 6_280_000.0],
+        pixel: 0.25,
+        epsg: Some(2154),
+    };
+
+    /// Windows read from strips and from tiles (edge tiles padded) hold the image's pixels,
+    /// whole or reduced to block means, whatever chunks they straddle.
+    #[test]
+    fn windows_read_strips_and_tiles_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (300, 200);
+        let full = RgbImage::from_fn(w, h, |x, y| image::Rgb(colour(x, y)));
+        for (name, layout) in [
+            ("strips.tif", geotiff::Layout::Strips(7)),
+            ("tiles.tif", geotiff::Layout::Tiles(64)),
+        ] {
+            let path = dir.path().join(name);
+            geotiff::write(&path, w, h, layout, GEO, colour).unwrap();
+            let o = Orthophoto::open(&path, [0, 1, 2]).unwrap();
+            assert_eq!((o.width, o.height, o.epsg), (w, h, Some(2154)));
+            assert_eq!(o.origin, GEO.origin);
+            assert_eq!(o.pixel, [0.25, 0.25]);
+            assert_eq!(o.bounds(), [770_000.0, 6_279_950.0, 770_075.0, 6_280_000.0]);
+            for (rect, step) in [
+                ([0, 0, w, h], 1),
+                ([61, 5, 70, 130], 1),
+                ([250, 190, 50, 10], 1),
+                ([10, 20, 200, 150], 3),
+                ([0, 0, w, h], 8),
+            ] {
+                let got = o
+                    .read_window(rect[0], rect[1], rect[2], rect[3], step)
+                    .unwrap();
+                let want = reduce_crop(&full, rect, step);
+                assert!(got == want, "{name} {rect:?} step {step}");
+            }
+            // A reduced pixel is its block's mean, rounded.
+            let got = o.read_window(10, 20, 2, 2, 2).unwrap().get_pixel(0, 0).0;
+            let px = [(10, 20), (11, 20), (10, 21), (11, 21)].map(|(x, y)| colour(x, y));
+            for k in 0..3 {
+                let sum: u32 = px.iter().map(|c| u32::from(c[k])).sum();
+                assert_eq!(u32::from(got[k]), (sum + 2) / 4);
+            }
+            // Band order: blue, green, red.
+            let o = Orthophoto::open(&path, [2, 1, 0]).unwrap();
+            let px = o.read_window(5, 6, 1, 1, 1).unwrap().get_pixel(0, 0).0;
+            let c = colour(5, 6);
+            assert_eq!(px, [c[2], c[1], c[0]]);
+            assert!(Orthophoto::open(&path, [0, 1, 3]).is_err());
+        }
+    }
+
+    /// The orthophoto's camera puts a world point at its pixel: the centre of pixel (i, j) at
+    /// (i + ½, j + ½), whatever its height.
+    #[test]
+    fn the_camera_looks_straight_down_on_the_pixel_grid() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("o.tif");
+        geotiff::write(&path, 40, 30, geotiff::Layout::Strips(16), GEO, colour).unwrap();
+        let v = Orthophoto::open(&path, [0, 1, 2]).unwrap().view();
+        for (i, j, z) in [(0, 0, 0.0), (39, 29, 35.0), (17, 4, -20.0)] {
+            let p = [
+                770_000.0 + (f64::from(i) + 0.5) * 0.25,
+                6_280_000.0 - (f64::from(j) + 0.5) * 0.25,
+                z,
+            ];
+            let q = v.camera.model.project(v.pose.to_camera(p)).unwrap();
+            assert!((q[0] - f64::from(i) - 0.5).abs() < 1e-6, "{q:?}");
+            assert!((q[1] - f64::from(j) - 0.5).abs() < 1e-6, "{q:?}");
+            // Depth below the camera plane; the view looks down.
+            assert!((v.pose.to_camera(p)[2] - (PLANE_HEIGHT - z)).abs() < 1e-9);
+        }
+        assert_eq!(v.towards_camera([1.0, 2.0, 3.0]), [0.0, 0.0, 1.0]);
+    }
+
+    /// Other georeferencing: a world file beside a PNG (pixel centres), a ModelTransformation
+    /// and a PixelIsPoint tie point (the pixel's centre) give the same grid; a rotated one is
+    /// an error.
+    #[test]
+    fn world_files_transformations_and_pixel_is_point() {
+        let dir = tempfile::tempdir().unwrap();
+        let img = RgbImage::from_fn(20, 10, |x, y| image::Rgb(colour(x, y)));
+        let png = dir.path().join("a.png");
+        img.save(&png).unwrap();
+        assert!(Orthophoto::open(&png, [0, 1, 2])
+            .unwrap_err()
+            .to_string()
+            .contains("no georeferencing"));
+        std::fs::write(
+            dir.path().join("a.pgw"),
+            "0.5\n0\n0\n-0.5\n100.25\n199.75\n",
+        )
+        .unwrap();
+        let o = Orthophoto::open(&png, [0, 1, 2]).unwrap();
+        assert_eq!((o.origin, o.pixel), ([100.0, 200.0], [0.5, 0.5]));
+        assert!(o.read_window(3, 2, 4, 4, 1).unwrap() == reduce_crop(&img, [3, 2, 4, 4], 1));
+        std::fs::write(
+            dir.path().join("a.pgw"),
+            "0.5\n0.1\n0\n-0.5\n100.25\n199.75\n",
+        )
+        .unwrap();
+        assert!(Orthophoto::open(&png, [0, 1, 2])
+            .unwrap_err()
+            .to_string()
+            .contains("rotates"));
+
+        use tiff::encoder::{colortype::RGB8, TiffEncoder};
+        let write = |name: &str, tags: &[(u16, Vec<f64>)], point: bool| {
+            let path = dir.path().join(name);
+            let f = File::create(&path).unwrap();
+            let mut enc = TiffEncoder::new(f).unwrap();
+            let mut im = enc.new_image::<RGB8>(20, 10).unwrap();
+            for (tag, v) in tags {
+                im.encoder().write_tag(Tag::Unknown(*tag), &v[..]).unwrap();
+            }
+            let keys: Vec<u16> = vec![1, 1, 0, 1, GT_RASTER_TYPE, 0, 1, if point { 2 } else { 1 }];
+            im.encoder()
+                .write_tag(Tag::Unknown(GEO_KEY_DIRECTORY), &keys[..])
+                .unwrap();
+            im.write_data(img.as_raw()).unwrap();
+            Orthophoto::open(&path, [0, 1, 2])
+        };
+        let m = vec![
+            0.5, 0.0, 0.0, 100.0, 0.0, -0.5, 0.0, 200.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ];
+        let o = write("m.tif", &[(MODEL_TRANSFORMATION, m.clone())], false).unwrap();
+        assert_eq!((o.origin, o.pixel), ([100.0, 200.0], [0.5, 0.5]));
+        let tie = vec![0.0, 0.0, 0.0, 100.25, 199.75, 0.0];
+        let scale = vec![0.5, 0.5, 0.0];
+        let o = write(
+            "p.tif",
+            &[(MODEL_PIXEL_SCALE, scale), (MODEL_TIEPOINT, tie)],
+            true,
+        )
+        .unwrap();
+        assert_eq!((o.origin, o.pixel), ([100.0, 200.0], [0.5, 0.5]));
+        let mut rotated = m;
+        rotated[1] = 0.1;
+        let e = write("r.tif", &[(MODEL_TRANSFORMATION, rotated)], false).unwrap_err();
+        assert!(e.to_string().contains("rotates"), "{e}");
+    }
+}
