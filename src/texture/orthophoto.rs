@@ -591,6 +591,38 @@ mod tests {
         }
     }
 
+    /// Compressed TIFFs (LZW, Deflate, PackBits, as GDAL writes them) read as the uncompressed
+    /// one.
+    #[test]
+    fn compressed_tiffs_read_alike() {
+        use tiff::encoder::{colortype::RGB8, Compression, TiffEncoder};
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (90, 70);
+        let full = RgbImage::from_fn(w, h, |x, y| image::Rgb(colour(x, y)));
+        let tags: [(u16, Vec<f64>); 2] = [
+            (MODEL_PIXEL_SCALE, vec![0.5, 0.5, 0.0]),
+            (MODEL_TIEPOINT, vec![0.0, 0.0, 0.0, 100.0, 200.0, 0.0]),
+        ];
+        for (name, c) in [
+            ("lzw", Compression::Lzw),
+            ("deflate", Compression::Deflate(Default::default())),
+            ("packbits", Compression::Packbits),
+        ] {
+            let path = dir.path().join(format!("{name}.tif"));
+            let f = File::create(&path).unwrap();
+            let mut enc = TiffEncoder::new(f).unwrap().with_compression(c);
+            let mut im = enc.new_image::<RGB8>(w, h).unwrap();
+            im.rows_per_strip(8).unwrap();
+            for (tag, v) in &tags {
+                im.encoder().write_tag(Tag::Unknown(*tag), &v[..]).unwrap();
+            }
+            im.write_data(full.as_raw()).unwrap();
+            let o = Orthophoto::open(&path, [0, 1, 2]).unwrap();
+            let got = o.read_window(13, 9, 50, 40, 1).unwrap();
+            assert!(got == reduce_crop(&full, [13, 9, 50, 40], 1), "{name}");
+        }
+    }
+
     /// The orthophoto's camera puts a world point at its pixel: the centre of pixel (i, j) at
     /// (i + ½, j + ½), whatever its height.
     #[test]

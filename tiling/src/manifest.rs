@@ -71,10 +71,29 @@ pub struct SourceEntry {
     pub bounds: Option<Bounds2>,
 }
 
-/// Digest (BLAKE3, 32 hex digits) of a file's bytes, read through a memory map on every core.
+/// Digest (BLAKE3, 32 hex digits) of a file's bytes, hashed on every core.
 pub fn file_digest(path: &Path) -> std::io::Result<String> {
+    use std::io::Read;
+    // Read in 16 MiB pieces, each hashed on all threads: memory stays at one piece however
+    // large the file (a memory map would count a whole orthophoto mosaic in the resident set).
+    let mut f = std::fs::File::open(path)?;
+    let mut buf = vec![0u8; 16 << 20];
     let mut h = blake3::Hasher::new();
-    h.update_mmap_rayon(path)?;
+    loop {
+        let mut n = 0;
+        while n < buf.len() {
+            match f.read(&mut buf[n..]) {
+                Ok(0) => break,
+                Ok(k) => n += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e),
+            }
+        }
+        if n == 0 {
+            break;
+        }
+        h.update_rayon(&buf[..n]);
+    }
     Ok(h.finalize().to_hex()[..32].to_string())
 }
 

@@ -1,6 +1,7 @@
 //! Shared pieces of citytile's fixture generators and benchmarks (not part of the product).
 
 pub mod city;
+pub mod geotiff;
 pub mod scale;
 pub mod texture_scene;
 
