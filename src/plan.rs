@@ -57,6 +57,9 @@ pub struct Plan {
     pub out_dir: PathBuf,
     /// `[classes]`.
     pub classes: crate::classes::ClassPolicy,
+    /// Orthophotos that colour the points that have no colour as they are ingested (`[texture]
+    /// colour_points`); empty: none.
+    pub colour_from: Vec<crate::texture::orthophoto::Orthophoto>,
 }
 
 impl Plan {
@@ -145,6 +148,23 @@ impl Plan {
         })?;
         let tiles = TileIndex::new(keys);
         let (estimates, estimates_complete) = estimate(&grid, &tiles, &sources, &source_extents);
+        let colour_from = match &region.file.texture {
+            Some(t) if t.colour_points => {
+                if t.orthophotos.is_none() {
+                    return Err(Error::input(
+                        &region.path,
+                        "[texture] colour_points colours the points from the orthophotos: give \
+                         `orthophotos` too",
+                    ));
+                }
+                let b = shape.bounds();
+                crate::texture::nodes::read_orthophotos(
+                    region,
+                    [b.min[0], b.min[1], b.max[0], b.max[1]],
+                )?
+            }
+            _ => Vec::new(),
+        };
         Ok(Plan {
             name: r.name.clone(),
             region_path: region.path.clone(),
@@ -162,6 +182,7 @@ impl Plan {
             estimates_complete,
             out_dir: region.output_dir(),
             classes: crate::classes::ClassPolicy::from_region(region)?,
+            colour_from,
         })
     }
 
@@ -312,14 +333,20 @@ impl Plan {
     /// Each source file's content digest, in source order, cached in
     /// `<store>/source-digests.json` ([`cached_digests`]).
     pub fn source_digests(&self) -> Result<Vec<String>> {
-        let paths: Vec<&Path> = self.sources.iter().map(|s| s.path.as_path()).collect();
+        // The colouring orthophotos after the sources.
+        let paths: Vec<&Path> = self
+            .sources
+            .iter()
+            .map(|s| s.path.as_path())
+            .chain(self.colour_from.iter().map(|o| o.path.as_path()))
+            .collect();
         let cache = self.store_dir().join("source-digests.json");
         cached_digests(&paths, &cache, self.store_dir().is_dir())
     }
 
     /// Digest of everything an ingest's chunk store depends on: the store's formats, the
-    /// region (name, CRS, grid, extent) and every source's path, reading settings and
-    /// fingerprint. Equal digests mean the store is up to date.
+    /// region (name, CRS, grid, extent), every source's path, reading settings and
+    /// fingerprint, and the orthophotos that colour the points. Equal digests mean the store is up to date.
     pub fn inputs_digest(&self, digests: &[String]) -> String {
         let mut h = blake3::Hasher::new();
         h.update(
@@ -348,6 +375,12 @@ impl Plan {
                 )
                 .as_bytes(),
             );
+        }
+        let rest = digests.get(self.sources.len()..).unwrap_or(&[]);
+        let dir = self.region_path.parent().unwrap_or(Path::new(""));
+        for (o, f) in self.colour_from.iter().zip(rest) {
+            let rel = o.path.strip_prefix(dir).unwrap_or(&o.path);
+            h.update(format!("\ncolour {} {} {f}", rel.display(), o.describe()).as_bytes());
         }
         h.finalize().to_hex()[..32].to_string()
     }

@@ -460,3 +460,55 @@ fn bad_orthophotos_are_clear_errors_before_any_work() {
         );
     }
 }
+
+/// With `colour_points = true`, ingest colours the points that have none (the example's RGB
+/// is all zero) from the orthophoto pixel under them: every stored point of the photographed
+/// tile takes exactly that pixel's colour; switching the key on makes the chunk store stale
+/// (the next build re-ingests).
+#[test]
+fn points_take_the_orthophoto_colour_under_them() {
+    let dir = tempfile::tempdir().unwrap();
+    region_with(dir.path(), "ortho.tif", "");
+    std::fs::copy(ortho_path(), dir.path().join("ortho.tif")).unwrap();
+    common::ok(dir.path(), &["--quiet", "build", "region.toml"]);
+    let text = std::fs::read_to_string(dir.path().join("region.toml")).unwrap();
+    std::fs::write(
+        dir.path().join("region.toml"),
+        text + "colour_points = true\n",
+    )
+    .unwrap();
+    let out = common::ok(dir.path(), &["--json", "--quiet", "build", "region.toml"]);
+    let r: Value = serde_json::from_str(&out).unwrap();
+    assert!(
+        r["ingest"]["chunks_written"].as_u64().unwrap_or(0) > 0,
+        "the store was not rebuilt: {}",
+        r["ingest"]
+    );
+    let o = Orthophoto::open(&ortho_path(), [0, 1, 2]).unwrap();
+    let photo = o.read_window(0, 0, o.width, o.height, 1).unwrap();
+    let store = dir.path().join("build/chunks");
+    let m = tiling::Manifest::load(&store.join("manifest.json")).unwrap();
+    let (mut inside, mut outside) = (0, 0u64);
+    for t in &m.tiles {
+        let chunk = tiling::ChunkFile::open(&store.join("tiles").join(&t.file)).unwrap();
+        for rec in chunk.records() {
+            let p = chunk.world(rec);
+            // Points on a pixel edge (LAS's centimetres meet the 0.2 m grid) may take either
+            // side, as the store keeps positions in f32 from the tile origin.
+            let frac = |v: f64| (v / 0.2 - (v / 0.2).round()).abs();
+            if frac(p[0] - o.origin[0]) < 1e-3 || frac(o.origin[1] - p[1]) < 1e-3 {
+                continue;
+            }
+            match o.pixel_at(&photo, [0, 0], p[0], p[1]) {
+                Some(c) => {
+                    assert_eq!(rec.rgb, c.map(|v| u16::from(v) * 257), "point at {p:?}");
+                    inside += 1;
+                }
+                None => outside += 1,
+            }
+        }
+    }
+    eprintln!("points coloured from the orthophoto: {inside}; beyond it: {outside}");
+    // Measured 54,692 of the tile's 60,653 (those on pixel edges skipped).
+    assert!(inside > 50_000, "{inside} points coloured");
+}

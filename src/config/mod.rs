@@ -119,6 +119,11 @@ pub struct TextureSection {
     /// The orthophotos' bands (1-based) that give red, green and blue. Default `[1, 2, 3]`
     /// (a grey image: its one band for all three).
     pub orthophoto_bands: Option<Spanned<Vec<u16>>>,
+    /// Colour the points that have no colour (none, or all-zero RGB) from the orthophotos as
+    /// they are ingested, so faces no image textures (walls) take the colour there. Default
+    /// false.
+    #[serde(default)]
+    pub colour_points: bool,
     /// Use this many views, evenly spaced in azimuth around the region (the paper uses
     /// eight). Default: all.
     pub views: Option<Spanned<usize>>,

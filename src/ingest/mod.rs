@@ -6,6 +6,7 @@
 //! all its points; [`store`] turns spills into chunk files in point order; [`run`] drives it all.
 
 pub mod bins;
+pub mod colour;
 pub mod las;
 pub mod ply;
 pub mod run;

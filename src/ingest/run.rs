@@ -526,6 +526,9 @@ fn read_unit(job: &Job, u: &Unit, bins: &mut Bins) -> Result<Counts> {
             t.transform(&mut batch.x, &mut batch.y, &mut batch.z)
                 .map_err(|e| Error::input(&src.path, e))?;
         }
+        if !plan.colour_from.is_empty() {
+            super::colour::colour_points(&plan.colour_from, &mut batch, n)?;
+        }
         for k in 0..n {
             let (x, y, z) = (batch.x[k], batch.y[k], batch.z[k]);
             let a = batch.attrs[k];

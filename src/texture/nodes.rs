@@ -210,46 +210,9 @@ impl NodeTexturer {
                 "[texture] views chooses among posed photographs: give model or cameras",
             ));
         }
-        if let Some(glob) = &t.orthophotos {
-            let bands = match &t.orthophoto_bands {
-                None => [0, 1, 2],
-                Some(b) => match b.get_ref()[..] {
-                    [r, g, bl] if r >= 1 && g >= 1 && bl >= 1 => {
-                        [r, g, bl].map(|x| usize::from(x - 1))
-                    }
-                    _ => {
-                        return Err(region.error_at(
-                            b,
-                            "[texture] orthophoto_bands: give three band numbers from 1, \
-                             for red, green and blue (e.g. [1, 2, 3])",
-                        ))
-                    }
-                },
-            };
-            for path in region.glob_files(glob)? {
-                let o = Orthophoto::open(&path, bands)?;
-                let r = region_box;
-                if let Some(code) = o.epsg {
-                    let at = [0.5 * (r[0] + r[2]), 0.5 * (r[1] + r[3])];
-                    check_crs(&path, code, region.file.region.crs.get_ref(), at)?;
-                }
-                {
-                    let [x0, y0, x1, y1] = o.bounds();
-                    if x1 <= r[0] || x0 >= r[2] || y1 <= r[1] || y0 >= r[3] {
-                        return Err(crate::Error::input(
-                            &path,
-                            format!(
-                                "the orthophoto covers x {x0:.1}–{x1:.1}, y {y0:.1}–{y1:.1}, \
-                                 which misses the region (x {:.1}–{:.1}, y {:.1}–{:.1}); check \
-                                 its CRS and the [texture] orthophotos glob",
-                                r[0], r[2], r[1], r[3]
-                            ),
-                        ));
-                    }
-                }
-                let v = o.view();
-                views.push((Source::Ortho(o), v));
-            }
+        for o in read_orthophotos(region, region_box)? {
+            let v = o.view();
+            views.push((Source::Ortho(o), v));
         }
         if views.is_empty() {
             return Err(crate::Error::input(
@@ -488,6 +451,53 @@ impl NodeTexturer {
             textured_faces: out.textured_faces,
         }))
     }
+}
+
+/// The region's `[texture] orthophotos`, opened and checked: in the region's CRS, and
+/// overlapping its extent `region_box` (`[x0, y0, x1, y1]`). Empty without the key.
+pub fn read_orthophotos(region: &Region, region_box: [f64; 4]) -> Result<Vec<Orthophoto>> {
+    let Some(t) = &region.file.texture else {
+        return Ok(Vec::new());
+    };
+    let Some(glob) = &t.orthophotos else {
+        return Ok(Vec::new());
+    };
+    let bands = match &t.orthophoto_bands {
+        None => [0, 1, 2],
+        Some(b) => match b.get_ref()[..] {
+            [r, g, bl] if r >= 1 && g >= 1 && bl >= 1 => [r, g, bl].map(|x| usize::from(x - 1)),
+            _ => {
+                return Err(region.error_at(
+                    b,
+                    "[texture] orthophoto_bands: give three band numbers from 1, for red, \
+                     green and blue (e.g. [1, 2, 3])",
+                ))
+            }
+        },
+    };
+    let r = region_box;
+    let mut out = Vec::new();
+    for path in region.glob_files(glob)? {
+        let o = Orthophoto::open(&path, bands)?;
+        if let Some(code) = o.epsg {
+            let at = [0.5 * (r[0] + r[2]), 0.5 * (r[1] + r[3])];
+            check_crs(&path, code, region.file.region.crs.get_ref(), at)?;
+        }
+        let [x0, y0, x1, y1] = o.bounds();
+        if x1 <= r[0] || x0 >= r[2] || y1 <= r[1] || y0 >= r[3] {
+            return Err(Error::input(
+                &path,
+                format!(
+                    "the orthophoto covers x {x0:.1}–{x1:.1}, y {y0:.1}–{y1:.1}, which misses \
+                     the region (x {:.1}–{:.1}, y {:.1}–{:.1}); check its CRS and the \
+                     [texture] orthophotos glob",
+                    r[0], r[2], r[1], r[3]
+                ),
+            ));
+        }
+        out.push(o);
+    }
+    Ok(out)
 }
 
 /// An orthophoto whose GeoTIFF keys give EPSG:`code` must be in the region's CRS `region_crs`

@@ -123,6 +123,46 @@ impl Orthophoto {
         })
     }
 
+    /// Size, grid, CRS key and bands: what its pixels' places depend on besides its bytes.
+    pub fn describe(&self) -> String {
+        format!(
+            "{}x{} {:?} {:?} {:?} {:?}",
+            self.width, self.height, self.origin, self.pixel, self.epsg, self.bands
+        )
+    }
+
+    /// The colour (8 bits) of the pixel under world point (x, y) in `window` (this image's
+    /// pixels from (`x0`, `y0`)), `None` outside it.
+    pub fn pixel_at(
+        &self,
+        window: &RgbImage,
+        [x0, y0]: [u32; 2],
+        x: f64,
+        y: f64,
+    ) -> Option<[u8; 3]> {
+        let col = ((x - self.origin[0]) / self.pixel[0]).floor() - f64::from(x0);
+        let row = ((self.origin[1] - y) / self.pixel[1]).floor() - f64::from(y0);
+        let inside = col >= 0.0
+            && row >= 0.0
+            && col < f64::from(window.width())
+            && row < f64::from(window.height());
+        inside.then(|| window.get_pixel(col as u32, row as u32).0)
+    }
+
+    /// The pixel rectangle `[x0, y0, w, h]` holding the world rectangle `[x0, y0, x1, y1]`,
+    /// clipped to the image; `None` when they do not meet.
+    pub fn pixel_window(&self, b: [f64; 4]) -> Option<[u32; 4]> {
+        let c0 = ((b[0] - self.origin[0]) / self.pixel[0]).floor().max(0.0);
+        let c1 = ((b[2] - self.origin[0]) / self.pixel[0]).floor() + 1.0;
+        let r0 = ((self.origin[1] - b[3]) / self.pixel[1]).floor().max(0.0);
+        let r1 = ((self.origin[1] - b[1]) / self.pixel[1]).floor() + 1.0;
+        let (c1, r1) = (
+            c1.min(f64::from(self.width)),
+            r1.min(f64::from(self.height)),
+        );
+        (c1 > c0 && r1 > r0).then_some([c0 as u32, r0 as u32, (c1 - c0) as u32, (r1 - r0) as u32])
+    }
+
     /// The world rectangle `[x0, y0, x1, y1]` the image covers.
     pub fn bounds(&self) -> [f64; 4] {
         [

@@ -67,7 +67,13 @@ fn main() -> Result<()> {
         let rss = v["peak_rss_bytes"].as_f64().unwrap_or(0.0);
         let glb = v["tiles"]["seconds"].as_f64().unwrap_or(f64::NAN);
         let tex = &v["tiles"]["texture"];
-        rows.push((side, wall, rss, glb, tex["faces_textured"].as_u64().unwrap_or(0)));
+        rows.push((
+            side,
+            wall,
+            rss,
+            glb,
+            tex["faces_textured"].as_u64().unwrap_or(0),
+        ));
     }
     println!("\northophoto side | wall s | 3D Tiles s | peak RSS | faces textured");
     for (side, wall, rss, glb, faces) in &rows {
@@ -83,7 +89,8 @@ fn main() -> Result<()> {
         z.3 / a.3
     );
     // Same pixels under the tile: the same GLBs.
-    let same = glbs(&base.join("ortho_2000/build/tiles"))? == glbs(&base.join("ortho_20000/build/tiles"))?;
+    let same =
+        glbs(&base.join("ortho_2000/build/tiles"))? == glbs(&base.join("ortho_20000/build/tiles"))?;
     println!("GLBs identical: {same}");
     anyhow::ensure!(same, "the two builds' GLBs differ");
     Ok(())
