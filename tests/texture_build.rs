@@ -88,6 +88,23 @@ fn render_held_out(parts: &[&TexturedGlb]) -> (image::RgbImage, Vec<bool>) {
     common::render_textured(parts, &held_out())
 }
 
+/// The given GLBs rendered from the held-out view (saved as `name`.png in the test artifacts)
+/// against the ground-truth photograph there: PSNR over the pixels both show, and how many.
+fn held_out_score(
+    parts: &[&TexturedGlb],
+    name: &str,
+    truth_img: &image::RgbImage,
+    truth_mask: &[bool],
+) -> (f64, usize) {
+    let (img, mask) = render_held_out(parts);
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
+    std::fs::create_dir_all(&dir).unwrap();
+    img.save(dir.join(format!("{name}.png"))).unwrap();
+    let both: Vec<bool> = mask.iter().zip(truth_mask).map(|(a, b)| *a && *b).collect();
+    let shown = both.iter().filter(|&&m| m).count();
+    (psnr(truth_img, &img, &both), shown)
+}
+
 /// Every node of the pyramid is textured (JPEG atlas), nearly every face takes a view, the
 /// levels are near identity (the photographs share one lighting), parents' atlases hold fewer
 /// texels per square metre than the leaves', and all GLBs pass the Khronos validator.
@@ -176,18 +193,9 @@ fn leaves_match_the_held_out_photograph() {
     let all = glbs(&b.dir.path().join("build"));
     let (truth_img, truth_mask) = photograph(&truth(), held_out_eye());
     let score = |name: &str, parts: Vec<&TexturedGlb>| {
-        let (img, mask) = render_held_out(&parts);
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
-        std::fs::create_dir_all(&dir).unwrap();
-        img.save(dir.join(format!("{name}.png"))).unwrap();
-        let both: Vec<bool> = mask
-            .iter()
-            .zip(&truth_mask)
-            .map(|(a, b)| *a && *b)
-            .collect();
-        let shown = both.iter().filter(|&&m| m).count();
+        let (p, shown) = held_out_score(&parts, name, &truth_img, &truth_mask);
         assert!(shown > 300_000, "{name} shows {shown} px");
-        psnr(&truth_img, &img, &both)
+        p
     };
     let leaves = score(
         "leaves",
@@ -228,16 +236,7 @@ fn an_orthophoto_textures_the_scene_alone_and_with_the_photographs() {
     let held_out_psnr = |build: &Path, name: &str| {
         let all = glbs(build);
         let parts: Vec<&TexturedGlb> = all.iter().filter(|g| g.0 == 0).map(|g| &g.2).collect();
-        let (img, mask) = render_held_out(&parts);
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts/texture_build");
-        std::fs::create_dir_all(&dir).unwrap();
-        img.save(dir.join(format!("{name}.png"))).unwrap();
-        let both: Vec<bool> = mask
-            .iter()
-            .zip(&truth_mask)
-            .map(|(a, b)| *a && *b)
-            .collect();
-        psnr(&truth_img, &img, &both)
+        held_out_score(&parts, name, &truth_img, &truth_mask).0
     };
     let photos = held_out_psnr(&b.dir.path().join("build"), "leaves-photos");
     let mut scores = Vec::new();

@@ -96,12 +96,8 @@ fn textured_leaves(build: &Path) -> Vec<(PathBuf, TexturedGlb)> {
         .iter()
         .map(|v| v.as_f64().unwrap())
         .collect();
-    index["nodes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|n| n["level"].as_u64() == Some(0))
-        .map(|n| build.join("gltf").join(n["file"].as_str().unwrap()))
+    leaf_files(build)
+        .into_iter()
         .filter(|p| has_texture(p))
         .map(|path| {
             let g = read_glb(&path, [o[0], o[1], o[2]]);
@@ -112,14 +108,7 @@ fn textured_leaves(build: &Path) -> Vec<(PathBuf, TexturedGlb)> {
 
 /// The photographed tile's points: x, y, z, ASPRS class.
 fn tile_points() -> Vec<(f64, f64, f64, u8)> {
-    let laz = common::fixtures().join("montpellier/data").join(TILE);
-    let d = las::Reader::from_path(&laz).unwrap().read_all().unwrap();
-    d.x()
-        .zip(d.y())
-        .zip(d.z())
-        .zip(d.classification())
-        .map(|(((x, y), z), c)| (x, y, z, c))
-        .collect()
+    common::read_las(&common::fixtures().join("montpellier/data").join(TILE))
 }
 
 /// Per orthophoto pixel, the ASPRS class of the highest LiDAR point within 0.3 m of its centre
@@ -161,9 +150,11 @@ fn top_classes(o: &Orthophoto) -> Vec<u8> {
 /// The textured leaf seen straight down through the orthophoto's camera gives the photo
 /// back: PSNR over ground (class 2 on top) and roof (class 6 on top) pixels ≥ 25 dB. How far
 /// the photo's roofs lean off the LiDAR's is reported (the shift that best aligns the photo's
-/// edges with the LiDAR's height edges). Measured 2026-12-21: whole tile 27.15 dB, ground
-/// 29.05 dB, roofs 26.74 dB (faces steeper than 70° take no orthophoto: their pixels show the
-/// height tint); lean 1 px east and 1 px south (0.3 m).
+/// edges with the LiDAR's height edges). Measured 2026-12-21 with `colour_points` (faces
+/// steeper than 70° take no orthophoto but the colour of the points near them, which took the
+/// photo's): whole tile 35.02 dB, ground 35.11 dB, roofs 33.24 dB (without `colour_points`
+/// those faces show the height tint: 27.15, 29.05, 26.74 dB); lean 1 px east and 1 px south
+/// (0.3 m).
 #[test]
 fn the_textured_tile_gives_the_orthophoto_back_from_above() {
     let b = built();
@@ -204,8 +195,8 @@ fn the_textured_tile_gives_the_orthophoto_back_from_above() {
         n_ground > 10_000 && n_roofs > 10_000,
         "{n_ground} / {n_roofs}"
     );
-    assert!(ground >= 25.0, "ground {ground:.2} dB");
-    assert!(roofs >= 25.0, "roofs {roofs:.2} dB");
+    assert!(ground >= 32.0, "ground {ground:.2} dB");
+    assert!(roofs >= 30.0, "roofs {roofs:.2} dB");
 
     // The lean: the shift of the photo that best matches its edges to the LiDAR's height edges
     // (top heights per pixel from the same 0.3 m search).

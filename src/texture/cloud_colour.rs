@@ -1,5 +1,6 @@
 //! Colours from the point cloud for the vertices no view textures: each takes the colour of the
-//! nearest stored point that has one (not all-zero), in the tile (core and skirt) under it.
+//! nearest stored point that has one (not all-zero), in the tile (core and skirt) under it,
+//! within [`MAX_DISTANCE`].
 
 use crate::error::{Error, Result};
 use crate::normals::PointTree;
@@ -57,19 +58,33 @@ pub fn cloud_colours(
             })
             .map(|r| (chunk.world(r), r.rgb.map(|c| (c >> 8) as u8)))
             .unzip();
-        nearest_colours(&points, &colours, vertices, &idx, &mut out);
+        nearest_colours(
+            &points,
+            &colours,
+            vertices,
+            &idx,
+            Some(MAX_DISTANCE),
+            &mut out,
+        );
     }
     Ok(out)
 }
 
+/// How far (m) a vertex takes the colour of the nearest coloured point: a wall's middle is a
+/// few metres from its foot and top, but a tile whose only coloured points are a neighbour's
+/// (an orthophoto's edge) must not smear them over itself.
+pub const MAX_DISTANCE: f32 = 5.0;
+
 /// For each vertex `vertices[i]` with `i` in `which`: the colour of the nearest of `points`
-/// (`colours` in step) into `out[i]`; nothing when there are no points. Positions are taken
+/// (`colours` in step) into `out[i]`, when it is within `max_distance` (m; `None`: any);
+/// nothing when there are no points. Positions are taken
 /// relative to the first point, so f32 keeps millimetres at city coordinates.
 pub fn nearest_colours(
     points: &[[f64; 3]],
     colours: &[[u8; 3]],
     vertices: &[[f64; 3]],
     which: &[usize],
+    max_distance: Option<f32>,
     out: &mut [Option<[u8; 3]>],
 ) {
     let Some(o) = points.first().copied() else {
@@ -79,8 +94,10 @@ pub fn nearest_colours(
     let pos: Vec<[f32; 3]> = points.iter().map(local).collect();
     let tree = PointTree::new(&pos);
     for &i in which {
-        if let Some((k, _)) = tree.nearest_one(&local(&vertices[i])) {
-            out[i] = Some(colours[k as usize]);
+        if let Some((k, d2)) = tree.nearest_one(&local(&vertices[i])) {
+            if max_distance.is_none_or(|m| d2 <= m * m) {
+                out[i] = Some(colours[k as usize]);
+            }
         }
     }
 }

@@ -164,7 +164,7 @@ fn untextured_colours(path: &Path, tex: &super::atlas::Textured) -> Result<Vec<O
         .filter(|&i| !tex.textured[i])
         .collect();
     let mut out = vec![None; tex.mesh.vertices.len()];
-    super::cloud_colour::nearest_colours(&points, &rgb, &tex.mesh.vertices, &which, &mut out);
+    super::cloud_colour::nearest_colours(&points, &rgb, &tex.mesh.vertices, &which, None, &mut out);
     Ok(out)
 }
 
