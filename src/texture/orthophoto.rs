@@ -211,18 +211,13 @@ impl Orthophoto {
                 self.height
             )));
         }
-        let mut acc = Reduction::new(w.div_ceil(step), h.div_ceil(step), step);
         if !self.tiff {
             let img = image::open(&self.path)
                 .map_err(|e| Error::input(&self.path, format!("cannot decode the image ({e})")))?
                 .to_rgb8();
-            for y in y0..y0 + h {
-                for x in x0..x0 + w {
-                    acc.add(x - x0, y - y0, img.get_pixel(x, y).0);
-                }
-            }
-            return Ok(acc.finish());
+            return Ok(reduce_crop(&img, [x0, y0, w, h], step));
         }
+        let mut acc = Reduction::new(w.div_ceil(step), h.div_ceil(step), step);
         let path = &self.path;
         let mut d = decoder(path)?;
         let samples = samples_per_pixel(&mut d, path)?;
