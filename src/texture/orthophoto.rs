@@ -56,6 +56,18 @@ pub struct Orthophoto {
     bands: [usize; 3],
     /// Decoded by window (TIFF) or whole.
     tiff: bool,
+    /// The TIFF's overviews (reduced-resolution images after the first, as `gdaladdo` and
+    /// COGs hold them), largest first.
+    overviews: Vec<Overview>,
+}
+
+/// A reduced-resolution copy of the image inside its TIFF.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Overview {
+    /// Index of its image file directory.
+    ifd: usize,
+    width: u32,
+    height: u32,
 }
 
 impl Orthophoto {
@@ -76,12 +88,15 @@ impl Orthophoto {
                     || head == *b"II+\0"
                     || head == *b"MM\0+")
         };
+        let mut overviews = Vec::new();
         let (width, height, geo, samples) = if is_tiff {
             let mut d = decoder(path)?;
             let (w, h) = d.dimensions().map_err(|e| bad_tiff(path, e))?;
             let samples = samples_per_pixel(&mut d, path)?;
             check_chunks_in_file(&mut d, path, bytes_len)?;
-            (w, h, geotiff_georef(&mut d, path)?, samples)
+            let geo = geotiff_georef(&mut d, path)?;
+            overviews = read_overviews(&mut d, path, bytes_len, samples, [w, h])?;
+            (w, h, geo, samples)
         } else {
             let (w, h) = image::image_dimensions(path).map_err(|e| {
                 Error::input(path, format!("cannot read the image ({e}); give a GeoTIFF, or a TIFF, JPEG or PNG with a world file"))
@@ -120,6 +135,7 @@ impl Orthophoto {
             epsg,
             bands: if samples == 1 { [0; 3] } else { bands },
             tiff: is_tiff,
+            overviews,
         })
     }
 
@@ -200,7 +216,9 @@ impl Orthophoto {
     /// samples scaled), reduced `step` times: pixel (i, j) of the result is the mean of the
     /// window's pixels in the `step` × `step` block at (i·step, j·step) (the last blocks are
     /// cut by the window). A TIFF decodes only the strips or tiles the window overlaps, one at
-    /// a time, so memory holds the result and one of them.
+    /// a time, so memory holds the result and one of them; with overviews, a reduced window
+    /// is read from the smallest overview at least `step` times finer than the result (see
+    /// [`Self::read_overview_window`]), so its cost follows the result, not the window.
     pub fn read_window(&self, x0: u32, y0: u32, w: u32, h: u32, step: u32) -> Result<RgbImage> {
         let step = step.max(1);
         if x0 + w > self.width || y0 + h > self.height || w == 0 || h == 0 {
@@ -217,14 +235,108 @@ impl Orthophoto {
                 .to_rgb8();
             return Ok(reduce_crop(&img, [x0, y0, w, h], step));
         }
+        if let Some(o) = self.overview_for(step) {
+            return self.read_overview_window(o, [x0, y0, w, h], step);
+        }
         let mut acc = Reduction::new(w.div_ceil(step), h.div_ceil(step), step);
+        let mut d = decoder(&self.path)?;
+        self.read_level(&mut d, self.width, [x0, y0, w, h], |x, y, c| {
+            acc.add(x, y, c)
+        })?;
+        Ok(acc.finish())
+    }
+
+    /// The coarsest overview whose pixels are at most `step` full-resolution pixels wide.
+    fn overview_for(&self, step: u32) -> Option<Overview> {
+        self.overviews
+            .iter()
+            .copied()
+            .filter(|o| self.factor(o).iter().all(|&f| f <= f64::from(step) + 1e-9))
+            .min_by_key(|o| o.width)
+    }
+
+    /// An overview's pixel size in full-resolution pixels, along x and y.
+    fn factor(&self, o: &Overview) -> [f64; 2] {
+        [
+            f64::from(self.width) / f64::from(o.width),
+            f64::from(self.height) / f64::from(o.height),
+        ]
+    }
+
+    /// [`Self::read_window`] from overview `o`: result pixel (i, j) is the mean of the
+    /// overview's pixels whose centres fall in its full-resolution block (the one holding the
+    /// block's centre when none does, as in a block cut by the window's edge).
+    fn read_overview_window(
+        &self,
+        o: Overview,
+        [x0, y0, w, h]: [u32; 4],
+        step: u32,
+    ) -> Result<RgbImage> {
+        let [fx, fy] = self.factor(&o);
+        // Per result column (row), the overview columns (rows) it averages.
+        let spans = |a: u32, n: u32, f: f64, len: u32| -> Vec<(u32, u32)> {
+            (0..n.div_ceil(step))
+                .map(|i| {
+                    let b0 = f64::from(a + i * step);
+                    let b1 = f64::from((a + (i + 1) * step).min(a + n));
+                    let first = (b0 / f - 0.5).ceil().max(0.0) as u32;
+                    let end = ((b1 / f - 0.5).ceil().max(0.0) as u32).min(len);
+                    if end > first {
+                        (first, end)
+                    } else {
+                        let c = ((0.5 * (b0 + b1) / f) as u32).min(len - 1);
+                        (c, c + 1)
+                    }
+                })
+                .collect()
+        };
+        let cols = spans(x0, w, fx, o.width);
+        let rows = spans(y0, h, fy, o.height);
+        let (u0, v0) = (cols[0].0, rows[0].0);
+        let (uw, vh) = (cols[cols.len() - 1].1 - u0, rows[rows.len() - 1].1 - v0);
+        let mut window = RgbImage::new(uw, vh);
+        let mut d = decoder(&self.path)?;
+        d.seek_to_image(o.ifd)
+            .map_err(|e| bad_tiff_at(&self.path, format!("overview {}", o.ifd), e))?;
+        self.read_level(&mut d, o.width, [u0, v0, uw, vh], |x, y, c| {
+            window.put_pixel(x, y, image::Rgb(c))
+        })?;
+        let mut out = RgbImage::new(cols.len() as u32, rows.len() as u32);
+        for (j, &(va, vb)) in rows.iter().enumerate() {
+            for (i, &(ua, ub)) in cols.iter().enumerate() {
+                let mut sum = [0u32; 3];
+                for v in va..vb {
+                    for u in ua..ub {
+                        let c = window.get_pixel(u - u0, v - v0).0;
+                        for k in 0..3 {
+                            sum[k] += u32::from(c[k]);
+                        }
+                    }
+                }
+                let n = (vb - va) * (ub - ua);
+                let c = sum.map(|s| ((s + n / 2) / n) as u8);
+                out.put_pixel(i as u32, j as u32, image::Rgb(c));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Calls `put(x, y, colour)` for every pixel of `[x0, x0 + w) × [y0, y0 + h)` (relative
+    /// to it) of the decoder's current image, `level_width` pixels wide, decoding only the
+    /// strips or tiles the rectangle overlaps.
+    fn read_level(
+        &self,
+        d: &mut Decoder<BufReader<File>>,
+        level_width: u32,
+        [x0, y0, w, h]: [u32; 4],
+        mut put: impl FnMut(u32, u32, [u8; 3]),
+    ) -> Result<()> {
         let path = &self.path;
-        let mut d = decoder(path)?;
-        let samples = samples_per_pixel(&mut d, path)?;
+        let samples = samples_per_pixel(d, path)?;
         let (cw, ch) = d.chunk_dimensions();
         let across = match d.get_chunk_type() {
             ChunkType::Strip => 1,
-            ChunkType::Tile => self.width.div_ceil(cw),
+            ChunkType::Tile => level_width.div_ceil(cw),
         };
         for cy in y0 / ch..=(y0 + h - 1) / ch {
             for cx in x0 / cw..=(x0 + w - 1) / cw {
@@ -238,12 +350,12 @@ impl Orthophoto {
                 for y in oy.max(y0)..(oy + dh).min(y0 + h) {
                     for x in ox.max(x0)..(ox + dw).min(x0 + w) {
                         let at = (y - oy) as usize * row_samples + (x - ox) as usize * samples;
-                        acc.add(x - x0, y - y0, self.bands.map(|b| sample8(&data, at + b)));
+                        put(x - x0, y - y0, self.bands.map(|b| sample8(&data, at + b)));
                     }
                 }
             }
         }
-        Ok(acc.finish())
+        Ok(())
     }
 }
 
@@ -386,6 +498,48 @@ fn check_chunks_in_file(d: &mut Decoder<BufReader<File>>, path: &Path, len: u64)
         }
     }
     Ok(())
+}
+
+/// The reduced-resolution images after the first (`NewSubfileType` bit 0 set; masks, bit 2,
+/// skipped), each checked as the full image is, largest first. `size`: the full image's.
+fn read_overviews(
+    d: &mut Decoder<BufReader<File>>,
+    path: &Path,
+    len: u64,
+    samples: usize,
+    size: [u32; 2],
+) -> Result<Vec<Overview>> {
+    let mut out = Vec::new();
+    let mut ifd = 0;
+    while d.more_images() {
+        ifd += 1;
+        d.next_image()
+            .map_err(|e| bad_tiff_at(path, format!("image {ifd}"), e))?;
+        let kind = d
+            .find_tag_unsigned::<u32>(Tag::NewSubfileType)
+            .map_err(|e| bad_tiff_at(path, format!("image {ifd}"), e))?
+            .unwrap_or(0);
+        if kind & 1 == 0 || kind & 4 != 0 {
+            continue;
+        }
+        let (width, height) = d
+            .dimensions()
+            .map_err(|e| bad_tiff_at(path, format!("image {ifd}"), e))?;
+        if width == 0 || height == 0 || width > size[0] || height > size[1] {
+            continue;
+        }
+        if samples_per_pixel(d, path)? != samples {
+            return Err(Error::input_at(
+                path,
+                format!("overview {ifd}"),
+                "the overview has other bands than the image; rebuild the overviews (gdaladdo)",
+            ));
+        }
+        check_chunks_in_file(d, path, len)?;
+        out.push(Overview { ifd, width, height });
+    }
+    out.sort_by_key(|o| std::cmp::Reverse(o.width));
+    Ok(out)
 }
 
 /// Origin, pixel size and EPSG code from the GeoTIFF tags; `None` without them.
@@ -623,6 +777,93 @@ mod tests {
             let c = colour(5, 6);
             assert_eq!(px, [c[2], c[1], c[0]]);
             assert!(Orthophoto::open(&path, [0, 1, 3]).is_err());
+        }
+    }
+
+    /// The mean of `colour` over the `k` × `k` block at (x·k, y·k) of a `w` × `h` image (cut
+    /// at its edges), rounded as [`Reduction`] rounds.
+    fn block_mean(w: u32, h: u32, k: u32, x: u32, y: u32) -> [u8; 3] {
+        let mut sum = [0u32; 4];
+        for yy in y * k..((y + 1) * k).min(h) {
+            for xx in x * k..((x + 1) * k).min(w) {
+                let c = colour(xx, yy);
+                for i in 0..3 {
+                    sum[i] += u32::from(c[i]);
+                }
+                sum[3] += 1;
+            }
+        }
+        let n = sum[3];
+        [0, 1, 2].map(|i| ((sum[i] + n / 2) / n) as u8)
+    }
+
+    /// Reduced windows come from the coarsest overview at least `step` times finer than the
+    /// result: overviews that are exact block means give the full image's block means on
+    /// aligned windows; overviews marked by a colour show which one each step reads.
+    #[test]
+    fn reduced_windows_read_overviews() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (300, 200);
+        let full = RgbImage::from_fn(w, h, |x, y| image::Rgb(colour(x, y)));
+        for layout in [geotiff::Layout::Strips(5), geotiff::Layout::Tiles(32)] {
+            let path = dir.path().join("means.tif");
+            geotiff::write_with_overviews(&path, w, h, layout, GEO, &[2, 4, 8], |k, x, y| {
+                block_mean(w, h, k, x, y)
+            })
+            .unwrap();
+            let o = Orthophoto::open(&path, [0, 1, 2]).unwrap();
+            let sizes: Vec<_> = o.overviews.iter().map(|v| (v.width, v.height)).collect();
+            assert_eq!(sizes, [(150, 100), (75, 50), (38, 25)], "{layout:?}");
+            for (rect, step) in [
+                ([0, 0, w, h], 2),
+                ([40, 20, 200, 160], 4),
+                ([8, 16, 280, 176], 8),
+                ([64, 32, 128, 96], 16),
+            ] {
+                let got = o
+                    .read_window(rect[0], rect[1], rect[2], rect[3], step)
+                    .unwrap();
+                let want = reduce_crop(&full, rect, step);
+                assert_eq!(got.dimensions(), want.dimensions());
+                // Means of the 8× overview's means: rounded twice at 16×.
+                let tolerance = if step == 16 { 1 } else { 0 };
+                let worst = got
+                    .as_raw()
+                    .iter()
+                    .zip(want.as_raw())
+                    .map(|(a, b)| a.abs_diff(*b))
+                    .max();
+                assert!(
+                    worst <= Some(tolerance),
+                    "{layout:?} {rect:?} step {step}: {worst:?}"
+                );
+            }
+            // Full resolution never reads an overview.
+            let got = o.read_window(61, 5, 70, 130, 1).unwrap();
+            assert!(got == reduce_crop(&full, [61, 5, 70, 130], 1));
+
+            // Which level each step reads, unaligned windows and cut blocks included.
+            let path = dir.path().join("marked.tif");
+            geotiff::write_with_overviews(&path, w, h, layout, GEO, &[2, 4, 8], |k, x, y| {
+                if k == 1 {
+                    colour(x, y)
+                } else {
+                    [k as u8 * 20, 1, 2]
+                }
+            })
+            .unwrap();
+            let o = Orthophoto::open(&path, [0, 1, 2]).unwrap();
+            for (step, level) in [(2, 2), (3, 2), (5, 4), (7, 4), (8, 8), (30, 8)] {
+                let got = o.read_window(7, 3, 151, 97, step).unwrap();
+                assert_eq!(
+                    got.dimensions(),
+                    (151u32.div_ceil(step), 97u32.div_ceil(step))
+                );
+                assert!(
+                    got.pixels().all(|p| p.0 == [level as u8 * 20, 1, 2]),
+                    "{layout:?} step {step}"
+                );
+            }
         }
     }
 

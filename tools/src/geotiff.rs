@@ -1,9 +1,10 @@
 //! A small GeoTIFF writer for the tests and benchmarks (the `tiff` crate writes strips only):
 //! 8-bit RGB, uncompressed, in strips or tiles, north up (ModelPixelScale + ModelTiepoint,
-//! PixelIsArea), pixels streamed from a function so a 20k × 20k image never sits in memory.
-//! Files of up to 4 GiB (classic TIFF offsets).
+//! PixelIsArea), pixels streamed from a function so a 20k × 20k image never sits in memory;
+//! optionally with internal overviews (reduced-resolution images after the first, as
+//! `gdaladdo` and the COG driver write them). Files of up to 4 GiB (classic TIFF offsets).
 
-use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 /// How the pixels are stored.
@@ -33,141 +34,222 @@ pub fn write(
     geo: Georef,
     px: impl Fn(u32, u32) -> [u8; 3],
 ) -> std::io::Result<()> {
+    write_with_overviews(path, width, height, layout, geo, &[], |_, x, y| px(x, y))
+}
+
+/// Writes a `width` × `height` RGB GeoTIFF with an overview for each factor of `factors`
+/// (⌈width / f⌉ × ⌈height / f⌉ px, same layout, `NewSubfileType` 1). Pixel (x, y) of level
+/// `f` (1: the full image) is `px(f, x, y)`.
+pub fn write_with_overviews(
+    path: &Path,
+    width: u32,
+    height: u32,
+    layout: Layout,
+    geo: Georef,
+    factors: &[u32],
+    px: impl Fn(u32, u32, u32) -> [u8; 3],
+) -> std::io::Result<()> {
     let mut f = BufWriter::new(std::fs::File::create(path)?);
     f.write_all(b"II*\0")?;
-    f.write_all(&0u32.to_le_bytes())?; // IFD offset, patched at the end
-    let mut pos: u64 = 8;
-    let (mut offsets, mut counts) = (Vec::new(), Vec::new());
+    f.write_all(&8u32.to_le_bytes())?; // the first IFD follows the header
+    let levels: Vec<(u32, u32, u32)> = std::iter::once(1)
+        .chain(factors.iter().copied())
+        .map(|k| (k, width.div_ceil(k), height.div_ceil(k)))
+        .collect();
+    // Each level's strip or tile sizes are known before its pixels: the IFDs go first (as in
+    // a COG), then the pixels.
+    let chunk_lens = |w: u32, h: u32| -> Vec<u32> {
+        match layout {
+            Layout::Strips(rows) => (0..h)
+                .step_by(rows as usize)
+                .map(|y0| rows.min(h - y0) * w * 3)
+                .collect(),
+            Layout::Tiles(side) => {
+                vec![side * side * 3; (w.div_ceil(side) * h.div_ceil(side)) as usize]
+            }
+        }
+    };
+    // The IFDs' sizes do not depend on the offsets they hold: build them once to learn their
+    // sizes, then again with the offsets.
+    let build = |starts: &[u64], data_at: u64| -> Vec<Vec<u8>> {
+        let mut at = data_at;
+        levels
+            .iter()
+            .enumerate()
+            .map(|(i, &(k, w, h))| {
+                let counts = chunk_lens(w, h);
+                let offsets: Vec<u32> = counts
+                    .iter()
+                    .map(|&c| {
+                        let o = at as u32;
+                        at += u64::from(c);
+                        o
+                    })
+                    .collect();
+                let start = starts.get(i).copied().unwrap_or(0);
+                let next = starts.get(i + 1).copied().unwrap_or(0) as u32;
+                ifd(start, w, h, layout, k > 1, geo, &offsets, &counts, next)
+            })
+            .collect()
+    };
+    let sizes: Vec<u64> = build(&[], 0).iter().map(|b| b.len() as u64).collect();
+    let mut starts = vec![8u64];
+    for s in &sizes {
+        starts.push(starts.last().unwrap() + s);
+    }
+    let data_at = starts.pop().unwrap();
+    let total: u64 = levels
+        .iter()
+        .map(|&(_, w, h)| chunk_lens(w, h).iter().map(|&c| u64::from(c)).sum::<u64>())
+        .sum();
+    assert!(
+        data_at + total < u64::from(u32::MAX),
+        "classic TIFF holds 4 GiB"
+    );
+    let ifds = build(&starts, data_at);
+    for blob in &ifds {
+        f.write_all(blob)?;
+    }
     let mut row = Vec::new();
-    match layout {
-        Layout::Strips(rows) => {
-            for y0 in (0..height).step_by(rows as usize) {
-                let n = rows.min(height - y0);
-                offsets.push(pos as u32);
-                for y in y0..y0 + n {
+    for &(k, w, h) in &levels {
+        match layout {
+            Layout::Strips(_) => {
+                for y in 0..h {
                     row.clear();
-                    for x in 0..width {
-                        row.extend_from_slice(&px(x, y));
+                    for x in 0..w {
+                        row.extend_from_slice(&px(k, x, y));
                     }
                     f.write_all(&row)?;
                 }
-                let len = u64::from(n) * u64::from(width) * 3;
-                counts.push(len as u32);
-                pos += len;
             }
-        }
-        Layout::Tiles(side) => {
-            for ty in 0..height.div_ceil(side) {
-                for tx in 0..width.div_ceil(side) {
-                    offsets.push(pos as u32);
-                    for y in ty * side..(ty + 1) * side {
-                        row.clear();
-                        for x in tx * side..(tx + 1) * side {
-                            // Edge tiles are padded to the full tile.
-                            let c = if x < width && y < height {
-                                px(x, y)
-                            } else {
-                                [0; 3]
-                            };
-                            row.extend_from_slice(&c);
+            Layout::Tiles(side) => {
+                for ty in 0..h.div_ceil(side) {
+                    for tx in 0..w.div_ceil(side) {
+                        for y in ty * side..(ty + 1) * side {
+                            row.clear();
+                            for x in tx * side..(tx + 1) * side {
+                                // Edge tiles are padded to the full tile.
+                                let c = if x < w && y < h { px(k, x, y) } else { [0; 3] };
+                                row.extend_from_slice(&c);
+                            }
+                            f.write_all(&row)?;
                         }
-                        f.write_all(&row)?;
                     }
-                    let len = u64::from(side) * u64::from(side) * 3;
-                    counts.push(len as u32);
-                    pos += len;
                 }
             }
         }
     }
-    assert!(pos < u64::from(u32::MAX), "classic TIFF holds 4 GiB");
-    // Values too long for an entry go after the image data, then the IFD.
-    let mut extra: Vec<u8> = Vec::new();
-    let extra_at = pos;
-    let mut put = |bytes: Vec<u8>| -> u32 {
-        while !extra.len().is_multiple_of(2) {
-            extra.push(0);
-        }
-        let at = extra_at + extra.len() as u64;
-        extra.extend(bytes);
-        at as u32
-    };
+    f.flush()
+}
+
+/// One image file directory at byte `start`, its long values after its entries; an
+/// `overview` has no georeferencing and `NewSubfileType` 1 (reduced resolution).
+#[allow(clippy::too_many_arguments)]
+fn ifd(
+    start: u64,
+    width: u32,
+    height: u32,
+    layout: Layout,
+    overview: bool,
+    geo: Georef,
+    offsets: &[u32],
+    counts: &[u32],
+    next: u32,
+) -> Vec<u8> {
     let shorts = |v: &[u16]| v.iter().flat_map(|s| s.to_le_bytes()).collect::<Vec<u8>>();
     let longs = |v: &[u32]| v.iter().flat_map(|s| s.to_le_bytes()).collect::<Vec<u8>>();
     let doubles = |v: &[f64]| v.iter().flat_map(|s| s.to_le_bytes()).collect::<Vec<u8>>();
     const SHORT: u16 = 3;
     const LONG: u16 = 4;
     const DOUBLE: u16 = 12;
-    // (tag, type, count, value or offset)
-    let mut entries: Vec<(u16, u16, u32, u32)> = vec![
-        (256, LONG, 1, width),
-        (257, LONG, 1, height),
-        (258, SHORT, 3, put(shorts(&[8, 8, 8]))),
-        (259, SHORT, 1, 1),
-        (262, SHORT, 1, 2),
-        (277, SHORT, 1, 3),
-        (284, SHORT, 1, 1),
+    // (tag, type, count, inline value or bytes stored after the entries)
+    enum V {
+        Inline(u32),
+        Bytes(Vec<u8>),
+    }
+    let mut entries: Vec<(u16, u16, u32, V)> = vec![
+        (256, LONG, 1, V::Inline(width)),
+        (257, LONG, 1, V::Inline(height)),
+        (258, SHORT, 3, V::Bytes(shorts(&[8, 8, 8]))),
+        (259, SHORT, 1, V::Inline(1)),
+        (262, SHORT, 1, V::Inline(2)),
+        (277, SHORT, 1, V::Inline(3)),
+        (284, SHORT, 1, V::Inline(1)),
     ];
-    let list = |put: &mut dyn FnMut(Vec<u8>) -> u32, v: &[u32]| {
+    let list = |v: &[u32]| {
         if v.len() == 1 {
-            v[0]
+            V::Inline(v[0])
         } else {
-            put(longs(v))
+            V::Bytes(longs(v))
         }
     };
     let n = offsets.len() as u32;
     match layout {
         Layout::Strips(rows) => {
-            entries.push((273, LONG, n, list(&mut put, &offsets)));
-            entries.push((278, LONG, 1, rows));
-            entries.push((279, LONG, n, list(&mut put, &counts)));
+            entries.push((273, LONG, n, list(offsets)));
+            entries.push((278, LONG, 1, V::Inline(rows)));
+            entries.push((279, LONG, n, list(counts)));
         }
         Layout::Tiles(side) => {
-            entries.push((322, LONG, 1, side));
-            entries.push((323, LONG, 1, side));
-            entries.push((324, LONG, n, list(&mut put, &offsets)));
-            entries.push((325, LONG, n, list(&mut put, &counts)));
+            entries.push((322, LONG, 1, V::Inline(side)));
+            entries.push((323, LONG, 1, V::Inline(side)));
+            entries.push((324, LONG, n, list(offsets)));
+            entries.push((325, LONG, n, list(counts)));
         }
     }
-    entries.push((33550, DOUBLE, 3, put(doubles(&[geo.pixel, geo.pixel, 0.0]))));
-    entries.push((
-        33922,
-        DOUBLE,
-        6,
-        put(doubles(&[0.0, 0.0, 0.0, geo.origin[0], geo.origin[1], 0.0])),
-    ));
-    // GeoKeyDirectory 1.1.0: GTModelType projected, GTRasterType PixelIsArea, ProjectedCSType.
-    let mut keys: Vec<u16> = vec![1, 1, 0, 2, 1024, 0, 1, 1, 1025, 0, 1, 1];
-    if let Some(c) = geo.epsg {
-        keys.extend([3072, 0, 1, c]);
-        keys[3] = 3;
+    if overview {
+        entries.push((254, LONG, 1, V::Inline(1)));
+    } else {
+        entries.push((
+            33550,
+            DOUBLE,
+            3,
+            V::Bytes(doubles(&[geo.pixel, geo.pixel, 0.0])),
+        ));
+        entries.push((
+            33922,
+            DOUBLE,
+            6,
+            V::Bytes(doubles(&[0.0, 0.0, 0.0, geo.origin[0], geo.origin[1], 0.0])),
+        ));
+        // GeoKeyDirectory 1.1.0: GTModelType projected, GTRasterType PixelIsArea,
+        // ProjectedCSType.
+        let mut keys: Vec<u16> = vec![1, 1, 0, 2, 1024, 0, 1, 1, 1025, 0, 1, 1];
+        if let Some(c) = geo.epsg {
+            keys.extend([3072, 0, 1, c]);
+            keys[3] = 3;
+        }
+        let nk = keys.len() as u32;
+        entries.push((34735, SHORT, nk, V::Bytes(shorts(&keys))));
     }
-    let nk = keys.len() as u32;
-    entries.push((34735, SHORT, nk, put(shorts(&keys))));
     entries.sort_by_key(|e| e.0);
-    f.write_all(&extra)?;
-    let mut ifd_at = extra_at + extra.len() as u64;
-    if !ifd_at.is_multiple_of(2) {
-        f.write_all(&[0])?;
-        ifd_at += 1;
-    }
-    f.write_all(&(entries.len() as u16).to_le_bytes())?;
+    let head = 2 + 12 * entries.len() as u64 + 4;
+    let mut extra: Vec<u8> = Vec::new();
+    let mut out = Vec::new();
+    out.extend((entries.len() as u16).to_le_bytes());
     for (tag, ty, count, value) in entries {
-        f.write_all(&tag.to_le_bytes())?;
-        f.write_all(&ty.to_le_bytes())?;
-        f.write_all(&count.to_le_bytes())?;
-        // A single SHORT sits in the entry's first two bytes.
-        if ty == SHORT && count == 1 {
-            f.write_all(&(value as u16).to_le_bytes())?;
-            f.write_all(&[0, 0])?;
-        } else {
-            f.write_all(&value.to_le_bytes())?;
+        out.extend(tag.to_le_bytes());
+        out.extend(ty.to_le_bytes());
+        out.extend(count.to_le_bytes());
+        match value {
+            // A single SHORT sits in the entry's first two bytes.
+            V::Inline(v) if ty == SHORT => {
+                out.extend((v as u16).to_le_bytes());
+                out.extend([0, 0]);
+            }
+            V::Inline(v) => out.extend(v.to_le_bytes()),
+            V::Bytes(b) => {
+                out.extend(((start + head + extra.len() as u64) as u32).to_le_bytes());
+                extra.extend(b);
+                if extra.len() % 2 == 1 {
+                    extra.push(0);
+                }
+            }
         }
     }
-    f.write_all(&0u32.to_le_bytes())?; // no next IFD
-    f.seek(SeekFrom::Start(4))?;
-    f.write_all(&(ifd_at as u32).to_le_bytes())?;
-    f.flush()
+    out.extend(next.to_le_bytes());
+    out.extend(extra);
+    out
 }
 
 /// Writes `img` as a GeoTIFF in strips of 16 rows.

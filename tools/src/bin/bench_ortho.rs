@@ -6,10 +6,15 @@
 //! each, in one run, and the builds' peak RSS and texturing time are compared; the GLBs of the
 //! two builds must be identical (the windows read the same pixels).
 //!
+//! Then the reads a LOD parent makes: a 16,000 × 16,000 px window (3.2 km) reduced 16 and 64
+//! times, from the 20k image without overviews and from a copy with internal overviews (2× to
+//! 64×, nearest pixel as `gdaladdo` makes them by default): seconds for each.
+//!
 //! Run: `cargo build --release && cargo run --release -p citytile-tools --bin bench_ortho`.
 
 use anyhow::Result;
-use citytile_tools::geotiff::{write, Georef, Layout};
+use citytile::texture::orthophoto::Orthophoto;
+use citytile_tools::geotiff::{write, write_with_overviews, Georef, Layout};
 use std::path::{Path, PathBuf};
 
 const TILE: &str = "test_data_77055_627760_LA93_IGN69.laz";
@@ -93,6 +98,58 @@ fn main() -> Result<()> {
         glbs(&base.join("ortho_2000/build/tiles"))? == glbs(&base.join("ortho_20000/build/tiles"))?;
     println!("GLBs identical: {same}");
     anyhow::ensure!(same, "the two builds' GLBs differ");
+    overview_reads(&photo, &base)
+}
+
+/// Reduced window reads from the 20k image without and with overviews.
+fn overview_reads(photo: &image::RgbImage, base: &Path) -> Result<()> {
+    let n = photo.width();
+    let side = 20_000u32;
+    let plain = base.join("ortho_20000/ortho.tif");
+    let with = base.join("ortho_20000_overviews.tif");
+    if !with.is_file() {
+        let tmp = with.with_extension("tmp");
+        let geo = Georef {
+            origin: ORIGIN,
+            pixel: PIXEL,
+            epsg: Some(2154),
+        };
+        let factors = [2, 4, 8, 16, 32, 64];
+        write_with_overviews(
+            &tmp,
+            side,
+            side,
+            Layout::Tiles(256),
+            geo,
+            &factors,
+            |k, x, y| {
+                // The full-resolution pixel at the overview pixel's centre.
+                let (fx, fy) = ((x * k + k / 2).min(side - 1), (y * k + k / 2).min(side - 1));
+                photo.get_pixel(fx % n, fy % n).0
+            },
+        )?;
+        std::fs::rename(&tmp, &with)?;
+    }
+    println!(
+        "\nwindow 16000² px from (2000, 2000) | reduced | without overviews s | with s | ratio"
+    );
+    for step in [16u32, 64] {
+        let mut secs = Vec::new();
+        for path in [&plain, &with] {
+            let o = Orthophoto::open(path, [0, 1, 2])?;
+            let t = std::time::Instant::now();
+            let img = o.read_window(2_000, 2_000, 16_000, 16_000, step)?;
+            secs.push(t.elapsed().as_secs_f64());
+            anyhow::ensure!(img.width() == 16_000u32.div_ceil(step));
+        }
+        println!(
+            "{:>35} | {step:>6}× | {:>20.2} | {:>6.3} | {:.0}×",
+            "",
+            secs[0],
+            secs[1],
+            secs[0] / secs[1]
+        );
+    }
     Ok(())
 }
 
