@@ -164,28 +164,9 @@ fn the_textured_tile_gives_the_orthophoto_back_from_above() {
     assert_eq!((o.width, o.height), (252, 252));
     assert!((o.pixel[0] - 0.2).abs() < 1e-9 && (o.pixel[1] - 0.2).abs() < 1e-9);
     assert!((o.origin[0] - 770_549.8).abs() < 1e-6 && (o.origin[1] - 6_277_600.2).abs() < 1e-6);
-    let all = textured_leaves(&b.dir.path().join("build-ortho"));
-    let textured: Vec<&TexturedGlb> = all.iter().map(|(_, g)| g).collect();
-    // The photo covers one leaf (and a pixel of its neighbours, which may take it too).
-    assert!(!textured.is_empty(), "no textured leaf");
-    let (img, shown) = common::render_textured(&textured, &o.view());
     let photo = image::open(ortho_path()).unwrap().to_rgb8();
-    img.save(artifacts().join("leaf-from-above.png")).unwrap();
-    let classes = top_classes(&o);
-    let score = |keep: &dyn Fn(u8) -> bool| {
-        let mask: Vec<bool> = shown
-            .iter()
-            .zip(&classes)
-            .map(|(s, c)| *s && keep(*c))
-            .collect();
-        (
-            psnr(&photo, &img, &mask),
-            mask.iter().filter(|m| **m).count(),
-        )
-    };
-    let (whole, n_all) = score(&|_| true);
-    let (ground, n_ground) = score(&|c| c == 2);
-    let (roofs, n_roofs) = score(&|c| c == 6);
+    let s = from_above(&b.dir.path().join("build-ortho"), &o, "leaf-from-above.png");
+    let ([whole, ground, roofs], [n_all, n_ground, n_roofs]) = (s.psnr, s.pixels);
     eprintln!(
         "from above against the orthophoto: whole tile {whole:.2} dB ({n_all} px), ground \
          {ground:.2} dB ({n_ground} px), roofs {roofs:.2} dB ({n_roofs} px)"
@@ -208,6 +189,127 @@ fn the_textured_tile_gives_the_orthophoto_back_from_above() {
         0.2 * f64::from(lean.0 * lean.0 + lean.1 * lean.1).sqrt()
     );
     assert!(lean.0.abs() <= 10 && lean.1.abs() <= 10, "lean {lean:?}");
+}
+
+/// PSNR against the orthophoto `o` of a build's textured leaves rendered straight down
+/// through its camera, over the whole tile, ground and roofs (class of the highest LiDAR point
+/// on top), and how many pixels each; the render is saved as `artifact`.
+struct FromAbove {
+    psnr: [f64; 3],
+    pixels: [usize; 3],
+}
+
+fn from_above(build: &Path, o: &Orthophoto, artifact: &str) -> FromAbove {
+    let all = textured_leaves(build);
+    let textured: Vec<&TexturedGlb> = all.iter().map(|(_, g)| g).collect();
+    // The photo covers one leaf (and a pixel of its neighbours, which may take it too).
+    assert!(!textured.is_empty(), "no textured leaf");
+    let (img, shown) = common::render_textured(&textured, &o.view());
+    let photo = image::open(ortho_path()).unwrap().to_rgb8();
+    img.save(artifacts().join(artifact)).unwrap();
+    let classes = top_classes(o);
+    let score = |keep: &dyn Fn(u8) -> bool| {
+        let mask: Vec<bool> = shown
+            .iter()
+            .zip(&classes)
+            .map(|(s, c)| *s && keep(*c))
+            .collect();
+        (
+            psnr(&photo, &img, &mask),
+            mask.iter().filter(|m| **m).count(),
+        )
+    };
+    let (whole, n_all) = score(&|_| true);
+    let (ground, n_ground) = score(&|c| c == 2);
+    let (roofs, n_roofs) = score(&|c| c == 6);
+    FromAbove {
+        psnr: [whole, ground, roofs],
+        pixels: [n_all, n_ground, n_roofs],
+    }
+}
+
+/// The real orthophoto warped to UTM 31N (EPSG:32631, as a user's national mosaic in another
+/// projection; 0.1 m pixels, nearest pixel, black beyond the photo) is reprojected back as it
+/// is read: the tile textured from it, its points coloured from it too, gives the photo back
+/// from above as well as the photo itself does (measured 2026-12-21: whole tile 35.53 dB,
+/// ground 35.38 dB, roofs 32.95 dB, against 35.44, 35.90 and 32.59 dB from the photo).
+#[test]
+fn an_orthophoto_in_another_crs_is_reprojected() {
+    use tiling::crs::{Crs, CrsTransform};
+    let o = Orthophoto::open(&ortho_path(), [0, 1, 2]).unwrap();
+    let photo = image::open(ortho_path()).unwrap().to_rgb8();
+    let (l93, utm) = (
+        Crs::parse("EPSG:2154").unwrap(),
+        Crs::parse("EPSG:32631").unwrap(),
+    );
+    let to_utm = CrsTransform::new(&l93, &utm).unwrap();
+    let [x0, y0, x1, y1] = o.bounds();
+    let (mut x, mut y, mut z) = (vec![x0, x1, x0, x1], vec![y0, y0, y1, y1], vec![0.0; 4]);
+    to_utm.transform(&mut x, &mut y, &mut z).unwrap();
+    let px = 0.1;
+    let ox = (x.iter().cloned().fold(f64::INFINITY, f64::min) / px).floor() * px;
+    let oy = (y.iter().cloned().fold(f64::NEG_INFINITY, f64::max) / px).ceil() * px;
+    let w = ((x.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - ox) / px).ceil() as u32;
+    let h = ((oy - y.iter().cloned().fold(f64::INFINITY, f64::min)) / px).ceil() as u32;
+    let to_l93 = CrsTransform::new(&utm, &l93).unwrap();
+    let (mut x, mut y): (Vec<f64>, Vec<f64>) = (0..w * h)
+        .map(|i| {
+            let (c, r) = (f64::from(i % w) + 0.5, f64::from(i / w) + 0.5);
+            (ox + c * px, oy - r * px)
+        })
+        .unzip();
+    let mut z = vec![0.0; x.len()];
+    to_l93.transform(&mut x, &mut y, &mut z).unwrap();
+    let warped = image::RgbImage::from_fn(w, h, |c, r| {
+        let i = (r * w + c) as usize;
+        let (col, row) = ((x[i] - o.origin[0]) / 0.2, (o.origin[1] - y[i]) / 0.2);
+        if col >= 0.0 && row >= 0.0 && col < 252.0 && row < 252.0 {
+            *photo.get_pixel(col as u32, row as u32)
+        } else {
+            image::Rgb([0, 0, 0])
+        }
+    });
+    let dir = tempfile::tempdir().unwrap();
+    region_with(dir.path(), "utm.tif", "colour_points = true\n");
+    common::write_geotiff(
+        &dir.path().join("utm.tif"),
+        &warped,
+        [ox, oy],
+        px,
+        Some(32631),
+    );
+    common::ok(dir.path(), &["--quiet", "build", "region.toml"]);
+    let s = from_above(&dir.path().join("build"), &o, "reprojected-from-above.png");
+    let ([whole, ground, roofs], [n_all, n_ground, n_roofs]) = (s.psnr, s.pixels);
+    eprintln!(
+        "reprojected from UTM 31N, from above against the orthophoto: whole tile {whole:.2} dB \
+         ({n_all} px), ground {ground:.2} dB ({n_ground} px), roofs {roofs:.2} dB ({n_roofs} px)"
+    );
+    assert!(
+        n_all > 60_000 && n_ground > 10_000 && n_roofs > 10_000,
+        "{:?}",
+        s.pixels
+    );
+    // The same region from the photo itself.
+    let native = tempfile::tempdir().unwrap();
+    region_with(native.path(), "ortho.tif", "colour_points = true\n");
+    std::fs::copy(ortho_path(), native.path().join("ortho.tif")).unwrap();
+    common::ok(native.path(), &["--quiet", "build", "region.toml"]);
+    let n = from_above(&native.path().join("build"), &o, "native-from-above.png").psnr;
+    eprintln!(
+        "from the photo itself: whole tile {:.2} dB, ground {:.2} dB, roofs {:.2} dB",
+        n[0], n[1], n[2]
+    );
+    for (k, name) in ["whole tile", "ground", "roofs"].iter().enumerate() {
+        assert!(
+            s.psnr[k] >= n[k] - 1.0,
+            "{name}: {:.2} dB reprojected against {:.2} dB",
+            s.psnr[k],
+            n[k]
+        );
+    }
+    assert!(ground >= 33.0, "ground {ground:.2} dB");
+    assert!(roofs >= 31.0, "roofs {roofs:.2} dB");
 }
 
 /// The shift (px, east and south) of the photo's edges that best overlaps the LiDAR height
@@ -404,7 +506,14 @@ fn bad_orthophotos_are_clear_errors_before_any_work() {
                 common::write_geotiff(p, &photo, [770_549.8, 6_277_600.2], 0.2, Some(32631))
             }),
             "",
-            &["utm.tif", "EPSG:32631", "gdalwarp"],
+            // Lambert-93 coordinates read as UTM 31N: reprojected, far from the region.
+            &["utm.tif", "misses the region"],
+        ),
+        (
+            "ok.tif",
+            Box::new(|p: &Path| std::fs::write(p, &real).unwrap()),
+            "orthophoto_crs = \"EPSG:1\"\n",
+            &["region.toml:", "orthophoto_crs", "PROJ does not know"],
         ),
         (
             "cut.tif",
@@ -490,7 +599,7 @@ fn points_take_the_orthophoto_colour_under_them() {
             if frac(p[0] - o.origin[0]) < 1e-3 || frac(o.origin[1] - p[1]) < 1e-3 {
                 continue;
             }
-            match o.pixel_at(&photo, [0, 0], p[0], p[1]) {
+            match o.pixel_at(&photo, None, [0, 0], p[0], p[1]) {
                 Some(c) => {
                     assert_eq!(rec.rgb, c.map(|v| u16::from(v) * 257), "point at {p:?}");
                     inside += 1;

@@ -112,10 +112,14 @@ pub struct TextureSection {
     /// Required with `model` or `cameras`.
     pub images: Option<Spanned<String>>,
     /// Orthophotos (a glob relative to the region file): GeoTIFFs, or TIFF, JPEG or PNG images
-    /// with a world file (`.tfw`, `.jgw`, `.pgw`, `.wld`), in the region's CRS. Each is a
+    /// with a world file (`.tfw`, `.jgw`, `.pgw`, `.wld`). Each is a
     /// camera looking straight down; with `model` or `cameras` too, each face takes whichever
     /// image sees it with the most pixels.
     pub orthophotos: Option<Spanned<String>>,
+    /// The orthophotos' CRS (`EPSG:xxxx`, WKT or PROJ string), over what their GeoTIFF keys
+    /// say; default: the keys' CRS, else the region's. One in another CRS than the region's is
+    /// reprojected as it is read.
+    pub orthophoto_crs: Option<Spanned<String>>,
     /// The orthophotos' bands (1-based) that give red, green and blue. Default `[1, 2, 3]`
     /// (a grey image: its one band for all three).
     pub orthophoto_bands: Option<Spanned<Vec<u16>>>,

@@ -34,12 +34,18 @@ pub fn colour_points(orthos: &[Orthophoto], batch: &mut Batch, n: usize) -> Resu
         let Some([c0, r0, w, h]) = (b[0] <= b[2]).then(|| o.pixel_window(b)).flatten() else {
             continue;
         };
-        let window = o.read_window(c0, r0, w, h, 1)?;
+        let (window, covered) = o.read_window_covered(c0, r0, w, h, 1)?;
         for k in 0..n {
             if !uncoloured(batch, k) {
                 continue;
             }
-            if let Some(c) = o.pixel_at(&window, [c0, r0], batch.x[k], batch.y[k]) {
+            if let Some(c) = o.pixel_at(
+                &window,
+                covered.as_deref(),
+                [c0, r0],
+                batch.x[k],
+                batch.y[k],
+            ) {
                 // 16 bits per channel in the store: 8-bit values scaled by 257.
                 let a = &mut batch.attrs[k];
                 a.rgb = c.map(|v| u16::from(v) * 257);

@@ -11,6 +11,7 @@ pub mod colmap;
 pub mod levelling;
 pub mod nodes;
 pub mod orientations;
+pub mod ortho_warp;
 pub mod orthophoto;
 pub mod pipeline;
 pub mod render;

@@ -21,7 +21,7 @@ use super::pipeline::{
     evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
 };
 use super::similarity::Similarity;
-use super::views::{candidates, SelectOptions, View};
+use super::views::{candidates, Coverage, SelectOptions, View};
 use crate::config::Region;
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
@@ -56,15 +56,23 @@ impl Source {
     }
 
     /// The pixels `[x0, x1) × [y0, y1)` of the view's image, reduced `step` times (block
-    /// means, [`super::orthophoto::Reduction`]).
-    fn crop(&self, v: &View, [x0, y0, x1, y1]: [u32; 4], step: u32) -> Result<image::RgbImage> {
+    /// means, [`super::orthophoto::Reduction`]), and which hold data (`None`: all).
+    fn crop(
+        &self,
+        v: &View,
+        [x0, y0, x1, y1]: [u32; 4],
+        step: u32,
+    ) -> Result<(image::RgbImage, Coverage)> {
         let (w, h) = (x1 - x0, y1 - y0);
         match self {
             Source::Photo(path) => {
                 let img = load_image(path, v)?;
-                Ok(super::orthophoto::reduce_crop(&img, [x0, y0, w, h], step))
+                Ok((
+                    super::orthophoto::reduce_crop(&img, [x0, y0, w, h], step),
+                    None,
+                ))
             }
-            Source::Ortho(o) => o.read_window(x0, y0, w, h, step),
+            Source::Ortho(o) => o.read_window_covered(x0, y0, w, h, step),
         }
     }
 }
@@ -402,6 +410,7 @@ impl NodeTexturer {
         let mut images = Vec::new();
         let mut levels = Vec::new();
         let mut gains = Vec::new();
+        let mut coverage = Vec::new();
         for (vi, (source, v)) in self.views.iter().enumerate() {
             let Some(rect) = footprint(mesh, v) else {
                 continue;
@@ -411,7 +420,8 @@ impl NodeTexturer {
                 Source::Photo(_) => 1,
             };
             gains.push(f64::from(step));
-            let crop = source.crop(v, rect, step)?;
+            let (crop, covered) = source.crop(v, rect, step)?;
+            coverage.push(covered);
             // The crop's camera: the rectangle's (grown to whole blocks) reduced `step` times.
             let [x0, y0, ..] = rect;
             let (w, h) = (crop.width(), crop.height());
@@ -430,6 +440,7 @@ impl NodeTexturer {
             occluders,
             &views,
             &images,
+            &coverage,
             Levels::Given(&levels),
             &gains,
             &Method {
@@ -475,13 +486,29 @@ pub fn read_orthophotos(region: &Region, region_box: [f64; 4]) -> Result<Vec<Ort
             }
         },
     };
+    let region_crs = region.file.region.crs.get_ref();
+    let given_crs = match &t.orthophoto_crs {
+        None => None,
+        Some(c) => {
+            tiling::crs::Crs::parse(c.get_ref()).map_err(|e| {
+                region.error_at(
+                    c,
+                    format!("[texture] orthophoto_crs: PROJ does not know it ({e})"),
+                )
+            })?;
+            Some(c.get_ref().clone())
+        }
+    };
     let r = region_box;
+    let at = [0.5 * (r[0] + r[2]), 0.5 * (r[1] + r[3])];
     let mut out = Vec::new();
     for path in region.glob_files(glob)? {
-        let o = Orthophoto::open(&path, bands)?;
-        if let Some(code) = o.epsg {
-            let at = [0.5 * (r[0] + r[2]), 0.5 * (r[1] + r[3])];
-            check_crs(&path, code, region.file.region.crs.get_ref(), at)?;
+        let mut o = Orthophoto::open(&path, bands)?;
+        let crs = given_crs.clone().or(o.epsg.map(|c| format!("EPSG:{c}")));
+        if let Some(crs) = crs {
+            if !same_horizontal_crs(&path, &crs, region_crs, at)? {
+                o = o.reproject(&crs, region_crs)?;
+            }
         }
         let [x0, y0, x1, y1] = o.bounds();
         if x1 <= r[0] || x0 >= r[2] || y1 <= r[1] || y0 >= r[3] {
@@ -500,35 +527,35 @@ pub fn read_orthophotos(region: &Region, region_box: [f64; 4]) -> Result<Vec<Ort
     Ok(out)
 }
 
-/// An orthophoto whose GeoTIFF keys give EPSG:`code` must be in the region's CRS `region_crs`
-/// horizontally (a compound region CRS such as EPSG:7415 holds EPSG:28992): PROJ maps the
-/// region's centre `at` onto itself within a millimetre.
-fn check_crs(path: &std::path::Path, code: u16, region_crs: &str, at: [f64; 2]) -> Result<()> {
+/// Whether an orthophoto in `crs` is in the region's CRS `region_crs` horizontally (a
+/// compound region CRS such as EPSG:7415 holds EPSG:28992): PROJ maps the region's centre `at`
+/// onto itself within a millimetre. A CRS PROJ does not know, or cannot transform to the
+/// region's, is an error naming the file.
+fn same_horizontal_crs(
+    path: &std::path::Path,
+    crs: &str,
+    region_crs: &str,
+    at: [f64; 2],
+) -> Result<bool> {
     use tiling::crs::{Crs, CrsTransform};
-    let have = Crs::parse(&format!("EPSG:{code}")).map_err(|e| {
+    let have = Crs::parse(crs).map_err(|e| {
         Error::input(
             path,
-            format!("its GeoTIFF keys give EPSG:{code}, which PROJ does not know ({e})"),
+            format!("the orthophoto is in {crs}, which PROJ does not know ({e}); give its CRS as [texture] orthophoto_crs"),
         )
     })?;
     let want = Crs::parse(region_crs)
         .map_err(|e| Error::Input(format!("[region] crs `{region_crs}`: {e}")))?;
-    let same = CrsTransform::new(&have, &want).ok().is_some_and(|t| {
-        let (mut x, mut y, mut z) = ([at[0]], [at[1]], [0.0]);
-        t.transform(&mut x, &mut y, &mut z).is_ok()
-            && (x[0] - at[0]).abs() < 1e-3
-            && (y[0] - at[1]).abs() < 1e-3
-    });
-    if same {
-        return Ok(());
-    }
-    Err(Error::input(
-        path,
-        format!(
-            "the orthophoto is in EPSG:{code}, not in the region's CRS ({region_crs}); reproject \
-             it to the region's CRS (gdalwarp -t_srs {region_crs})"
-        ),
-    ))
+    let t = CrsTransform::new(&have, &want).map_err(|e| {
+        Error::input(
+            path,
+            format!("PROJ cannot reproject the orthophoto from {crs} to the region's CRS ({region_crs}): {e}"),
+        )
+    })?;
+    let (mut x, mut y, mut z) = ([at[0]], [at[1]], [0.0]);
+    Ok(t.transform(&mut x, &mut y, &mut z).is_ok()
+        && (x[0] - at[0]).abs() < 1e-3
+        && (y[0] - at[1]).abs() < 1e-3)
 }
 
 /// The pixel rectangle `[x0, y0, x1, y1)` of `v`'s image that `mesh`'s vertices in front of

@@ -13,6 +13,7 @@
 //! JPEG and PNG images are decoded whole (give a tiled GeoTIFF for large mosaics).
 
 use super::camera::{Camera, Model, Pose};
+use super::ortho_warp::{Grid, Warp};
 use super::views::View;
 use crate::error::{Error, Result};
 use image::RgbImage;
@@ -32,11 +33,13 @@ const MODEL_PIXEL_SCALE: u16 = 33550;
 const MODEL_TIEPOINT: u16 = 33922;
 const MODEL_TRANSFORMATION: u16 = 34264;
 const GT_RASTER_TYPE: u16 = 1025;
+const GEOGRAPHIC_CRS: u16 = 2048;
 const PROJECTED_CRS: u16 = 3072;
 const PIXEL_IS_POINT: u16 = 2;
 const USER_DEFINED: u16 = 32767;
 
-/// One georeferenced, north-up image.
+/// One georeferenced, north-up image. Its grid (size, origin, pixel) is the file's, or, once
+/// [`Self::reproject`]ed, the grid in the region's CRS it is read through.
 #[derive(Clone, Debug)]
 pub struct Orthophoto {
     /// The image file.
@@ -49,8 +52,10 @@ pub struct Orthophoto {
     pub origin: [f64; 2],
     /// Pixel size (m) along x (east) and y (south), both positive.
     pub pixel: [f64; 2],
-    /// The EPSG code the GeoTIFF keys give for its projected CRS (`None`: none or
-    /// user-defined).
+    /// The image's own CRS and grid when it is read through another CRS's grid.
+    warp: Option<Warp>,
+    /// The EPSG code the GeoTIFF keys give for its projected CRS, else its geographic one
+    /// (`None`: none or user-defined).
     pub epsg: Option<u16>,
     /// Bands (0-based) read as red, green, blue.
     bands: [usize; 3],
@@ -136,22 +141,68 @@ impl Orthophoto {
             bands: if samples == 1 { [0; 3] } else { bands },
             tiff: is_tiff,
             overviews,
+            warp: None,
         })
+    }
+
+    /// This image (in `image_crs`) read through a north-up grid in `region_crs` that holds its
+    /// footprint ([`Warp`]); pixels of that grid beyond the footprint hold no data
+    /// ([`Self::read_window_covered`]).
+    pub fn reproject(mut self, image_crs: &str, region_crs: &str) -> Result<Orthophoto> {
+        let warp = Warp {
+            region_crs: region_crs.to_string(),
+            image_crs: image_crs.to_string(),
+            image: self.grid(),
+        };
+        let g = warp.region_grid(&self.path)?;
+        (self.origin, self.pixel, self.width, self.height) = (g.origin, g.pixel, g.width, g.height);
+        self.warp = Some(warp);
+        Ok(self)
+    }
+
+    /// The grid it is read through (the file's unless reprojected).
+    fn grid(&self) -> Grid {
+        Grid {
+            origin: self.origin,
+            pixel: self.pixel,
+            width: self.width,
+            height: self.height,
+        }
+    }
+
+    /// The file's size (px).
+    fn file_size(&self) -> [u32; 2] {
+        match &self.warp {
+            Some(w) => [w.image.width, w.image.height],
+            None => [self.width, self.height],
+        }
     }
 
     /// Size, grid, CRS key and bands: what its pixels' places depend on besides its bytes.
     pub fn describe(&self) -> String {
+        let warp = self
+            .warp
+            .as_ref()
+            .map(|w| format!(" from {} {:?}", w.image_crs, w.image));
         format!(
-            "{}x{} {:?} {:?} {:?} {:?}",
-            self.width, self.height, self.origin, self.pixel, self.epsg, self.bands
+            "{}x{} {:?} {:?} {:?} {:?}{}",
+            self.width,
+            self.height,
+            self.origin,
+            self.pixel,
+            self.epsg,
+            self.bands,
+            warp.unwrap_or_default()
         )
     }
 
     /// The colour (8 bits) of the pixel under world point (x, y) in `window` (this image's
-    /// pixels from (`x0`, `y0`)), `None` outside it.
+    /// pixels from (`x0`, `y0`), with the pixels `covered` holding data, `None`: all), `None`
+    /// outside it or where it holds no data.
     pub fn pixel_at(
         &self,
         window: &RgbImage,
+        covered: Option<&[bool]>,
         [x0, y0]: [u32; 2],
         x: f64,
         y: f64,
@@ -162,7 +213,9 @@ impl Orthophoto {
             && row >= 0.0
             && col < f64::from(window.width())
             && row < f64::from(window.height());
-        inside.then(|| window.get_pixel(col as u32, row as u32).0)
+        let (col, row) = (col as u32, row as u32);
+        let has_data = || covered.is_none_or(|c| c[(row * window.width() + col) as usize]);
+        (inside && has_data()).then(|| window.get_pixel(col, row).0)
     }
 
     /// The pixel rectangle `[x0, y0, w, h]` holding the world rectangle `[x0, y0, x1, y1]`,
@@ -220,6 +273,20 @@ impl Orthophoto {
     /// is read from the smallest overview at least `step` times finer than the result (see
     /// [`Self::read_overview_window`]), so its cost follows the result, not the window.
     pub fn read_window(&self, x0: u32, y0: u32, w: u32, h: u32, step: u32) -> Result<RgbImage> {
+        Ok(self.read_window_covered(x0, y0, w, h, step)?.0)
+    }
+
+    /// [`Self::read_window`], and which of its pixels hold data (row-major; `None`: all). A
+    /// reprojected image's pixels beyond its footprint hold none (their colour is the nearest
+    /// edge pixel's, so a texel filtered across the edge does not darken).
+    pub fn read_window_covered(
+        &self,
+        x0: u32,
+        y0: u32,
+        w: u32,
+        h: u32,
+        step: u32,
+    ) -> Result<(RgbImage, Option<Vec<bool>>)> {
         let step = step.max(1);
         if x0 + w > self.width || y0 + h > self.height || w == 0 || h == 0 {
             return Err(Error::Internal(format!(
@@ -229,6 +296,17 @@ impl Orthophoto {
                 self.height
             )));
         }
+        match &self.warp {
+            None => Ok((self.read_file_window([x0, y0, w, h], step)?, None)),
+            Some(warp) => {
+                let (img, covered) = self.read_warped(warp, [x0, y0, w, h], step)?;
+                Ok((img, Some(covered)))
+            }
+        }
+    }
+
+    /// Pixels `[x0, x0 + w) × [y0, y0 + h)` of the file's own grid, reduced `step` times.
+    fn read_file_window(&self, [x0, y0, w, h]: [u32; 4], step: u32) -> Result<RgbImage> {
         if !self.tiff {
             let img = image::open(&self.path)
                 .map_err(|e| Error::input(&self.path, format!("cannot decode the image ({e})")))?
@@ -240,10 +318,41 @@ impl Orthophoto {
         }
         let mut acc = Reduction::new(w.div_ceil(step), h.div_ceil(step), step);
         let mut d = decoder(&self.path)?;
-        self.read_level(&mut d, self.width, [x0, y0, w, h], |x, y, c| {
+        self.read_level(&mut d, self.file_size()[0], [x0, y0, w, h], |x, y, c| {
             acc.add(x, y, c)
         })?;
         Ok(acc.finish())
+    }
+
+    /// A window of the region grid: each pixel the file's window (reduced `step` times)
+    /// sampled bilinearly where its centre maps to, and whether that falls in the file.
+    fn read_warped(&self, warp: &Warp, rect: [u32; 4], step: u32) -> Result<(RgbImage, Vec<bool>)> {
+        let s = warp.sample(&self.path, &self.grid(), rect, step)?;
+        let covered: Vec<bool> = (0..s.at.len()).map(|i| s.covered(i, &warp.image)).collect();
+        let mut out = RgbImage::new(s.width, s.height);
+        let Some(win) = s.image_window(&warp.image, f64::from(step)) else {
+            return Ok((out, covered));
+        };
+        let src = self.read_file_window(win, step)?;
+        let (sw, sh) = (f64::from(src.width()), f64::from(src.height()));
+        let st = f64::from(step);
+        for (i, p) in out.pixels_mut().enumerate() {
+            let [c, r] = s.at[i];
+            // The reduced window's pixel (a, b) covers file pixels from win + (a, b)·step.
+            let u = ((c - f64::from(win[0])) / st - 0.5).clamp(0.0, sw - 1.0);
+            let v = ((r - f64::from(win[1])) / st - 0.5).clamp(0.0, sh - 1.0);
+            let (a, b) = (u.floor() as u32, v.floor() as u32);
+            let (a1, b1) = ((a + 1).min(src.width() - 1), (b + 1).min(src.height() - 1));
+            let (fu, fv) = (u - f64::from(a), v - f64::from(b));
+            let q = |x: u32, y: u32| src.get_pixel(x, y).0.map(f64::from);
+            let (c00, c10, c01, c11) = (q(a, b), q(a1, b), q(a, b1), q(a1, b1));
+            p.0 = std::array::from_fn(|k| {
+                let top = c00[k] + (c10[k] - c00[k]) * fu;
+                let bottom = c01[k] + (c11[k] - c01[k]) * fu;
+                (top + (bottom - top) * fv).round() as u8
+            });
+        }
+        Ok((out, covered))
     }
 
     /// The coarsest overview whose pixels are at most `step` full-resolution pixels wide.
@@ -257,9 +366,10 @@ impl Orthophoto {
 
     /// An overview's pixel size in full-resolution pixels, along x and y.
     fn factor(&self, o: &Overview) -> [f64; 2] {
+        let [w, h] = self.file_size();
         [
-            f64::from(self.width) / f64::from(o.width),
-            f64::from(self.height) / f64::from(o.height),
+            f64::from(w) / f64::from(o.width),
+            f64::from(h) / f64::from(o.height),
         ]
     }
 
@@ -573,7 +683,8 @@ fn geotiff_georef(
             .map(|k| k[3])
     };
     let point = key(GT_RASTER_TYPE) == Some(PIXEL_IS_POINT);
-    let epsg = key(PROJECTED_CRS).filter(|&c| c != 0 && c != USER_DEFINED);
+    let code = |id| key(id).filter(|&c| c != 0 && c != USER_DEFINED);
+    let epsg = code(PROJECTED_CRS).or_else(|| code(GEOGRAPHIC_CRS));
     let scale = f64s(d, MODEL_PIXEL_SCALE)?;
     let tie = f64s(d, MODEL_TIEPOINT)?;
     let matrix = f64s(d, MODEL_TRANSFORMATION)?;
@@ -864,6 +975,130 @@ mod tests {
                     "{layout:?} step {step}"
                 );
             }
+        }
+    }
+
+    /// An image in EPSG:4326 read in Lambert-93: each covered pixel has the colour the file
+    /// has where PROJ maps its centre (a linear ramp, so bilinear sampling is exact to the
+    /// rounding), whole and reduced; the grid's corners beyond the turned footprint hold no
+    /// data, and no face over them takes the view.
+    #[test]
+    fn reprojected_images_sample_where_proj_maps_and_cover_their_footprint() {
+        use crate::mesh::Mesh;
+        use crate::texture::views::{candidates_covered, SelectOptions};
+        use tiling::crs::{Crs, CrsTransform};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("wgs84.tif");
+        let (w, h) = (400, 300);
+        let ramp = |x: u32, y: u32| [(x / 2) as u8, (y / 2) as u8, 77];
+        let geo = geotiff::Georef {
+            origin: [3.88, 43.62],
+            pixel: 2e-6,
+            epsg: None,
+        };
+        geotiff::write(&path, w, h, geotiff::Layout::Tiles(64), geo, ramp).unwrap();
+        let o = Orthophoto::open(&path, [0, 1, 2])
+            .unwrap()
+            .reproject("EPSG:4326", "EPSG:2154")
+            .unwrap();
+        // 2e-6° is 0.16 m east and 0.22 m north here: square pixels of the same area.
+        assert!(
+            (o.pixel[0] - (0.161 * 0.222f64).sqrt()).abs() < 0.005,
+            "{:?}",
+            o.pixel
+        );
+        let back = CrsTransform::new(
+            &Crs::parse("EPSG:2154").unwrap(),
+            &Crs::parse("EPSG:4326").unwrap(),
+        )
+        .unwrap();
+        for step in [1, 3] {
+            let (img, covered) = o
+                .read_window_covered(0, 0, o.width, o.height, step)
+                .unwrap();
+            let covered = covered.unwrap();
+            let n = covered.len();
+            let k = covered.iter().filter(|c| **c).count();
+            assert!(k < n && k > n * 9 / 10, "step {step}: {k} of {n} covered");
+            let mut worst = 0u8;
+            for (i, p) in img.pixels().enumerate() {
+                let (col, row) = ((i as u32) % img.width(), (i as u32) / img.width());
+                let cx = o.origin[0] + (f64::from(col * step) + 0.5 * f64::from(step)) * o.pixel[0];
+                let cy = o.origin[1] - (f64::from(row * step) + 0.5 * f64::from(step)) * o.pixel[1];
+                let (mut x, mut y, mut z) = ([cx], [cy], [0.0]);
+                back.transform(&mut x, &mut y, &mut z).unwrap();
+                let (c, r) = ((x[0] - 3.88) / 2e-6, (43.62 - y[0]) / 2e-6);
+                let inside = c >= 0.0 && r >= 0.0 && c < f64::from(w) && r < f64::from(h);
+                assert_eq!(covered[i], inside, "step {step} pixel {col},{row}");
+                // Away from the edges, where bilinear sampling clamps.
+                let margin = 1.0 + f64::from(step);
+                if c > margin
+                    && r > margin
+                    && c < f64::from(w) - margin
+                    && r < f64::from(h) - margin
+                {
+                    let want = [((c - 0.5) / 2.0), ((r - 0.5) / 2.0)];
+                    for (got, want) in p.0.iter().zip(want) {
+                        worst = worst.max((f64::from(*got) - want).abs().round() as u8);
+                    }
+                    assert_eq!(p.0[2], 77);
+                }
+            }
+            // The ramp steps by one every two pixels: within a step of it.
+            assert!(worst <= 1, "step {step}: off by {worst}");
+        }
+        // Faces of a flat mesh over the grid take the view only where it holds data.
+        let (img, covered) = o.read_window_covered(0, 0, o.width, o.height, 1).unwrap();
+        let view = o.view();
+        let cell = 4;
+        // Cells inside the grid (a corner on its far edge would project outside the image).
+        let (nx, ny) = ((o.width - 1) / cell, (o.height - 1) / cell);
+        let mut mesh = Mesh::default();
+        let mut want = Vec::new();
+        for j in 0..ny {
+            for i in 0..nx {
+                let corner = |di: u32, dj: u32| {
+                    [
+                        o.origin[0] + f64::from((i + di) * cell) * o.pixel[0] + 1e-3,
+                        o.origin[1] - f64::from((j + dj) * cell) * o.pixel[1] - 1e-3,
+                        30.0,
+                    ]
+                };
+                let b = mesh.vertices.len() as u32;
+                mesh.vertices
+                    .extend([corner(0, 0), corner(1, 0), corner(1, 1), corner(0, 1)]);
+                mesh.faces.extend([[b, b + 2, b + 1], [b, b + 3, b + 2]]);
+                let px = |di: u32, dj: u32| {
+                    let (x, y) = ((i + di) * cell, (j + dj) * cell);
+                    covered.as_ref().unwrap()[(y * img.width() + x) as usize]
+                };
+                want.push(px(0, 0) && px(1, 1) && px(1, 0));
+                want.push(px(0, 0) && px(0, 1) && px(1, 1));
+            }
+        }
+        let opts = SelectOptions {
+            occlusion: false,
+            ..SelectOptions::default()
+        };
+        let c = candidates_covered(
+            &mesh,
+            &Mesh::default(),
+            &[view],
+            std::slice::from_ref(&covered),
+            &opts,
+        );
+        let takes: Vec<bool> = c.iter().map(|c| !c.is_empty()).collect();
+        let (some, none) = (
+            takes.iter().filter(|t| **t).count(),
+            takes.iter().filter(|t| !**t).count(),
+        );
+        assert!(
+            some > 0 && none > 0,
+            "{some} faces take the view, {none} do not"
+        );
+        // A face takes the view exactly when its corners all hold data.
+        for (f, (t, w)) in takes.iter().zip(&want).enumerate() {
+            assert_eq!(t, w, "face {f}");
         }
     }
 

@@ -4,7 +4,7 @@
 
 use super::atlas::{bake_scaled, AtlasOptions, Textured};
 use super::levelling::{estimate_levels, Level, LevelOptions};
-use super::views::{best_view, candidates_among, smooth_choice, SelectOptions, View};
+use super::views::{best_view, candidates_covered, smooth_choice, Coverage, SelectOptions, View};
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
 use std::path::{Path, PathBuf};
@@ -79,19 +79,22 @@ pub struct Outcome {
     pub textured_faces: usize,
 }
 
-/// Textures `mesh` from `views` (`images` one per view), with `occluders` in the depth buffers;
-/// `gains` (empty: all 1) scale each view's texels per pixel ([`super::atlas::bake_scaled`]).
+/// Textures `mesh` from `views` (`images` one per view, `coverage` the pixels of each that hold
+/// data, empty: all), with `occluders` in the depth buffers; `gains` (empty: all 1) scale each
+/// view's texels per pixel ([`super::atlas::bake_scaled`]).
+#[allow(clippy::too_many_arguments)]
 pub fn texture_faces(
     mesh: &Mesh,
     occluders: &Mesh,
     views: &[View],
     images: &[image::RgbImage],
+    coverage: &[Coverage],
     levels: Levels,
     gains: &[f64],
     method: &Method,
 ) -> Outcome {
     let opts = SelectOptions::default();
-    let cands = candidates_among(mesh, occluders, views, &opts);
+    let cands = candidates_covered(mesh, occluders, views, coverage, &opts);
     let mut choice: Vec<Option<u32>> = cands.iter().map(|c| best_view(c)).collect();
     if method.smooth > 0.0 {
         choice = smooth_choice(mesh, &cands, &choice, method.smooth, 8);

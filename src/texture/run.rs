@@ -95,6 +95,7 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
         &Mesh::default(),
         &views,
         &images,
+        &[],
         if job.level {
             Levels::Estimate
         } else {

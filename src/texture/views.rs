@@ -152,6 +152,22 @@ pub fn candidates_among(
     views: &[View],
     opts: &SelectOptions,
 ) -> Vec<Vec<(u32, f64)>> {
+    candidates_covered(mesh, occluders, views, &[], opts)
+}
+
+/// Which pixels of a view's image hold data (row-major over the camera's width × height;
+/// `None`: all), e.g. a reprojected orthophoto's footprint.
+pub type Coverage = Option<Vec<bool>>;
+
+/// [`candidates_among`] where a face takes a view only if its corners fall on pixels that
+/// hold data (`coverage`, one per view; empty or `None`: all do).
+pub fn candidates_covered(
+    mesh: &Mesh,
+    occluders: &Mesh,
+    views: &[View],
+    coverage: &[Coverage],
+    opts: &SelectOptions,
+) -> Vec<Vec<(u32, f64)>> {
     let buffers: Vec<Option<DepthBuffer>> = views
         .par_iter()
         .map(|v| {
@@ -189,6 +205,16 @@ pub fn candidates_among(
                 };
                 if !uv.iter().all(inside) {
                     continue;
+                }
+                if let Some(Some(c)) = coverage.get(vi) {
+                    let (w, h) = (v.camera.width, v.camera.height);
+                    let has_data = |q: &[f64; 2]| {
+                        let (x, y) = ((q[0] as u32).min(w - 1), (q[1] as u32).min(h - 1));
+                        c[(y * w + x) as usize]
+                    };
+                    if !uv.iter().all(has_data) {
+                        continue;
+                    }
                 }
                 if let Some(buf) = &buffers[vi] {
                     let zc = v.pose.to_camera(g)[2];
