@@ -7,7 +7,9 @@
 //! the *other* rule: in a classified source, a point is on the surface where it is a single or
 //! last return and its neighbourhood is a plane (an unclassified roof or low wall), and clutter
 //! otherwise (AHN's class 1 holds trees, cars and street furniture). An unclassified source
-//! (an MVS cloud) keeps all its points.
+//! (an MVS cloud) keeps all its points. With an infrared orthophoto (`[texture] infrared`),
+//! such a point whose NDVI reaches `vegetation_ndvi` is vegetation first, in any source: on
+//! the real Montpellier tile IGN's vegetation has a median NDVI of 0.2 and its buildings −0.1.
 
 use crate::config::{ClassesSection, Region};
 use crate::normals::PointTree;
@@ -45,11 +47,13 @@ pub enum Other {
 }
 
 /// The validated `[classes]` section.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ClassPolicy {
     roles: Vec<Role>,
     /// The rule for codes in no list.
     pub other: Other,
+    /// Under [`Other::Planar`], points in no list with at least this NDVI are vegetation.
+    vegetation_ndvi: f32,
 }
 
 impl Default for ClassPolicy {
@@ -115,7 +119,27 @@ impl ClassPolicy {
                 ))
             }
         };
-        Ok(ClassPolicy { roles, other })
+        let t = *s.vegetation_ndvi.get_ref();
+        if !(-1.0..=1.0).contains(&t) {
+            return Err(error(
+                s.vegetation_ndvi.span(),
+                format!("[classes] vegetation_ndvi = {t}: give an NDVI from -1 to 1 (e.g. 0.1)"),
+            ));
+        }
+        Ok(ClassPolicy {
+            roles,
+            other,
+            vegetation_ndvi: t as f32,
+        })
+    }
+
+    /// Whether a point of class `class` with NDVI code `ndvi` ([`tiling::chunk::ndvi_code`])
+    /// is vegetation by its NDVI: a code in no list, the `"planar"` rule, an NDVI known and at
+    /// least `vegetation_ndvi`.
+    pub fn vegetated(&self, class: u8, ndvi: u8) -> bool {
+        self.role(class) == Role::Other
+            && self.other == Other::Planar
+            && tiling::chunk::ndvi_value(ndvi).is_some_and(|v| v >= self.vegetation_ndvi)
     }
 
     /// The role of class `c`.
@@ -142,11 +166,12 @@ impl ClassPolicy {
     pub fn digest_text(&self) -> String {
         let list = |r: Role| -> Vec<u8> { (0..=255u8).filter(|&c| self.role(c) == r).collect() };
         format!(
-            "classes {RULE_VERSION} surface {:?} vegetation {:?} noise {:?} other {:?}",
+            "classes {RULE_VERSION} surface {:?} vegetation {:?} noise {:?} other {:?} ndvi {}",
             list(Role::Surface),
             list(Role::Vegetation),
             list(Role::Noise),
-            self.other
+            self.other,
+            self.vegetation_ndvi
         )
     }
 }
@@ -169,6 +194,8 @@ pub struct Tagged {
     pub returns: u8,
     /// Whether its source is classified (see [`ClassPolicy::classified`]).
     pub classified: bool,
+    /// NDVI code ([`tiling::chunk::ndvi_code`]; 0 unknown).
+    pub ndvi: u8,
 }
 
 /// Which points the surface is meshed from. `points` are the tile's points (any frame in
@@ -191,6 +218,7 @@ pub fn surface_mask(
             (Role::Vegetation | Role::Noise, _) => Some(false),
             (Role::Other, Other::Surface) => Some(true),
             (Role::Other, Other::Drop) => Some(false),
+            (Role::Other, Other::Planar) if policy.vegetated(t.class, t.ndvi) => Some(false),
             (Role::Other, Other::Planar) if !t.classified => Some(true),
             (Role::Other, Other::Planar) => (!is_last_return(t.returns)).then_some(false),
         })
@@ -340,6 +368,7 @@ impl SurfaceRule {
                     .get(r.source as usize)
                     .copied()
                     .unwrap_or(true),
+                ndvi: r.ndvi,
             })
             .collect();
         surface_mask(&points, &tags, &self.policy, self.k, self.tolerance)
@@ -356,6 +385,7 @@ mod tests {
             class,
             returns: 0x11,
             classified: true,
+            ndvi: 0,
         }
     }
 
@@ -440,9 +470,69 @@ mod tests {
             class: 2,
             returns: 0x21,
             classified: true,
+            ndvi: 0,
         };
         assert!(surface_mask(&points[..1], &[first], &p, 16, 0.25)[0]);
         assert!(!is_last_return(0x21));
         assert!(is_last_return(0x22) && is_last_return(0));
+    }
+
+    /// NDVI decides codes in no list first: a flat lawn or hedge top of class 1 with a green
+    /// NDVI is vegetation even though it is planar, in a classified source and in an
+    /// unclassified one; a roof's low NDVI leaves the planar rule to keep it; listed classes
+    /// and the `surface`/`drop` rules ignore NDVI; codes round-trip.
+    #[test]
+    fn green_points_in_no_list_are_vegetation() {
+        use tiling::chunk::{ndvi_code, ndvi_value};
+        for v in [-1.0f32, -0.12, 0.0, 0.1, 0.24, 1.0] {
+            let c = ndvi_code(v);
+            assert!(c >= 1);
+            assert!(
+                (ndvi_value(c).unwrap() - v).abs() <= 0.5 / 127.0 + 1e-6,
+                "{v}"
+            );
+        }
+        assert_eq!(ndvi_value(0), None);
+        let points: Vec<[f32; 3]> = (0..400)
+            .map(|i| {
+                [
+                    (i % 20) as f32 * 0.2,
+                    (i / 20) as f32 * 0.2,
+                    5.0 + (i * 7 % 5) as f32 * 0.01,
+                ]
+            })
+            .collect();
+        let p = ClassPolicy::default();
+        for classified in [true, false] {
+            let with = |ndvi: f32, class: u8| {
+                let t = Tagged {
+                    classified,
+                    ndvi: ndvi_code(ndvi),
+                    ..tag(class)
+                };
+                surface_mask(&points, &vec![t; points.len()], &p, 16, 0.25)
+            };
+            assert!(
+                with(0.3, 1).iter().all(|k| !k),
+                "green plane, classified {classified}"
+            );
+            let roof = with(-0.12, 1).iter().filter(|k| **k).count();
+            assert!(
+                roof >= 380,
+                "roof, classified {classified}: {roof} of 400 kept"
+            );
+            assert!(with(0.3, 2).iter().all(|k| *k), "lawn of class 2");
+        }
+        assert!(p.vegetated(1, ndvi_code(0.1)) && !p.vegetated(1, ndvi_code(0.08)));
+        assert!(!p.vegetated(1, 0) && !p.vegetated(6, ndvi_code(0.5)));
+        let mut s = ClassesSection {
+            other: Spanned::new(0..0, "surface".into()),
+            ..ClassesSection::default()
+        };
+        let surface = ClassPolicy::from_section(&s, |_, m| crate::Error::Internal(m)).unwrap();
+        assert!(!surface.vegetated(1, ndvi_code(0.5)));
+        s.vegetation_ndvi = Spanned::new(0..0, 1.5);
+        let e = ClassPolicy::from_section(&s, |_, m| crate::Error::Internal(m)).unwrap_err();
+        assert!(e.to_string().contains("vegetation_ndvi"), "{e}");
     }
 }

@@ -60,6 +60,9 @@ pub struct Plan {
     /// Orthophotos that colour the points that have no colour as they are ingested (`[texture]
     /// colour_points`); empty: none.
     pub colour_from: Vec<crate::texture::orthophoto::Orthophoto>,
+    /// Infrared orthophotos (bands near infrared, red, red) that give every point its NDVI as
+    /// it is ingested (`[texture] infrared`); empty: none.
+    pub ndvi_from: Vec<crate::texture::orthophoto::Orthophoto>,
 }
 
 impl Plan {
@@ -165,6 +168,9 @@ impl Plan {
             }
             _ => Vec::new(),
         };
+        let b = shape.bounds();
+        let ndvi_from =
+            crate::texture::nodes::read_infrared(region, [b.min[0], b.min[1], b.max[0], b.max[1]])?;
         Ok(Plan {
             name: r.name.clone(),
             region_path: region.path.clone(),
@@ -183,6 +189,7 @@ impl Plan {
             out_dir: region.output_dir(),
             classes: crate::classes::ClassPolicy::from_region(region)?,
             colour_from,
+            ndvi_from,
         })
     }
 
@@ -333,12 +340,13 @@ impl Plan {
     /// Each source file's content digest, in source order, cached in
     /// `<store>/source-digests.json` ([`cached_digests`]).
     pub fn source_digests(&self) -> Result<Vec<String>> {
-        // The colouring orthophotos after the sources.
+        // The colouring orthophotos, then the infrared ones, after the sources.
         let paths: Vec<&Path> = self
             .sources
             .iter()
             .map(|s| s.path.as_path())
             .chain(self.colour_from.iter().map(|o| o.path.as_path()))
+            .chain(self.ndvi_from.iter().map(|o| o.path.as_path()))
             .collect();
         let cache = self.store_dir().join("source-digests.json");
         cached_digests(&paths, &cache, self.store_dir().is_dir())
@@ -378,9 +386,17 @@ impl Plan {
         }
         let rest = digests.get(self.sources.len()..).unwrap_or(&[]);
         let dir = self.region_path.parent().unwrap_or(Path::new(""));
-        for (o, f) in self.colour_from.iter().zip(rest) {
+        let kinds = std::iter::repeat_n("colour", self.colour_from.len())
+            .chain(std::iter::repeat_n("ndvi", self.ndvi_from.len()));
+        for ((o, f), kind) in self
+            .colour_from
+            .iter()
+            .chain(&self.ndvi_from)
+            .zip(rest)
+            .zip(kinds)
+        {
             let rel = o.path.strip_prefix(dir).unwrap_or(&o.path);
-            h.update(format!("\ncolour {} {} {f}", rel.display(), o.describe()).as_bytes());
+            h.update(format!("\n{kind} {} {} {f}", rel.display(), o.describe()).as_bytes());
         }
         h.finalize().to_hex()[..32].to_string()
     }

@@ -68,6 +68,11 @@ pub struct ClassesSection {
     /// surface) or `"drop"` (all withheld).
     #[serde(default = "default_other_classes")]
     pub other: Spanned<String>,
+    /// With `[texture] infrared`: a point of a code in no list whose NDVI is at least this is
+    /// vegetation under the `"planar"` rule (the vegetation layer's, never the surface's).
+    /// Default 0.1.
+    #[serde(default = "default_vegetation_ndvi")]
+    pub vegetation_ndvi: Spanned<f64>,
 }
 
 impl Default for ClassesSection {
@@ -77,6 +82,7 @@ impl Default for ClassesSection {
             vegetation: default_vegetation_classes(),
             noise: default_noise_classes(),
             other: default_other_classes(),
+            vegetation_ndvi: default_vegetation_ndvi(),
         }
     }
 }
@@ -95,6 +101,10 @@ fn default_noise_classes() -> Spanned<Vec<Spanned<i64>>> {
 }
 fn default_other_classes() -> Spanned<String> {
     Spanned::new(0..0, "planar".to_string())
+}
+
+fn default_vegetation_ndvi() -> Spanned<f64> {
+    Spanned::new(0..0, 0.1)
 }
 
 /// `[texture]`: photo texture for every tile and LOD node from posed images (a COLMAP text
@@ -123,6 +133,13 @@ pub struct TextureSection {
     /// The orthophotos' bands (1-based) that give red, green and blue. Default `[1, 2, 3]`
     /// (a grey image: its one band for all three).
     pub orthophoto_bands: Option<Spanned<Vec<u16>>>,
+    /// Infrared orthophotos (a glob, georeferenced as `orthophotos`; IGN's IRC, or a CIR/NRG
+    /// image): ingest gives every point the NDVI of the pixel under it, which the class rule
+    /// uses (`[classes] vegetation_ndvi`). Not a texture source.
+    pub infrared: Option<Spanned<String>>,
+    /// The infrared images' bands (1-based) that give near infrared and red. Default `[1, 2]`
+    /// (IRC: infrared, red, green).
+    pub infrared_bands: Option<Spanned<Vec<u16>>>,
     /// Colour the points that have no colour (none, or all-zero RGB) from the orthophotos as
     /// they are ingested, so faces no image textures (walls) take the colour there. Default
     /// false.

@@ -529,6 +529,9 @@ fn read_unit(job: &Job, u: &Unit, bins: &mut Bins) -> Result<Counts> {
         if !plan.colour_from.is_empty() {
             super::colour::colour_points(&plan.colour_from, &mut batch, n)?;
         }
+        if !plan.ndvi_from.is_empty() {
+            super::colour::ndvi_points(&plan.ndvi_from, &mut batch, n)?;
+        }
         for k in 0..n {
             let (x, y, z) = (batch.x[k], batch.y[k], batch.z[k]);
             let a = batch.attrs[k];

@@ -105,7 +105,8 @@ pub(super) fn make_trees(
         .filter(|(r, &m)| {
             !m && match plan.classes.role(r.class) {
                 Role::Vegetation => true,
-                Role::Other => rule.classifies(r.source),
+                // Clutter of a classified source, or green by its NDVI in any source.
+                Role::Other => rule.classifies(r.source) || plan.classes.vegetated(r.class, r.ndvi),
                 Role::Surface | Role::Noise => false,
             }
         })

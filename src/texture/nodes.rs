@@ -464,8 +464,9 @@ impl NodeTexturer {
     }
 }
 
-/// The region's `[texture] orthophotos`, opened and checked: in the region's CRS, and
-/// overlapping its extent `region_box` (`[x0, y0, x1, y1]`). Empty without the key.
+/// The region's `[texture] orthophotos`, opened and checked: in the region's CRS (or
+/// reprojected to it), and overlapping its extent `region_box` (`[x0, y0, x1, y1]`). Empty
+/// without the key.
 pub fn read_orthophotos(region: &Region, region_box: [f64; 4]) -> Result<Vec<Orthophoto>> {
     let Some(t) = &region.file.texture else {
         return Ok(Vec::new());
@@ -486,6 +487,43 @@ pub fn read_orthophotos(region: &Region, region_box: [f64; 4]) -> Result<Vec<Ort
             }
         },
     };
+    open_georeferenced(region, glob, bands, region_box)
+}
+
+/// The region's `[texture] infrared` images, opened as [`read_orthophotos`] with bands near
+/// infrared, red, red (`infrared_bands`). Empty without the key.
+pub fn read_infrared(region: &Region, region_box: [f64; 4]) -> Result<Vec<Orthophoto>> {
+    let Some(t) = &region.file.texture else {
+        return Ok(Vec::new());
+    };
+    let Some(glob) = &t.infrared else {
+        return Ok(Vec::new());
+    };
+    let bands = match &t.infrared_bands {
+        None => [0, 1, 1],
+        Some(b) => match b.get_ref()[..] {
+            [nir, red] if nir >= 1 && red >= 1 => [nir, red, red].map(|x| usize::from(x - 1)),
+            _ => {
+                return Err(region.error_at(
+                    b,
+                    "[texture] infrared_bands: give two band numbers from 1, for near \
+                     infrared and red (e.g. [1, 2] for IRC)",
+                ))
+            }
+        },
+    };
+    open_georeferenced(region, glob, bands, region_box)
+}
+
+/// The images `glob` matches, opened with `bands`, each in the region's CRS or reprojected
+/// to it (`[texture] orthophoto_crs`, else its GeoTIFF key), and overlapping `region_box`.
+fn open_georeferenced(
+    region: &Region,
+    glob: &toml::Spanned<String>,
+    bands: [usize; 3],
+    region_box: [f64; 4],
+) -> Result<Vec<Orthophoto>> {
+    let t = region.file.texture.as_ref().expect("[texture]");
     let region_crs = region.file.region.crs.get_ref();
     let given_crs = match &t.orthophoto_crs {
         None => None,

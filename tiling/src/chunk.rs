@@ -54,8 +54,19 @@ pub struct PointRecord {
     pub returns: u8,
     /// [`FLAG_HAS_NORMAL`] | [`FLAG_HAS_RGB`].
     pub flags: u8,
-    /// Zero.
-    pub reserved: u8,
+    /// NDVI from an infrared orthophoto (`[texture] infrared`): 0 unknown, else
+    /// 1 + round((NDVI + 1) · 127), so 1–255 span −1…1 ([`ndvi_code`], [`ndvi_value`]).
+    pub ndvi: u8,
+}
+
+/// [`PointRecord::ndvi`]'s code of an NDVI in −1…1 (never 0, "unknown").
+pub fn ndvi_code(ndvi: f32) -> u8 {
+    (1.0 + ((ndvi.clamp(-1.0, 1.0) + 1.0) * 127.0).round()) as u8
+}
+
+/// The NDVI a [`PointRecord::ndvi`] code stands for; `None` for 0 (unknown).
+pub fn ndvi_value(code: u8) -> Option<f32> {
+    (code != 0).then(|| f32::from(code - 1) / 127.0 - 1.0)
 }
 
 /// The fixed header at the start of every chunk file.
