@@ -443,6 +443,8 @@ impl Orthophoto {
     ) -> Result<()> {
         let path = &self.path;
         let samples = samples_per_pixel(d, path)?;
+        // JPEG-compressed TIFFs (GDAL's PHOTOMETRIC=YCBCR) decode to YCbCr.
+        let ycbcr = matches!(d.colortype(), Ok(tiff::ColorType::YCbCr(_)));
         let (cw, ch) = d.chunk_dimensions();
         let across = match d.get_chunk_type() {
             ChunkType::Strip => 1,
@@ -460,7 +462,13 @@ impl Orthophoto {
                 for y in oy.max(y0)..(oy + dh).min(y0 + h) {
                     for x in ox.max(x0)..(ox + dw).min(x0 + w) {
                         let at = (y - oy) as usize * row_samples + (x - ox) as usize * samples;
-                        put(x - x0, y - y0, self.bands.map(|b| sample8(&data, at + b)));
+                        let c = if ycbcr {
+                            let rgb = ycbcr_to_rgb([0, 1, 2].map(|k| sample8(&data, at + k)));
+                            self.bands.map(|b| rgb[b])
+                        } else {
+                            self.bands.map(|b| sample8(&data, at + b))
+                        };
+                        put(x - x0, y - y0, c);
                     }
                 }
             }
@@ -563,7 +571,7 @@ fn samples_per_pixel(d: &mut Decoder<BufReader<File>>, path: &Path) -> Result<us
     let (n, bits) = match ct {
         C::Gray(b) => (1, b),
         C::GrayA(b) => (2, b),
-        C::RGB(b) => (3, b),
+        C::RGB(b) | C::YCbCr(b) => (3, b),
         C::RGBA(b) => (4, b),
         C::Multiband {
             bit_depth,
@@ -809,6 +817,17 @@ fn chunk_len(d: &DecodingResult) -> usize {
         DecodingResult::U16(v) => v.len(),
         _ => 0,
     }
+}
+
+/// JFIF's full-range YCbCr (ITU-T T.871 §7) as RGB.
+fn ycbcr_to_rgb([y, cb, cr]: [u8; 3]) -> [u8; 3] {
+    let (y, cb, cr) = (f64::from(y), f64::from(cb) - 128.0, f64::from(cr) - 128.0);
+    [
+        y + 1.402 * cr,
+        y - 0.344_136 * cb - 0.714_136 * cr,
+        y + 1.772 * cb,
+    ]
+    .map(|v| v.round().clamp(0.0, 255.0) as u8)
 }
 
 /// Sample `i` as 8 bits.
@@ -1132,6 +1151,52 @@ mod tests {
             let got = o.read_window(13, 9, 50, 40, 1).unwrap();
             assert!(got == reduce_crop(&full, [13, 9, 50, 40], 1), "{name}");
         }
+    }
+
+    /// A JPEG-compressed tiled GeoTIFF in YCbCr (GDAL's `COMPRESS=JPEG PHOTOMETRIC=YCBCR`,
+    /// the usual coding of large orthophotos and COGs) reads as RGB: a smooth image comes back
+    /// within the JPEG's loss, and pure red, green and blue squares keep their colour.
+    #[test]
+    fn jpeg_ycbcr_tiffs_read_as_rgb() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("jpeg.tif");
+        let (w, h) = (150, 100);
+        let px = |x: u32, y: u32| match (x / 50, y / 50) {
+            (0, 1) => [255, 0, 0],
+            (1, 1) => [0, 255, 0],
+            (2, 1) => [0, 0, 255],
+            _ => [(x + 40) as u8, (2 * y + 20) as u8, (220 - x) as u8],
+        };
+        geotiff::write_jpeg_tiles(&path, w, h, 32, GEO, 95, px).unwrap();
+        let o = Orthophoto::open(&path, [0, 1, 2]).unwrap();
+        let img = o.read_window(0, 0, w, h, 1).unwrap();
+        let want = RgbImage::from_fn(w, h, |x, y| image::Rgb(px(x, y)));
+        let err = |x0: u32, y0: u32, x1: u32, y1: u32| {
+            let mut worst = 0u8;
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    for k in 0..3 {
+                        worst = worst.max(img.get_pixel(x, y)[k].abs_diff(want.get_pixel(x, y)[k]));
+                    }
+                }
+            }
+            worst
+        };
+        // The smooth half, away from the colour squares' edges.
+        assert!(
+            err(0, 0, w, 45) <= 8,
+            "smooth part off by {}",
+            err(0, 0, w, 45)
+        );
+        for (i, c) in [[255, 0, 0], [0, 255, 0], [0, 0, 255]].iter().enumerate() {
+            let p = img.get_pixel(i as u32 * 50 + 25, 75).0;
+            for k in 0..3 {
+                assert!(p[k].abs_diff(c[k]) <= 12, "square {i}: {p:?}");
+            }
+        }
+        // Reduced windows too.
+        let r = o.read_window(0, 0, w, h, 5).unwrap();
+        assert!(r.get_pixel(5, 15).0[0] > 230 && r.get_pixel(5, 15).0[1] < 25);
     }
 
     /// The orthophoto's camera puts a world point at its pixel: the centre of pixel (i, j) at

@@ -88,7 +88,12 @@ pub fn write_with_overviews(
                     .collect();
                 let start = starts.get(i).copied().unwrap_or(0);
                 let next = starts.get(i + 1).copied().unwrap_or(0) as u32;
-                ifd(start, w, h, layout, k > 1, geo, &offsets, &counts, next)
+                let kind = Kind {
+                    compression: 1,
+                    photometric: 2,
+                    overview: k > 1,
+                };
+                ifd(start, w, h, layout, kind, geo, &offsets, &counts, next)
             })
             .collect()
     };
@@ -142,15 +147,86 @@ pub fn write_with_overviews(
     f.flush()
 }
 
-/// One image file directory at byte `start`, its long values after its entries; an
-/// `overview` has no georeferencing and `NewSubfileType` 1 (reduced resolution).
+/// How an image's pixels are coded.
+#[derive(Clone, Copy)]
+struct Kind {
+    /// TIFF `Compression` (1 none, 7 JPEG).
+    compression: u16,
+    /// TIFF `PhotometricInterpretation` (2 RGB, 6 YCbCr).
+    photometric: u16,
+    /// A reduced-resolution image: no georeferencing, `NewSubfileType` 1.
+    overview: bool,
+}
+
+/// Writes a `width` × `height` GeoTIFF in JPEG-compressed tiles of `side` px (each a whole
+/// JFIF stream of quality `quality`, so YCbCr with chroma subsampled, `Photometric` 6, as GDAL
+/// writes `COMPRESS=JPEG PHOTOMETRIC=YCBCR`) whose pixel (x, y) is `px(x, y)`.
+pub fn write_jpeg_tiles(
+    path: &Path,
+    width: u32,
+    height: u32,
+    side: u32,
+    geo: Georef,
+    quality: u8,
+    px: impl Fn(u32, u32) -> [u8; 3],
+) -> std::io::Result<()> {
+    let mut tiles = Vec::new();
+    for ty in 0..height.div_ceil(side) {
+        for tx in 0..width.div_ceil(side) {
+            let tile = image::RgbImage::from_fn(side, side, |x, y| {
+                let (x, y) = (
+                    (tx * side + x).min(width - 1),
+                    (ty * side + y).min(height - 1),
+                );
+                image::Rgb(px(x, y))
+            });
+            let mut bytes = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, quality)
+                .encode_image(&tile)
+                .map_err(std::io::Error::other)?;
+            if bytes.len() % 2 == 1 {
+                bytes.push(0);
+            }
+            tiles.push(bytes);
+        }
+    }
+    let counts: Vec<u32> = tiles.iter().map(|t| t.len() as u32).collect();
+    let kind = Kind {
+        compression: 7,
+        photometric: 6,
+        overview: false,
+    };
+    let layout = Layout::Tiles(side);
+    let size = ifd(0, width, height, layout, kind, geo, &counts, &counts, 0).len() as u64;
+    let mut at = 8 + size;
+    let offsets: Vec<u32> = counts
+        .iter()
+        .map(|&c| {
+            let o = at as u32;
+            at += u64::from(c);
+            o
+        })
+        .collect();
+    let mut f = BufWriter::new(std::fs::File::create(path)?);
+    f.write_all(b"II*\0")?;
+    f.write_all(&8u32.to_le_bytes())?;
+    f.write_all(&ifd(
+        8, width, height, layout, kind, geo, &offsets, &counts, 0,
+    ))?;
+    for t in &tiles {
+        f.write_all(t)?;
+    }
+    f.flush()
+}
+
+/// One image file directory at byte `start`, its long values after its entries.
 #[allow(clippy::too_many_arguments)]
 fn ifd(
     start: u64,
     width: u32,
     height: u32,
     layout: Layout,
-    overview: bool,
+    kind: Kind,
     geo: Georef,
     offsets: &[u32],
     counts: &[u32],
@@ -171,8 +247,8 @@ fn ifd(
         (256, LONG, 1, V::Inline(width)),
         (257, LONG, 1, V::Inline(height)),
         (258, SHORT, 3, V::Bytes(shorts(&[8, 8, 8]))),
-        (259, SHORT, 1, V::Inline(1)),
-        (262, SHORT, 1, V::Inline(2)),
+        (259, SHORT, 1, V::Inline(u32::from(kind.compression))),
+        (262, SHORT, 1, V::Inline(u32::from(kind.photometric))),
         (277, SHORT, 1, V::Inline(3)),
         (284, SHORT, 1, V::Inline(1)),
     ];
@@ -197,7 +273,7 @@ fn ifd(
             entries.push((325, LONG, n, list(counts)));
         }
     }
-    if overview {
+    if kind.overview {
         entries.push((254, LONG, 1, V::Inline(1)));
     } else {
         entries.push((
