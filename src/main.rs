@@ -199,15 +199,20 @@ struct TextureArgs {
     #[arg(long, value_name = "MESH")]
     mesh: PathBuf,
     /// Folder of the COLMAP text model (cameras.txt, images.txt, points3D.txt).
-    #[arg(long, value_name = "DIR", required_unless_present = "cameras")]
+    #[arg(long, value_name = "DIR", required_unless_present_any = ["cameras", "orthophoto"])]
     model: Option<PathBuf>,
     /// Instead of --model: a JSON or CSV file of cameras (projection matrices, or intrinsics
     /// with position and omega/phi/kappa); see the README.
     #[arg(long, value_name = "FILE", conflicts_with = "model")]
     cameras: Option<PathBuf>,
-    /// Folder the model's image names are relative to (PNG, JPEG or TIFF).
+    /// Folder the model's image names are relative to (PNG, JPEG or TIFF); required with
+    /// --model or --cameras.
     #[arg(long, value_name = "DIR")]
-    images: PathBuf,
+    images: Option<PathBuf>,
+    /// An orthophoto in the mesh's frame (GeoTIFF, or an image with a world file), a camera
+    /// looking straight down; repeat for several, alone or with --model/--cameras.
+    #[arg(long, value_name = "IMAGE")]
+    orthophoto: Vec<PathBuf>,
     /// Output GLB.
     #[arg(long, value_name = "GLB")]
     out: PathBuf,
@@ -449,14 +454,22 @@ fn run(cli: &Cli) -> Result<(), Error> {
                     ))
                 }
             };
+            use citytile::texture::pipeline::CameraSource;
+            let cameras = match (&a.model, &a.cameras) {
+                (Some(m), _) => Some(CameraSource::Colmap(m.clone())),
+                (None, Some(f)) => Some(CameraSource::File(f.clone())),
+                (None, None) => None,
+            };
+            if cameras.is_some() && a.images.is_none() {
+                return Err(Error::Input(
+                    "--images: give the folder the cameras' image names are relative to".into(),
+                ));
+            }
             let job = citytile::texture::run::TextureJob {
                 mesh: a.mesh.clone(),
-                cameras: match (&a.model, &a.cameras) {
-                    (Some(m), _) => citytile::texture::pipeline::CameraSource::Colmap(m.clone()),
-                    (None, Some(f)) => citytile::texture::pipeline::CameraSource::File(f.clone()),
-                    (None, None) => unreachable!("clap requires --model or --cameras"),
-                },
-                images: a.images.clone(),
+                cameras,
+                images: a.images.clone().unwrap_or_default(),
+                orthophotos: a.orthophoto.clone(),
                 out: a.out.clone(),
                 views: a.views,
                 smooth: a.smooth,

@@ -368,6 +368,108 @@ fn citytile_cmd(dir: &Path, args: &[&str]) -> std::process::Output {
         .unwrap()
 }
 
+/// `citytile texture --orthophoto`: an orthophoto of the exact scene (0.2 m GeoTIFF) alone
+/// textures the mesh, and seen straight down through its camera the GLB gives it back; with the
+/// COLMAP model too, the photographs and the orthophoto are all views (the orthophoto last);
+/// one that misses the mesh is a clear error naming it. Measured 2026-12-21: 27.70 dB from
+/// above (the walls, which take no orthophoto, show the height tint without `--cloud`: the
+/// build, whose walls take the points' colours, gives 33.1 dB).
+#[test]
+fn texture_command_takes_orthophotos() {
+    use citytile::texture::orthophoto::Orthophoto;
+    let s = scene();
+    let dir = tempfile::tempdir().unwrap();
+    write_inputs(dir.path(), s);
+    let ortho = texture_scene::orthophoto(&s.exact, 0.2);
+    common::write_geotiff(
+        &dir.path().join("ortho.tif"),
+        &ortho,
+        [-50.0, 50.0],
+        0.2,
+        None,
+    );
+    let args = [
+        "--json",
+        "texture",
+        "--mesh",
+        "mesh.ply",
+        "--orthophoto",
+        "ortho.tif",
+        "--out",
+        "ortho.glb",
+    ];
+    let out = citytile_cmd(dir.path(), &args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = &v["summary"];
+    assert_eq!(r["views"], serde_json::json!(["ortho.tif"]), "{r}");
+    // Walls are edge-on from above; roofs and ground are most of the faces.
+    let textured = r["textured_faces"].as_u64().unwrap() as f64;
+    assert!(textured > 0.5 * s.mesh.faces.len() as f64, "{r}");
+    validate(&dir.path().join("ortho.glb"));
+    let g = common::read_glb(&dir.path().join("ortho.glb"), [0.0; 3]);
+    let view = Orthophoto::open(&dir.path().join("ortho.tif"), [0, 1, 2])
+        .unwrap()
+        .view();
+    let (img, shown) = common::render_textured(&[&g], &view);
+    let from_above = psnr(&ortho, &img, &shown);
+    let art = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts");
+    std::fs::create_dir_all(&art).unwrap();
+    img.save(art.join("texture-command-ortho-from-above.png"))
+        .unwrap();
+    eprintln!("texture --orthophoto, from above against the orthophoto: {from_above:.2} dB");
+    assert!(from_above > 26.5, "from above {from_above:.2} dB");
+
+    let mut both = vec![
+        "--json", "texture", "--mesh", "mesh.ply", "--model", "sparse",
+    ];
+    both.extend([
+        "--images",
+        "images",
+        "--orthophoto",
+        "ortho.tif",
+        "--out",
+        "both.glb",
+    ]);
+    let out = citytile_cmd(dir.path(), &both);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let views = v["summary"]["views"].as_array().unwrap();
+    assert_eq!(views.len(), 9);
+    assert_eq!(views[8], "ortho.tif");
+
+    common::write_geotiff(
+        &dir.path().join("far.tif"),
+        &ortho,
+        [5000.0, 50.0],
+        0.2,
+        None,
+    );
+    let far = [
+        "texture",
+        "--mesh",
+        "mesh.ply",
+        "--orthophoto",
+        "far.tif",
+        "--out",
+        "far.glb",
+    ];
+    let e = common::bad_input(dir.path(), &far);
+    assert!(
+        e.contains("far.tif") && e.contains("misses the mesh"),
+        "{e}"
+    );
+    assert!(!dir.path().join("far.glb").exists());
+}
+
 /// `citytile texture` on files: the COLMAP model and images (PNG and JPEG) in, a textured GLB
 /// out that passes the validator, the same bytes on a second run; `--views 4` picks four evenly
 /// spaced views; a missing or wrongly sized image is a clear error naming the file, and leaves

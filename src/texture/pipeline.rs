@@ -63,6 +63,9 @@ pub struct Method {
 pub enum Levels<'a> {
     /// Estimate from the faces of this mesh that several views see.
     Estimate,
+    /// Estimate among the first this many views only (photographs); the rest (orthophotos)
+    /// keep identity levels.
+    EstimateAmong(usize),
     /// One per view.
     Given(&'a [Level]),
     /// Identity.
@@ -101,6 +104,26 @@ pub fn texture_faces(
     }
     let levels = match levels {
         Levels::Estimate => estimate_levels(mesh, views, images, &cands, &LevelOptions::default()),
+        Levels::EstimateAmong(n) => {
+            let among: Vec<Vec<(u32, f64)>> = cands
+                .iter()
+                .map(|c| {
+                    c.iter()
+                        .copied()
+                        .filter(|&(v, _)| (v as usize) < n)
+                        .collect()
+                })
+                .collect();
+            let mut l = estimate_levels(
+                mesh,
+                &views[..n],
+                &images[..n],
+                &among,
+                &LevelOptions::default(),
+            );
+            l.resize(views.len(), Level::default());
+            l
+        }
         Levels::Given(l) => l.to_vec(),
         Levels::None => vec![Level::default(); views.len()],
     };

@@ -1,5 +1,5 @@
 //! `citytile texture`: one mesh textured from posed images (a COLMAP model or a JSON/CSV file of
-//! cameras) into a GLB, the
+//! cameras) and/or orthophotos into a GLB, the
 //! texturing steps in order: views (all, or n evenly spaced around the mesh), candidates with
 //! depth test, choice (optionally smoothed), colour levelling, atlas, GLB.
 
@@ -18,10 +18,13 @@ use std::path::{Path, PathBuf};
 pub struct TextureJob {
     /// The mesh (PLY, or GLB/tileset as `eval` reads them), in the cameras' frame.
     pub mesh: PathBuf,
-    /// The posed cameras (in the model's frame).
-    pub cameras: CameraSource,
+    /// The posed cameras (in the model's frame), if any.
+    pub cameras: Option<CameraSource>,
     /// Folder the model's image names are relative to.
     pub images: PathBuf,
+    /// Orthophotos in the mesh's frame, each a camera looking straight down (after the
+    /// cameras, never levelled; see [`super::orthophoto`]).
+    pub orthophotos: Vec<PathBuf>,
     /// Output GLB.
     pub out: PathBuf,
     /// Use this many views, evenly spaced in azimuth around the mesh (the paper uses eight);
@@ -70,9 +73,11 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
     let (lo, hi) = mesh.bounds();
     let centre: [f64; 3] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
     // (name, view) in the source's order, then the n evenly spaced by azimuth if asked.
-    let mut all: Vec<(String, View)> = job
-        .cameras
-        .read()?
+    let posed = match &job.cameras {
+        Some(c) => c.read()?,
+        None => Vec::new(),
+    };
+    let mut all: Vec<(String, View)> = posed
         .into_iter()
         .map(|(name, v)| {
             let pose = job.similarity.map_or(v.pose, |s| s.pose_to_world(&v.pose));
@@ -89,15 +94,50 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
     for (name, v) in &all {
         images.push(load_image(&job.images.join(name), v)?);
     }
-    let views: Vec<View> = all.iter().map(|(_, v)| v.clone()).collect();
+    let mut views: Vec<View> = all.iter().map(|(_, v)| v.clone()).collect();
+    // The orthophotos: the window under the mesh's box, its camera cropped to it.
+    let photos = views.len();
+    let mut coverage = vec![None; photos];
+    for path in &job.orthophotos {
+        let o = super::orthophoto::Orthophoto::open(path, [0, 1, 2])?;
+        let Some([x0, y0, w, h]) = o.pixel_window([lo[0], lo[1], hi[0], hi[1]]) else {
+            return Err(Error::input(
+                path,
+                format!(
+                    "the orthophoto misses the mesh (x {:.1}–{:.1}, y {:.1}–{:.1}); give one in \
+                     the mesh's frame",
+                    lo[0], hi[0], lo[1], hi[1]
+                ),
+            ));
+        };
+        let (img, covered) = o.read_window_covered(x0, y0, w, h, 1)?;
+        let v = o.view();
+        views.push(View {
+            camera: v.camera.cropped(x0, y0, w, h),
+            pose: v.pose,
+        });
+        images.push(img);
+        coverage.push(covered);
+        let name = path
+            .file_name()
+            .map_or_else(String::new, |n| n.to_string_lossy().into());
+        all.push((name, views[views.len() - 1].clone()));
+    }
+    if views.is_empty() {
+        return Err(Error::Input(
+            "give --model or --cameras (with --images), or --orthophoto".into(),
+        ));
+    }
     let out = texture_faces(
         &mesh,
         &Mesh::default(),
         &views,
         &images,
-        &[],
-        if job.level {
-            Levels::Estimate
+        &coverage,
+        // Orthophotos are not levelled (a mosaic is balanced by its maker): levels are
+        // estimated among the photographs alone.
+        if job.level && photos > 0 {
+            Levels::EstimateAmong(photos)
         } else {
             Levels::None
         },
