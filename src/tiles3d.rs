@@ -16,7 +16,7 @@ use crate::ingest::store::remove_stale_temporaries;
 use crate::lod::{stem, LodIndex, LodNode};
 use crate::mesh::ply;
 use crate::plan::Plan;
-use crate::texture::cloud_colour::cloud_colours;
+use crate::texture::cloud_colour::{cloud_colours, surface_points_in, tiles_in};
 use crate::texture::nodes::NodeTexturer;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -326,7 +326,29 @@ pub fn write_tiles(
                             .sqrt()
                             .min(1.0)
                     };
-                    t.texture(&m, &occluders, scale)?
+                    let raster = match (&manifest, t.bakes_points()) {
+                        (Some(mf), true) => {
+                            let b = [n.min[0], n.min[1], n.max[0], n.max[1]];
+                            let tiles = tiles_in(plan, mf, b);
+                            let stored: u64 = tiles.iter().map(|t| t.count).sum();
+                            let area: f64 = tiles
+                                .iter()
+                                .map(|t| {
+                                    let s = plan.grid.skirt_bounds(t.key);
+                                    (s.max[0] - s.min[0]) * (s.max[1] - s.min[1])
+                                })
+                                .sum();
+                            match t.raster(b, stored, area, scale) {
+                                Some(mut r) => {
+                                    surface_points_in(plan, &tiles, b, |p, c| r.add(p, c))?;
+                                    r.finish()
+                                }
+                                None => None,
+                            }
+                        }
+                        _ => None,
+                    };
+                    t.texture(&m, &occluders, scale, raster)?
                 }
                 None => None,
             };

@@ -204,7 +204,12 @@ fn from_above(build: &Path, o: &Orthophoto, artifact: &str) -> FromAbove {
     let textured: Vec<&TexturedGlb> = all.iter().map(|(_, g)| g).collect();
     // The photo covers one leaf (and a pixel of its neighbours, which may take it too).
     assert!(!textured.is_empty(), "no textured leaf");
-    let (img, shown) = common::render_textured(&textured, &o.view());
+    render_scores(&textured, o, artifact)
+}
+
+/// [`from_above`] for leaves already read.
+fn render_scores(leaves: &[&TexturedGlb], o: &Orthophoto, artifact: &str) -> FromAbove {
+    let (img, shown) = common::render_textured(leaves, &o.view());
     let photo = image::open(ortho_path()).unwrap().to_rgb8();
     img.save(artifacts().join(artifact)).unwrap();
     let classes = top_classes(o);
@@ -611,4 +616,98 @@ fn points_take_the_orthophoto_colour_under_them() {
     eprintln!("points coloured from the orthophoto: {inside}; beyond it: {outside}");
     // Measured 54,692 of the tile's 60,653 (those on pixel edges skipped).
     assert!(inside > 50_000, "{inside} points coloured");
+}
+
+/// `[texture] points = true` bakes the points' own colours into every node's atlas: the
+/// photographed tile's points coloured from the photo (as IGN ships colourised LiDAR HD) and
+/// built with no image at all, its simplified leaves seen from above give the photo back far
+/// better than the same leaves' vertex colours (each vertex its nearest point's colour).
+/// Measured 2026-12-21: see the closing figures printed.
+#[test]
+fn baked_point_colours_survive_simplified_leaves() {
+    use citytile::texture::cloud_colour::nearest_colours;
+    let o = Orthophoto::open(&ortho_path(), [0, 1, 2]).unwrap();
+    let photo = image::open(ortho_path()).unwrap().to_rgb8();
+    let mut r =
+        las::Reader::from_path(common::fixtures().join("montpellier/data").join(TILE)).unwrap();
+    let pd = r.read_all().unwrap();
+    let pts: Vec<las::Point> = pd.points().map(|p| p.unwrap()).collect();
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("data")).unwrap();
+    let mut b = las::Builder::from((1, 2));
+    b.point_format = las::point::Format::new(3).unwrap();
+    b.transforms = las::Vector {
+        x: las::Transform {
+            scale: 0.01,
+            offset: 0.0,
+        },
+        y: las::Transform {
+            scale: 0.01,
+            offset: 0.0,
+        },
+        z: las::Transform {
+            scale: 0.01,
+            offset: 0.0,
+        },
+    };
+    let mut w =
+        las::Writer::from_path(dir.path().join("data/tile.las"), b.into_header().unwrap()).unwrap();
+    let (mut xyz, mut rgb) = (Vec::new(), Vec::new());
+    for mut p in pts {
+        let c = o.pixel_at(&photo, None, [0, 0], p.x, p.y).unwrap_or([0; 3]);
+        p.color = Some(las::Color::new(
+            u16::from(c[0]) * 257,
+            u16::from(c[1]) * 257,
+            u16::from(c[2]) * 257,
+        ));
+        if c != [0; 3] {
+            xyz.push([p.x, p.y, p.z]);
+            rgb.push(c);
+        }
+        p.gps_time = Some(p.gps_time.unwrap_or(0.0));
+        w.write_point(p).unwrap();
+    }
+    w.close().unwrap();
+    std::fs::write(
+        dir.path().join("region.toml"),
+        "[region]\nname = \"points\"\ncrs = \"EPSG:2154\"\n\n[[sources]]\npath = \"data/*.las\"\n\
+         crs = \"EPSG:2154\"\n\n[tiling]\ntile_size = 50.0\n\n[texture]\npoints = true\n",
+    )
+    .unwrap();
+    let out = common::ok(dir.path(), &["--json", "--quiet", "build", "region.toml"]);
+    let report: Value = serde_json::from_str(&out).unwrap();
+    let tex = &report["tiles"]["texture"];
+    assert!(tex["nodes_textured"].as_u64().unwrap_or(0) >= 1, "{tex}");
+    let build = dir.path().join("build");
+    let baked = from_above(&build, &o, "points-baked-from-above.png");
+    // The same leaves with each vertex its nearest point's colour and no texture.
+    let mut plain: Vec<TexturedGlb> = textured_leaves(&build)
+        .into_iter()
+        .map(|(_, g)| g)
+        .collect();
+    for g in &mut plain {
+        let mut c = vec![None; g.mesh.vertices.len()];
+        let all: Vec<usize> = (0..c.len()).collect();
+        nearest_colours(&xyz, &rgb, &g.mesh.vertices, &all, None, &mut c);
+        g.colour = c.into_iter().map(|c| c.unwrap_or([128; 3])).collect();
+        g.atlas = image::RgbImage::from_pixel(1, 1, image::Rgb([255; 3]));
+    }
+    let refs: Vec<&TexturedGlb> = plain.iter().collect();
+    let vertex = render_scores(&refs, &o, "points-vertex-colours-from-above.png");
+    let faces: usize = plain.iter().map(|g| g.mesh.faces.len()).sum();
+    let (b, v) = (baked.psnr, vertex.psnr);
+    eprintln!(
+        "from above against the photo, points baked: whole tile {:.2} dB, ground {:.2} dB, \
+         roofs {:.2} dB; the same leaves' vertex colours ({faces} faces): {:.2}, {:.2}, {:.2} dB",
+        b[0], b[1], b[2], v[0], v[1], v[2]
+    );
+    assert!(baked.pixels[0] > 60_000, "{:?}", baked.pixels);
+    for (k, name) in ["whole tile", "ground", "roofs"].iter().enumerate() {
+        assert!(
+            b[k] >= v[k] + 2.0,
+            "{name}: baked {:.2} dB, vertex colours {:.2} dB",
+            b[k],
+            v[k]
+        );
+    }
 }

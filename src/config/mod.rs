@@ -140,6 +140,11 @@ pub struct TextureSection {
     /// The infrared images' bands (1-based) that give near infrared and red. Default `[1, 2]`
     /// (IRC: infrared, red, green).
     pub infrared_bands: Option<Spanned<Vec<u16>>>,
+    /// Bake the coloured points into every node's atlas (a raster straight down of the
+    /// highest coloured surface point per texel), so simplified leaves keep the points'
+    /// detail. Default false.
+    #[serde(default)]
+    pub points: bool,
     /// Colour the points that have no colour (none, or all-zero RGB) from the orthophotos as
     /// they are ingested, so faces no image textures (walls) take the colour there. Default
     /// false.

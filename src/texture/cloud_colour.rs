@@ -70,6 +70,56 @@ pub fn cloud_colours(
     Ok(out)
 }
 
+/// The stored tiles whose points may fall within `bounds` (`[x0, y0, x1, y1]`).
+pub fn tiles_in<'a>(
+    plan: &Plan,
+    manifest: &'a tiling::Manifest,
+    bounds: [f64; 4],
+) -> Vec<&'a tiling::TileEntry> {
+    let [x0, y0, x1, y1] = bounds;
+    manifest
+        .tiles
+        .iter()
+        .filter(|t| {
+            let b = plan.grid.skirt_bounds(t.key);
+            !(b.max[0] < x0 || b.min[0] > x1 || b.max[1] < y0 || b.min[1] > y1)
+        })
+        .collect()
+}
+
+/// Calls `put` with each coloured surface point (world x, y, z and 8-bit colour) of `tiles`
+/// within `bounds` (`[x0, y0, x1, y1]`): points whose class is a surface class or in no list
+/// (and not green by its NDVI), as the surface is meshed from; vegetation and its crowns are
+/// not the surface's colour. Tiles are read one at a time, in order.
+pub fn surface_points_in(
+    plan: &Plan,
+    tiles: &[&tiling::TileEntry],
+    bounds: [f64; 4],
+    mut put: impl FnMut([f64; 3], [u8; 3]),
+) -> Result<()> {
+    use crate::classes::Role;
+    let [x0, y0, x1, y1] = bounds;
+    for t in tiles {
+        let path = plan.store_dir().join("tiles").join(&t.file);
+        let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
+        for r in chunk.records() {
+            let surface = match plan.classes.role(r.class) {
+                Role::Surface => true,
+                Role::Other => !plan.classes.vegetated(r.class, r.ndvi),
+                Role::Vegetation | Role::Noise => false,
+            };
+            if !surface || r.flags & FLAG_HAS_RGB == 0 || r.rgb == [0; 3] {
+                continue;
+            }
+            let p = chunk.world(r);
+            if p[0] >= x0 && p[0] < x1 && p[1] > y0 && p[1] <= y1 && p[2].is_finite() {
+                put(p, r.rgb.map(|c| (c >> 8) as u8));
+            }
+        }
+    }
+    Ok(())
+}
+
 /// How far (m) a vertex takes the colour of the nearest coloured point: a wall's middle is a
 /// few metres from its foot and top, but a tile whose only coloured points are a neighbour's
 /// (an orthophoto's edge) must not smear them over itself.

@@ -14,6 +14,7 @@ pub mod orientations;
 pub mod ortho_warp;
 pub mod orthophoto;
 pub mod pipeline;
+pub mod point_raster;
 pub mod render;
 pub mod run;
 pub mod similarity;

@@ -87,6 +87,8 @@ pub struct NodeTexturer {
     levels: Option<Vec<Level>>,
     inputs: String,
     cache: Option<PathBuf>,
+    /// Bake the coloured points into every node's atlas ([`super::point_raster`]).
+    points: bool,
 }
 
 /// How nodes are textured (`[texture]`'s settings).
@@ -222,14 +224,15 @@ impl NodeTexturer {
             let v = o.view();
             views.push((Source::Ortho(o), v));
         }
-        if views.is_empty() {
+        if views.is_empty() && !t.points {
             return Err(crate::Error::input(
                 &region.path,
                 "[texture] needs the images: `orthophotos` (georeferenced images), or `model` \
-                 (a COLMAP text model folder) or `cameras` (a JSON or CSV file) with `images`",
+                 (a COLMAP text model folder) or `cameras` (a JSON or CSV file) with `images`, \
+                 or `points = true` (the points' own colours)",
             ));
         }
-        NodeTexturer::new(
+        let mut texturer = NodeTexturer::new(
             views,
             Settings {
                 smooth,
@@ -238,8 +241,33 @@ impl NodeTexturer {
                 format,
             },
             Some(region.output_dir().join("texture")),
-        )
-        .map(Some)
+        )?;
+        if t.points {
+            texturer.points = true;
+            texturer.inputs += &format!(" points {}", super::point_raster::VERSION);
+        }
+        Ok(Some(texturer))
+    }
+
+    /// Whether the coloured points are baked into every node's atlas (`[texture] points`).
+    pub fn bakes_points(&self) -> bool {
+        self.points
+    }
+
+    /// An empty raster of a node's footprint `bounds` for its points: a leaf (`scale` 1) at
+    /// one texel per stored point on average (`points` stored over `area` m², the tiles'),
+    /// a parent at `scale` times fewer texels per metre (as its photographs' texels), so each
+    /// node holds about a tile's texels; at most `max_atlas` a side.
+    pub fn raster(
+        &self,
+        bounds: [f64; 4],
+        points: u64,
+        area: f64,
+        scale: f64,
+    ) -> Option<super::point_raster::RasterBuilder> {
+        let spacing = (area / points.max(1) as f64).sqrt();
+        let texel = spacing / scale.clamp(1e-3, 1.0);
+        super::point_raster::RasterBuilder::new(bounds, texel, self.max_atlas)
     }
 
     /// A texturer for `views` (image source and view, in the working CRS) with `settings`.
@@ -291,6 +319,7 @@ impl NodeTexturer {
             levels: None,
             inputs: h.finalize().to_hex().to_string(),
             cache,
+            points: false,
         })
     }
 
@@ -392,13 +421,15 @@ impl NodeTexturer {
     }
 
     /// Textures one node's `mesh` (world coordinates) with at most `max_scale` atlas texels per
-    /// image pixel, with `occluders` (its neighbours' surface near it) in the depth buffers.
-    /// `None` when no view sees any face.
+    /// image pixel, with `occluders` (its neighbours' surface near it) in the depth buffers,
+    /// and `raster` (its points' colours, [`super::point_raster`]) as one more view. `None`
+    /// when no view sees any face.
     pub fn texture(
         &self,
         mesh: &Mesh,
         occluders: &Mesh,
         max_scale: f64,
+        raster: Option<super::point_raster::PointRaster>,
     ) -> Result<Option<NodeTexture>> {
         // A parent takes fewer texels per pixel: an orthophoto's window is read reduced by
         // the whole factor that leaves at most one texel per reduced pixel (block means), so
@@ -431,6 +462,13 @@ impl NodeTexturer {
             });
             images.push(crop);
             levels.push(self.levels().get(vi).copied().unwrap_or_default());
+        }
+        if let Some(r) = raster {
+            views.push(r.view);
+            images.push(r.image);
+            coverage.push(Some(r.covered));
+            levels.push(Level::default());
+            gains.push(1.0);
         }
         if views.is_empty() {
             return Ok(None);

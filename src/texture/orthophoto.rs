@@ -12,7 +12,6 @@
 //! overlaps, so a node of a city-wide tiled orthophoto costs its own pixels, not the image's.
 //! JPEG and PNG images are decoded whole (give a tiled GeoTIFF for large mosaics).
 
-use super::camera::{Camera, Model, Pose};
 use super::ortho_warp::{Grid, Warp};
 use super::views::View;
 use crate::error::{Error, Result};
@@ -245,24 +244,7 @@ impl Orthophoto {
     /// The image as a camera looking straight down from [`PLANE_HEIGHT`]: camera x east,
     /// y south, z down, pixel (col, row) = ((x − x₀)/sx, (y₀ − y)/sy).
     pub fn view(&self) -> View {
-        let pose = Pose {
-            r: [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
-            t: [0.0, 0.0, PLANE_HEIGHT],
-        };
-        let (fx, fy) = (1.0 / self.pixel[0], 1.0 / self.pixel[1]);
-        View {
-            camera: Camera {
-                model: Model::Orthographic {
-                    fx,
-                    fy,
-                    cx: -self.origin[0] * fx,
-                    cy: self.origin[1] * fy,
-                },
-                width: self.width,
-                height: self.height,
-            },
-            pose,
-        }
+        super::point_raster::straight_down(self.origin, self.pixel, self.width, self.height)
     }
 
     /// The pixels `[x0, x0 + w) × [y0, y0 + h)` (inside the image) as RGB, 8 bits (16-bit
