@@ -317,9 +317,12 @@ pub fn write_tiles(
                     // hid a third of the ground the LiDAR sees from above in the orthophoto
                     // test, ground PSNR 16.8 dB against 26 dB.)
                     let occluders = skirt_occluders(plan, &by_key, n)?;
-                    // A parent's footprint holds several tiles: fewer texels per pixel.
+                    // A parent's footprint holds several tiles: fewer texels per pixel, as its
+                    // geometric error grows with its side. A parent with no geometric error
+                    // (its children's surface, unsimplified) is never refined by a client:
+                    // it keeps its leaves' texels.
                     let area = (n.max[0] - n.min[0]) * (n.max[1] - n.min[1]);
-                    let scale = if n.key.level == 0 {
+                    let scale = if n.key.level == 0 || n.error == 0.0 {
                         1.0
                     } else {
                         (plan.grid.tile_size.powi(2) / area.max(1.0))

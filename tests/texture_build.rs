@@ -106,8 +106,9 @@ fn held_out_score(
 }
 
 /// Every node of the pyramid is textured (JPEG atlas), nearly every face takes a view, the
-/// levels are near identity (the photographs share one lighting), parents' atlases hold fewer
-/// texels per square metre than the leaves', and all GLBs pass the Khronos validator.
+/// levels are near identity (the photographs share one lighting), the root holds its leaves'
+/// texels per square metre when it has no geometric error (the four leaves merged whole, which
+/// a client never refines) and fewer otherwise, and all GLBs pass the Khronos validator.
 #[test]
 fn build_textures_every_node() {
     let _s = serial();
@@ -146,10 +147,25 @@ fn build_textures_every_node() {
         assert!(g.atlas.width() <= 4096 && g.atlas.height() <= 4096);
         assert!(g.uv.iter().flatten().all(|c| (0.0..=1.0).contains(c)));
     }
-    // The root covers the four tiles with about one tile's texels.
+    let lod: Value =
+        serde_json::from_slice(&std::fs::read(build.join("lod/index.json")).unwrap()).unwrap();
+    let root_error = lod["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|n| Some((n["key"]["level"].as_u64()?, n["error"].as_f64()?)))
+        .max_by_key(|n| n.0)
+        .unwrap()
+        .1;
     let ratio = density(&top.2) / leaf;
-    eprintln!("root/leaf texel density {ratio:.3}");
-    assert!(ratio < 0.5, "root/leaf texel density {ratio}");
+    eprintln!("root/leaf texel density {ratio:.3}, root geometric error {root_error} m");
+    if root_error == 0.0 {
+        // Measured 0.98 (2026-12-21): the leaves' texels.
+        assert!(ratio > 0.8, "root/leaf texel density {ratio}");
+    } else {
+        // The root covers the four tiles with about one tile's texels.
+        assert!(ratio < 0.5, "root/leaf texel density {ratio}");
+    }
     let files: Vec<&Path> = all.iter().map(|g| g.1.as_path()).collect();
     common::validate_glbs(&files);
 
@@ -184,8 +200,9 @@ fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
 }
 
 /// Measured on this project's machine (held-out PSNR against the ground-truth photograph,
-/// 2026-12-21): the four leaves 27.00 dB, the LOD root (the four tiles simplified to 131,072
-/// faces, fewer texels per image pixel) 25.77 dB. Bounds keep about 1 dB of margin.
+/// 2026-12-21): the four leaves 27.00 dB, the LOD root (the four leaves merged, without
+/// geometric error, so with their texels) 27.04 dB (25.77 dB when it took a quarter of them).
+/// Bounds keep about 1 dB of margin.
 #[test]
 fn leaves_match_the_held_out_photograph() {
     let _s = serial();

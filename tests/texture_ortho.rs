@@ -317,6 +317,82 @@ fn an_orthophoto_in_another_crs_is_reprojected() {
     assert!(roofs >= 31.0, "roofs {roofs:.2} dB");
 }
 
+/// A parent with no geometric error (its four leaves merged, unsimplified: a client never
+/// refines it) keeps its leaves' texels: seen from above it gives the photo back nearly as
+/// well as the leaf does (measured 2026-12-21: 33.80 dB against the leaf's 35.02 dB; with half
+/// the texels per metre, as before, 27.17 dB).
+#[test]
+fn exact_parents_keep_their_leaves_texels() {
+    let b = built();
+    let build = b.dir.path().join("build-ortho");
+    let o = Orthophoto::open(&ortho_path(), [0, 1, 2]).unwrap();
+    let index = json(&build.join("gltf/index.json"));
+    let origin: Vec<f64> = index["frame_origin_crs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let lod = json(&build.join("lod/index.json"));
+    let exact: Vec<String> = lod["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|n| n["key"]["level"].as_u64() == Some(1) && n["error"].as_f64() == Some(0.0))
+        .map(|n| n["file"].as_str().unwrap_or("").to_string())
+        .collect();
+    assert!(!exact.is_empty(), "no level-1 node without geometric error");
+    let parents: Vec<TexturedGlb> = index["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|n| n["level"].as_u64() == Some(1))
+        .map(|n| build.join("gltf").join(n["file"].as_str().unwrap()))
+        .filter(|p| has_texture(p))
+        .map(|p| read_glb(&p, [origin[0], origin[1], origin[2]]))
+        .collect();
+    assert!(!parents.is_empty(), "no textured level-1 node");
+    let refs: Vec<&TexturedGlb> = parents.iter().collect();
+    let parent = render_scores(&refs, &o, "parent-from-above.png");
+    let leaf = from_above(&build, &o, "leaf-from-above-2.png");
+    eprintln!(
+        "from above against the photo: level-1 parent {:.2} dB, leaf {:.2} dB",
+        parent.psnr[0], leaf.psnr[0]
+    );
+    assert!(parent.pixels[0] > 60_000, "{:?}", parent.pixels);
+    assert!(
+        parent.psnr[0] >= 32.0 && parent.psnr[0] >= leaf.psnr[0] - 2.0,
+        "{:.2} against {:.2}",
+        parent.psnr[0],
+        leaf.psnr[0]
+    );
+    // The root, which has a geometric error, holds fewer texels per square metre of surface
+    // than the photographed leaf (of the photo's part of each: texels over textured area).
+    let density = |g: &TexturedGlb| {
+        let area: f64 = g.mesh.faces.iter().map(|f| g.mesh.face_area(f)).sum();
+        f64::from(g.atlas.width() * g.atlas.height()) / area
+    };
+    let top = index["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .max_by_key(|n| n["level"].as_u64())
+        .unwrap();
+    let root = read_glb(
+        &build.join("gltf").join(top["file"].as_str().unwrap()),
+        [origin[0], origin[1], origin[2]],
+    );
+    // The photographed leaf: the largest atlas (its neighbours take a pixel's sliver).
+    let leaves = textured_leaves(&build);
+    let photographed = leaves
+        .iter()
+        .max_by_key(|(_, g)| g.atlas.width() * g.atlas.height())
+        .unwrap();
+    let ratio = density(&root) / density(&photographed.1);
+    eprintln!("root/leaf texels per m² of surface: {ratio:.3}");
+    assert!(ratio < 0.7, "root/leaf texel density {ratio}");
+}
+
 /// The shift (px, east and south) of the photo's edges that best overlaps the LiDAR height
 /// image's edges (roof outlines), over ±10 px.
 fn lean_px(photo: &image::RgbImage, o: &Orthophoto) -> (i32, i32) {

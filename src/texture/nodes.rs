@@ -31,8 +31,9 @@ use std::path::{Path, PathBuf};
 pub const LEVELLING_SIDE: u32 = 1024;
 
 /// Version of how nodes are textured, in every textured GLB's name: a change of the method
-/// (2: orthophotos, steep faces take no orthophoto) re-textures every node.
-const METHOD_VERSION: u32 = 2;
+/// (2: orthophotos, steep faces take no orthophoto; 3: parents without geometric error keep
+/// their leaves' texels) re-textures every node.
+const METHOD_VERSION: u32 = 3;
 
 /// Pixels kept around the part of an image a node projects into.
 const CROP_PAD: f64 = 8.0;
