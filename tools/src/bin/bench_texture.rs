@@ -173,7 +173,7 @@ fn run_files(n: usize, dir: &std::path::Path, quarter: bool) -> anyhow::Result<(
     let t_level = t.elapsed().as_secs_f64();
     let t = Instant::now();
     let out = tx
-        .texture(&mesh, &Mesh::default(), 1.0)?
+        .texture(&mesh, &Mesh::default(), 1.0, None)?
         .ok_or_else(|| anyhow::anyhow!("no view sees the tile"))?;
     let t_tex = t.elapsed().as_secs_f64();
     println!(
