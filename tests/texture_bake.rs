@@ -398,13 +398,7 @@ fn texture_command_takes_orthophotos() {
         "--out",
         "ortho.glb",
     ];
-    let out = citytile_cmd(dir.path(), &args);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&common::ok(dir.path(), &args)).unwrap();
     let r = &v["summary"];
     assert_eq!(r["views"], serde_json::json!(["ortho.tif"]), "{r}");
     // Walls are edge-on from above; roofs and ground are most of the faces.
@@ -435,13 +429,7 @@ fn texture_command_takes_orthophotos() {
         "--out",
         "both.glb",
     ]);
-    let out = citytile_cmd(dir.path(), &both);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&common::ok(dir.path(), &both)).unwrap();
     let views = v["summary"]["views"].as_array().unwrap();
     assert_eq!(views.len(), 9);
     assert_eq!(views[8], "ortho.tif");

@@ -78,14 +78,7 @@ pub fn write_with_overviews(
             .enumerate()
             .map(|(i, &(k, w, h))| {
                 let counts = chunk_lens(w, h);
-                let offsets: Vec<u32> = counts
-                    .iter()
-                    .map(|&c| {
-                        let o = at as u32;
-                        at += u64::from(c);
-                        o
-                    })
-                    .collect();
+                let offsets = offsets_from(&mut at, &counts);
                 let start = starts.get(i).copied().unwrap_or(0);
                 let next = starts.get(i + 1).copied().unwrap_or(0) as u32;
                 let kind = Kind {
@@ -147,6 +140,18 @@ pub fn write_with_overviews(
     f.flush()
 }
 
+/// The offsets of chunks of `counts` bytes laid end to end from `at` (advanced past them).
+fn offsets_from(at: &mut u64, counts: &[u32]) -> Vec<u32> {
+    counts
+        .iter()
+        .map(|&c| {
+            let o = *at as u32;
+            *at += u64::from(c);
+            o
+        })
+        .collect()
+}
+
 /// How an image's pixels are coded.
 #[derive(Clone, Copy)]
 struct Kind {
@@ -198,15 +203,7 @@ pub fn write_jpeg_tiles(
     };
     let layout = Layout::Tiles(side);
     let size = ifd(0, width, height, layout, kind, geo, &counts, &counts, 0).len() as u64;
-    let mut at = 8 + size;
-    let offsets: Vec<u32> = counts
-        .iter()
-        .map(|&c| {
-            let o = at as u32;
-            at += u64::from(c);
-            o
-        })
-        .collect();
+    let offsets = offsets_from(&mut (8 + size), &counts);
     let mut f = BufWriter::new(std::fs::File::create(path)?);
     f.write_all(b"II*\0")?;
     f.write_all(&8u32.to_le_bytes())?;
