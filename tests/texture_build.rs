@@ -61,12 +61,7 @@ fn json(path: &Path) -> Value {
 /// The build's GLBs by level, read back (scene frame: the region offset taken off).
 fn glbs(build: &Path) -> Vec<(u64, PathBuf, TexturedGlb)> {
     let index = json(&build.join("gltf/index.json"));
-    let origin: Vec<f64> = index["frame_origin_crs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let origin = common::frame_origin(build);
     let shift = [0, 1, 2].map(|a| origin[a] - REGION_OFFSET[a]);
     index["nodes"]
         .as_array()

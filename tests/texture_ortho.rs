@@ -89,18 +89,12 @@ fn leaf_files(build: &Path) -> Vec<PathBuf> {
 
 /// The textured leaves' GLBs in world coordinates (EPSG:2154).
 fn textured_leaves(build: &Path) -> Vec<(PathBuf, TexturedGlb)> {
-    let index = json(&build.join("gltf/index.json"));
-    let o: Vec<f64> = index["frame_origin_crs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let o = common::frame_origin(build);
     leaf_files(build)
         .into_iter()
         .filter(|p| has_texture(p))
         .map(|path| {
-            let g = read_glb(&path, [o[0], o[1], o[2]]);
+            let g = read_glb(&path, o);
             (path, g)
         })
         .collect()
@@ -327,21 +321,14 @@ fn exact_parents_keep_their_leaves_texels() {
     let build = b.dir.path().join("build-ortho");
     let o = Orthophoto::open(&ortho_path(), [0, 1, 2]).unwrap();
     let index = json(&build.join("gltf/index.json"));
-    let origin: Vec<f64> = index["frame_origin_crs"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
+    let origin = common::frame_origin(&build);
     let lod = json(&build.join("lod/index.json"));
-    let exact: Vec<String> = lod["nodes"]
+    let exact = lod["nodes"]
         .as_array()
         .unwrap()
         .iter()
-        .filter(|n| n["key"]["level"].as_u64() == Some(1) && n["error"].as_f64() == Some(0.0))
-        .map(|n| n["file"].as_str().unwrap_or("").to_string())
-        .collect();
-    assert!(!exact.is_empty(), "no level-1 node without geometric error");
+        .any(|n| n["key"]["level"].as_u64() == Some(1) && n["error"].as_f64() == Some(0.0));
+    assert!(exact, "no level-1 node without geometric error");
     let parents: Vec<TexturedGlb> = index["nodes"]
         .as_array()
         .unwrap()
@@ -349,7 +336,7 @@ fn exact_parents_keep_their_leaves_texels() {
         .filter(|n| n["level"].as_u64() == Some(1))
         .map(|n| build.join("gltf").join(n["file"].as_str().unwrap()))
         .filter(|p| has_texture(p))
-        .map(|p| read_glb(&p, [origin[0], origin[1], origin[2]]))
+        .map(|p| read_glb(&p, origin))
         .collect();
     assert!(!parents.is_empty(), "no textured level-1 node");
     let refs: Vec<&TexturedGlb> = parents.iter().collect();
@@ -380,7 +367,7 @@ fn exact_parents_keep_their_leaves_texels() {
         .unwrap();
     let root = read_glb(
         &build.join("gltf").join(top["file"].as_str().unwrap()),
-        [origin[0], origin[1], origin[2]],
+        origin,
     );
     // The photographed leaf: the largest atlas (its neighbours take a pixel's sliver).
     let leaves = textured_leaves(&build);

@@ -104,12 +104,18 @@ impl Sample {
 }
 
 impl Warp {
-    /// The transform from the region's CRS to the image's (made per call: PROJ objects are not
-    /// shared between threads).
-    fn to_image(&self, path: &Path) -> Result<CrsTransform> {
+    /// The transform between the image's CRS and the region's (`to_region`, or back), made per
+    /// call: PROJ objects are not shared between threads.
+    fn transform(&self, path: &Path, to_region: bool) -> Result<CrsTransform> {
         let parse =
             |d: &str| Crs::parse(d).map_err(|e| Error::input(path, format!("CRS `{d}`: {e}")));
-        CrsTransform::new(&parse(&self.region_crs)?, &parse(&self.image_crs)?)
+        let (image, region) = (parse(&self.image_crs)?, parse(&self.region_crs)?);
+        let (from, to) = if to_region {
+            (&image, &region)
+        } else {
+            (&region, &image)
+        };
+        CrsTransform::new(from, to)
             .map_err(|e| Error::input(path, format!("cannot reproject the orthophoto: {e}")))
     }
 
@@ -117,10 +123,7 @@ impl Warp {
     /// the image's pixel area at its centre. An error names `path` when PROJ cannot map the
     /// image's edges.
     pub fn region_grid(&self, path: &Path) -> Result<Grid> {
-        let parse =
-            |d: &str| Crs::parse(d).map_err(|e| Error::input(path, format!("CRS `{d}`: {e}")));
-        let t = CrsTransform::new(&parse(&self.image_crs)?, &parse(&self.region_crs)?)
-            .map_err(|e| Error::input(path, format!("cannot reproject the orthophoto: {e}")))?;
+        let t = self.transform(path, true)?;
         let g = &self.image;
         let (w, h) = (f64::from(g.width), f64::from(g.height));
         let mut pts: Vec<[f64; 2]> = Vec::new();
@@ -210,7 +213,7 @@ impl Warp {
             }
         }
         let mut z = vec![0.0; x.len()];
-        self.to_image(path)?
+        self.transform(path, false)?
             .transform(&mut x, &mut y, &mut z)
             .map_err(|e| Error::input(path, format!("cannot reproject the orthophoto: {e}")))?;
         let node: Vec<[f64; 2]> = x

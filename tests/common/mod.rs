@@ -640,3 +640,11 @@ pub fn hue_spread(img: &image::RgbImage) -> usize {
     }
     bins.iter().filter(|&&c| c * 100 >= n.max(1)).count()
 }
+
+/// The frame origin (x, y, z in the working CRS) of a build's GLBs (`gltf/index.json`).
+pub fn frame_origin(build: &Path) -> [f64; 3] {
+    let index: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(build.join("gltf/index.json")).unwrap()).unwrap();
+    let o = &index["frame_origin_crs"];
+    [0, 1, 2].map(|a| o[a].as_f64().unwrap())
+}
