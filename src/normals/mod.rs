@@ -12,6 +12,9 @@
 //! - Outliers (optional): points whose mean neighbour distance exceeds the global mean by
 //!   `std_ratio` standard deviations (statistical outlier removal, as in PCL and Open3D).
 
+pub mod columns;
+
+use columns::ColumnGrid;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use std::num::NonZeroUsize;
@@ -119,14 +122,9 @@ pub fn estimate_with(
     up: [f32; 3],
     keep_normals: Option<&[[f32; 3]]>,
 ) -> Neighbourhoods {
-    let tree = PointTree::new(points);
-    // Horizontal positions, for the wall orientation's column test (assumes `up` is +z).
-    let xy: Vec<[f32; 2]> = points.iter().map(|p| [p[0], p[1]]).collect();
-    let columns: ImmutableKdTree<f32, 2> =
-        ImmutableKdTree::new_from_slice(&xy).expect("finite points");
-    drop(xy);
+    let tree = ColumnGrid::new(points);
     let k = k.max(3);
-    // Query in Morton order: neighbouring queries touch the same tree leaves, which matters
+    // Query in Morton order: neighbouring queries touch the same columns, which matters
     // when the input comes in random order (a 4× difference on a shuffled city).
     let order = morton_order(points);
     let rows_sorted: Vec<([f32; 3], f32, f32, Wall)> = order
@@ -137,9 +135,11 @@ pub fn estimate_with(
             let p = &points[i];
             let nb = tree.nearest(p, k + 1);
             // The point itself is among its nearest; skip it for distances.
-            let others: Vec<&(u32, f32)> = nb.iter().filter(|(j, _)| *j as usize != i).collect();
-            let m = others.len().max(1) as f32;
-            let mean = others.iter().map(|r| r.1.sqrt()).sum::<f32>() / m;
+            let (m, sum) = nb
+                .iter()
+                .filter(|(j, _)| *j as usize != i)
+                .fold((0usize, 0f32), |(m, s), r| (m + 1, s + r.1.sqrt()));
+            let mean = sum / m.max(1) as f32;
             let given = keep_normals
                 .map(|n| n[i])
                 .filter(|n| n.iter().any(|c| *c != 0.0) && n.iter().all(|c| c.is_finite()));
@@ -151,7 +151,7 @@ pub fn estimate_with(
                     let n = orient_up(fit.normal, up);
                     let tilt: f32 = (0..3).map(|a| n[a] * up[a]).sum();
                     if n != [0.0; 3] && tilt.abs() < 0.3 {
-                        orient_wall(points, &columns, i, n, up)
+                        orient_wall(points, &tree, i, n)
                     } else {
                         (n, Wall::No)
                     }
@@ -262,7 +262,7 @@ const WIDE: usize = 5;
 /// Area: the neighbourhood's ball of radius r cuts a disk of area π r² from the plane,
 /// holding the plane's inliers, so area = π r² / inliers (at a crease the other surface's
 /// points are not this point's neighbours on its own surface).
-fn plane_fit(points: &[[f32; 3]], tree: &PointTree, i: usize, nb: &[(u32, f32)], tol: f32) -> Fit {
+fn plane_fit(points: &[[f32; 3]], tree: &ColumnGrid, i: usize, nb: &[(u32, f32)], tol: f32) -> Fit {
     let p = points[i];
     let area_of =
         |r2: f32, inliers: usize| std::f32::consts::PI * r2.max(1e-12) / inliers.max(1) as f32;
@@ -526,26 +526,13 @@ enum Wall {
 /// Orients a near-vertical normal (a wall seen from above, where "up" says nothing). Aerial
 /// sensors look down, so outside a wall there is open sky above (the ground is below), and
 /// inside there is the roof: the side whose column, 0.7 m off the wall, holds fewer points
-/// higher than this one is outside. Undecided when both columns hold the same number.
-fn orient_wall(
-    points: &[[f32; 3]],
-    columns: &ImmutableKdTree<f32, 2>,
-    i: usize,
-    n: [f32; 3],
-    up: [f32; 3],
-) -> ([f32; 3], Wall) {
+/// higher than this one is outside. Undecided when both columns hold the same number. The
+/// columns are vertical: `up` is +z here.
+fn orient_wall(points: &[[f32; 3]], grid: &ColumnGrid, i: usize, n: [f32; 3]) -> ([f32; 3], Wall) {
     let p = points[i];
-    let height = |q: [f32; 3]| q[0] * up[0] + q[1] * up[1] + q[2] * up[2];
     let above = |sign: f32| -> usize {
         let c = [p[0] + sign * 0.7 * n[0], p[1] + sign * 0.7 * n[1]];
-        columns
-            .query(&c)
-            .within::<SquaredEuclidean<f32>>(0.5 * 0.5)
-            .unsorted()
-            .execute()
-            .into_iter()
-            .filter(|r| height(points[r.item as usize]) > height(p) + 0.5)
-            .count()
+        grid.count_above(c, 0.5, p[2] + 0.5)
     };
     let (out, inn) = (above(1.0), above(-1.0));
     match out.cmp(&inn) {
@@ -563,7 +550,7 @@ fn orient_wall(
 /// twice as many oppose as agree, is flipped: the column test misjudges a few points.
 fn propagate_wall_signs(
     points: &[[f32; 3]],
-    tree: &PointTree,
+    tree: &ColumnGrid,
     k: usize,
     tol: f32,
     rows: &mut [([f32; 3], f32, f32, Wall)],
