@@ -1,4 +1,5 @@
-//! Per-point normals, sample areas and outlier flags from k nearest neighbours (kiddo k-d tree).
+//! Per-point normals, sample areas and outlier flags from k nearest neighbours (queried on a grid
+//! of vertical columns, [`columns`]).
 //!
 //! - Normal: the eigenvector of the smallest eigenvalue of the neighbourhood's covariance (PCA);
 //!   where the neighbourhood spans a crease (a wall's foot, an eave, a corner), of the point's
@@ -29,7 +30,7 @@ pub struct Neighbourhoods {
     pub mean_dist: Vec<f32>,
 }
 
-/// k-d tree over points, for neighbourhood and distance queries.
+/// k-d tree over points (kiddo), for neighbourhood and distance queries off the normals pass.
 pub struct PointTree {
     tree: ImmutableKdTree<f32, 3>,
     n: usize,
