@@ -1,6 +1,7 @@
 //! `citytile compare region.toml --algorithms ...`: the paper's Table I on any region. Every
 //! algorithm meshes every tile of the chunk store (core and skirt, the same points for all),
-//! its result is cropped to the tile's core, and each is scored like `citytile eval`: cloud →
+//! its result is cropped to the tile's core and to the data's footprint as the build crops its
+//! leaves (`[mesh] max_gap`, [`crate::coverage`]), and each is scored like `citytile eval`: cloud →
 //! mesh over the core's points (per source role too), mesh → cloud, faces, holes and
 //! non-manifold edges, with the wall time and peak memory of its meshing.
 //!
@@ -12,6 +13,8 @@
 //! picture of the city coloured by mesh → cloud error (grey under 1 m, jet above, as the
 //! paper's Fig. 5) and a histogram of the cloud → mesh distances (PNG).
 
+use crate::classes::Role;
+use crate::coverage::Footprint;
 use crate::error::{Error, Result};
 use crate::eval::{self, Stats};
 use crate::meshing::MeshOptions;
@@ -68,6 +71,10 @@ pub struct AlgorithmReport {
     pub m2c: Stats,
     /// Cloud → mesh by source role (the paper's reference clouds).
     pub roles: Vec<RoleStats>,
+    /// Cloud → mesh of the points of `[classes] surface` classes, and of the vegetation
+    /// points (vegetation classes, or green by NDVI), which every algorithm here meshes with
+    /// the rest (`citytile eval` scores the build's layers apart).
+    pub layers: Vec<RoleStats>,
     /// Holes (boundary loops off the tiles' borders), all tiles.
     pub holes: usize,
     /// Boundary edges, all tiles.
@@ -105,12 +112,16 @@ pub struct CompareReport {
 pub fn compare(
     plan: &Plan,
     mesh: &MeshOptions,
+    max_gap: Option<f64>,
     algorithms: &[(String, Algorithm, Option<f64>)],
     pb: &ProgressBar,
 ) -> Result<CompareReport> {
     let store = plan.store_dir();
     let manifest = Manifest::load(&store.join("manifest.json"))
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
+    // The build's finest cell, so the crop's reach is the build's.
+    let cell = crate::meshing::world_grid(&manifest, plan, &mesh.settings)?.cell;
+    let reach = crate::coverage::reach(max_gap, cell, plan.grid.skirt);
     let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
     let keys: HashSet<TileKey> = manifest.tiles.iter().map(|t| t.key).collect();
     let dir = plan.out_dir.join("compare");
@@ -136,6 +147,7 @@ pub fn compare(
         pb.set_message(name.clone());
         let (mut c2m, mut m2c) = (Accum::default(), Accum::default());
         let mut by_role: BTreeMap<String, Accum> = BTreeMap::new();
+        let mut layers: [Accum; 2] = Default::default();
         let mut all_c2m: Vec<f64> = Vec::new();
         let mut canvas = Canvas::new(lo, hi, PICTURE);
         let mut rows = Vec::new();
@@ -159,22 +171,35 @@ pub fn compare(
                 [core.max[0], core.max[1], f64::INFINITY],
             ));
             let t = std::time::Instant::now();
-            let (m, _) = reconstruct::reconstruct_with(&pts, normals.as_deref(), &s, algorithm)
+            let (mut m, _) = reconstruct::reconstruct_with(&pts, normals.as_deref(), &s, algorithm)
                 .map_err(|e| Error::input(&path, format!("{name}: {e}")))?;
+            if let Some(r) = reach {
+                let footprint = Footprint::new(pts.iter().map(|p| [p[0], p[1]]));
+                crate::coverage::crop_to_footprint(&mut m, &footprint, r);
+            }
             let dt = t.elapsed().as_secs_f64();
             seconds += dt;
-            let (own, source): (Vec<[f64; 3]>, Vec<u16>) = pts
+            let (own, tags): (Vec<[f64; 3]>, Vec<crate::region_eval::PointTags>) = pts
                 .iter()
                 .zip(chunk.records())
                 .filter(|(p, _)| crate::region_eval::owner(plan, &keys, p) == Some(entry.key))
-                .map(|(p, r)| (*p, r.source))
+                .map(|(p, r)| (*p, (r.source, r.class, r.ndvi)))
                 .unzip();
+            let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
             let d = eval::detailed(&m, &own, &pts);
             c2m.add(&d.c2m);
             m2c.add(&d.m2c);
             for (x, s) in d.c2m.iter().zip(&source) {
                 let role = roles.get(*s as usize).map_or("unknown", String::as_str);
                 by_role.entry(role.to_string()).or_default().add(&[*x]);
+            }
+            for (x, t) in d.c2m.iter().zip(&tags) {
+                match plan.classes.role(t.1) {
+                    Role::Surface => layers[0].add(&[*x]),
+                    Role::Vegetation => layers[1].add(&[*x]),
+                    _ if plan.classes.vegetated(t.1, t.2) => layers[1].add(&[*x]),
+                    _ => {}
+                }
             }
             all_c2m.extend(d.c2m.iter().map(|&x| x as f32 as f64));
             canvas.draw(&m, &face_errors(&m, &pts));
@@ -219,6 +244,15 @@ pub fn compare(
                 .into_iter()
                 .map(|(role, a)| RoleStats {
                     role,
+                    points: a.count(),
+                    c2m: a.stats(),
+                })
+                .collect(),
+            layers: ["surface", "vegetation"]
+                .iter()
+                .zip(&layers)
+                .map(|(layer, a)| RoleStats {
+                    role: layer.to_string(),
                     points: a.count(),
                     c2m: a.stats(),
                 })
@@ -319,6 +353,13 @@ pub fn table(r: &CompareReport) -> String {
         if a.roles.len() > 1 {
             rows.extend(a.roles.iter().map(|x| (x.role.clone(), x.c2m)));
         }
+        // The reference clouds by layer: surface classes, vegetation.
+        rows.extend(
+            a.layers
+                .iter()
+                .filter(|x| x.points > 0)
+                .map(|x| (x.role.clone(), x.c2m)),
+        );
         for (role, st) in rows {
             s.push_str(&format!(
                 "{:<18} {:<10} {:>9.4} {:>9.4} {:>10} {:>9.2} {:>9} {:>7} {:>6}\n",
@@ -367,6 +408,13 @@ fn html(r: &CompareReport) -> String {
         if a.roles.len() > 1 {
             rows.extend(a.roles.iter().map(|x| (x.role.clone(), x.c2m)));
         }
+        // The reference clouds by layer: surface classes, vegetation.
+        rows.extend(
+            a.layers
+                .iter()
+                .filter(|x| x.points > 0)
+                .map(|x| (x.role.clone(), x.c2m)),
+        );
         for (role, st) in rows {
             h.push_str(&format!(
                 "<tr><td>{}</td><td>{}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td><td>{:.4}</td>\

@@ -7,6 +7,7 @@
 //! normals; vertex colours tint by height (no lighting baked in: engines light from the normals).
 
 pub mod draco;
+pub mod features;
 
 use crate::mesh::Mesh;
 use gltf_json as json;
@@ -88,6 +89,7 @@ pub fn write_glb_skirted(
         texture,
         None,
         None,
+        None,
     )
 }
 
@@ -124,10 +126,21 @@ pub fn border_normal_sums(
     sums.into_iter().collect()
 }
 
+/// Per-vertex colours and classes of a GLB's surface primitive.
+pub struct VertexInfo<'a> {
+    /// `COLOR_0` of each untextured vertex without a point colour from the texture's
+    /// `colours` (instead of the tint by height).
+    pub colours: &'a [[u8; 3]],
+    /// The vertices' feature IDs and the property table ([`features`]).
+    pub features: &'a features::Features,
+}
+
 /// [`write_glb_skirted`] where vertices at a position in `shared` take its normal
 /// ([`border_normal_sums`]; positions as `mesh` gives them), and `trees` (same frame), when
 /// given, is a second primitive with its own plain green material ([`TREE_COLOUR`]), so
-/// clients can style or hide the vegetation layer.
+/// clients can style or hide the vegetation layer. With `vertex`, untextured vertices take its
+/// colours and every primitive carries its feature IDs (`EXT_mesh_features`, the property
+/// table in `EXT_structural_metadata`).
 #[allow(clippy::too_many_arguments)]
 pub fn write_glb_shared(
     mesh: &Mesh,
@@ -138,6 +151,7 @@ pub fn write_glb_shared(
     texture: Option<&GlbTexture>,
     shared: Option<&SharedNormals>,
     trees: Option<&Mesh>,
+    vertex: Option<&VertexInfo>,
 ) -> Option<Vec<u8>> {
     let n = mesh.vertices.len();
     let to_yup = |p: [f64; 3]| [p[0], p[2], -p[1]];
@@ -206,6 +220,10 @@ pub fn write_glb_shared(
                     return [r, g, b, 255];
                 }
             }
+            if let Some(v) = vertex {
+                let [r, g, b] = v.colours[i];
+                return [r, g, b, 255];
+            }
             // A tint by height over the region's range, and no lighting: the engine lights the
             // mesh from its normals, and a shade baked in here would light it twice.
             let h = ((v[2] - z_range[0]) / span).clamp(0.0, 1.0);
@@ -216,8 +234,10 @@ pub fn write_glb_shared(
         .collect();
     let mut bin: Vec<u8> = Vec::new();
     let mut views: Vec<(usize, usize, u32, Option<usize>)> = Vec::new();
+    // Vertex and index data 4-byte aligned; the rest (images, property tables) 8-byte, as
+    // EXT_structural_metadata asks of its buffer views.
     let mut add = |bytes: &[u8], target: u32, stride: Option<usize>| {
-        while !bin.len().is_multiple_of(4) {
+        while !bin.len().is_multiple_of(if target == 0 { 8 } else { 4 }) {
             bin.push(0);
         }
         views.push((bin.len(), bytes.len(), target, stride));
@@ -278,6 +298,30 @@ pub fn write_glb_shared(
         add(bytemuck::cast_slice(&tc), 34962, None);
         add(bytemuck::cast_slice(&ti), 34963, None);
         (first, tpos, ti.len())
+    });
+    // The feature IDs (surface, then trees) and the property table's three buffers, after
+    // everything else.
+    let feature_views = vertex.map(|v| {
+        let f = v.features;
+        let first = 4 + 2 * usize::from(texture.is_some()) + 4 * usize::from(tree_views.is_some());
+        add(
+            &features::Features::attribute(f.surface.iter().copied()),
+            34962,
+            Some(4),
+        );
+        let tree_rows = tree_views.as_ref().map(|(_, tpos, _)| {
+            let row = f.trees.unwrap_or(0);
+            add(
+                &features::Features::attribute(std::iter::repeat_n(row, tpos.len())),
+                34962,
+                Some(4),
+            );
+        });
+        for b in f.table_buffers() {
+            add(&b, 0, None);
+        }
+        let table = first + 1 + usize::from(tree_rows.is_some());
+        (first, [table, table + 1, table + 2])
     });
     while !bin.len().is_multiple_of(4) {
         bin.push(0);
@@ -408,6 +452,20 @@ pub fn write_glb_shared(
     if let Some(a) = a_uv {
         attributes.insert(Valid(json::mesh::Semantic::TexCoords(0)), a);
     }
+    let feature_id = || Valid(json::mesh::Semantic::Extras("FEATURE_ID_0".into()));
+    if let Some((first, _)) = feature_views {
+        let a = root.push(accessor(first, n, T::Scalar, C::U8, false, None, None));
+        attributes.insert(feature_id(), a);
+    }
+    let feature_extension = || {
+        vertex.map(|v| {
+            let mut others = json::extensions::mesh::Primitive::default();
+            others
+                .others
+                .insert("EXT_mesh_features".into(), v.features.primitive_extension());
+            Box::new(others)
+        })
+    };
     let tree_primitive = tree_views.map(|(first, tpos, indices)| {
         let (tlo, thi) = min_max(&tpos);
         let a_pos = root.push(accessor(
@@ -451,9 +509,21 @@ pub fn write_glb_shared(
         attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
         attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
         attributes.insert(Valid(json::mesh::Semantic::Colors(0)), a_col);
+        if let Some((first, _)) = feature_views {
+            let a = root.push(accessor(
+                first + 1,
+                tpos.len(),
+                T::Scalar,
+                C::U8,
+                false,
+                None,
+                None,
+            ));
+            attributes.insert(feature_id(), a);
+        }
         json::mesh::Primitive {
             attributes,
-            extensions: None,
+            extensions: feature_extension().map(|b| *b),
             extras: Some(
                 json::extras::RawValue::from_string(format!(
                     "{{\"{LAYER_EXTRAS_KEY}\":\"vegetation\"}}"
@@ -471,7 +541,7 @@ pub fn write_glb_shared(
         extras: Default::default(),
         primitives: std::iter::once(json::mesh::Primitive {
             attributes,
-            extensions: None,
+            extensions: feature_extension().map(|b| *b),
             extras: (skirt_faces > 0).then(|| {
                 json::extras::RawValue::from_string(format!(
                     "{{\"{SKIRT_EXTRAS_KEY}\":{skirt_faces}}}"
@@ -497,6 +567,16 @@ pub fn write_glb_shared(
     if quantum.is_some() {
         root.extensions_used = vec!["KHR_mesh_quantization".into()];
         root.extensions_required = vec!["KHR_mesh_quantization".into()];
+    }
+    if let (Some(v), Some((_, table))) = (vertex, feature_views) {
+        let mut ext = json::extensions::Root::default();
+        ext.others.insert(
+            "EXT_structural_metadata".into(),
+            v.features.root_extension(table),
+        );
+        root.extensions = Some(ext);
+        root.extensions_used.push("EXT_mesh_features".into());
+        root.extensions_used.push("EXT_structural_metadata".into());
     }
     let scene = root.push(json::Scene {
         extensions: None,

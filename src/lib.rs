@@ -13,6 +13,7 @@ pub mod build_html;
 pub mod classes;
 pub mod compare;
 pub mod config;
+pub mod coverage;
 pub mod error;
 pub mod eval;
 pub mod glb;
@@ -42,6 +43,7 @@ pub mod texture;
 pub mod tiles3d;
 pub mod trees;
 pub mod vec3;
+pub mod vertex_classes;
 
 #[cfg(test)]
 mod test_rng;

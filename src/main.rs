@@ -670,6 +670,7 @@ fn compare(
     let region = citytile::config::load(region)?;
     let plan = Plan::prepare(&region)?;
     let mesh = citytile::meshing::MeshOptions::from_region(&region)?;
+    let max_gap = citytile::coverage::max_gap(&region)?;
     let mut list = Vec::new();
     for name in algorithms {
         let (_, weight) = citytile::reconstruct::Algorithm::named(name).map_err(Error::Input)?;
@@ -679,7 +680,7 @@ fn compare(
     }
     let pb = progress(g);
     ingest(&plan, &opts.ingest(), &pb)?;
-    let r = citytile::compare::compare(&plan, &mesh, &list, &pb)?;
+    let r = citytile::compare::compare(&plan, &mesh, max_gap, &list, &pb)?;
     pb.finish_and_clear();
     if g.json {
         println!("{}", serde_json::to_string_pretty(&r).expect("json"));
@@ -739,6 +740,25 @@ fn eval_region(g: &Global, region: &std::path::Path, stitched: bool) -> Result<(
         println!(
             "  role {:<10} {:>9} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
             role.role, role.points, role.c2m.mean, role.c2m.std, role.c2m.median, role.c2m.p95
+        );
+    }
+    // Per layer: surface classes against the surface, vegetation against surface and trees.
+    let layers = [
+        ("surface", Some(&c.surface_c2m), c.layer_points[0]),
+        ("vegetation", c.vegetation_c2m.as_ref(), c.layer_points[1]),
+    ];
+    for (layer, s, n) in layers {
+        if let Some(s) = s.filter(|_| n > 0) {
+            println!(
+                "  layer {layer:<10} {n:>8} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
+                s.mean, s.std, s.median, s.p95
+            );
+        }
+    }
+    if c.dropped_class_points > 0 {
+        println!(
+            "  {} points dropped by class (not scored)",
+            c.dropped_class_points
         );
     }
     println!(

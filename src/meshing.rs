@@ -824,7 +824,11 @@ pub fn neighbour_keys(k: TileKey) -> impl Iterator<Item = TileKey> {
 /// The region's grid: the cell from `[mesh]` (or the density), the tiling grid's origin as
 /// index 0, and the stored points' z range rounded out to 16 m (so small changes in the data
 /// keep every tile's grid, and its solve, as it was).
-fn world_grid(manifest: &Manifest, plan: &Plan, settings: &Settings) -> Result<WorldGrid> {
+pub(crate) fn world_grid(
+    manifest: &Manifest,
+    plan: &Plan,
+    settings: &Settings,
+) -> Result<WorldGrid> {
     let tile = plan.grid.tile_size;
     let cell = match settings.resolution {
         Resolution::CellSize(c) => {

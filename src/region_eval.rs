@@ -101,6 +101,9 @@ impl Accum {
     }
 }
 
+/// What the scores group a stored point by: its source, its class and its NDVI code.
+pub(crate) type PointTags = (u16, u8, u8);
+
 /// Cloud → mesh for the points of one source role.
 #[derive(Clone, Debug, Serialize)]
 pub struct RoleStats {
@@ -144,6 +147,16 @@ pub struct CityEval {
     /// Cloud → mesh of the points of `[classes] surface` classes (the points the surface is
     /// meshed from; unclassified points the planar rule kept are not among them).
     pub surface_c2m: Stats,
+    /// Cloud → mesh of the vegetation points (vegetation classes, and points in no list that
+    /// their NDVI makes vegetation) against the layered city: each to the nearer of the
+    /// surface and the tree layer (crowns for trees, the ground for grass). Over the published
+    /// leaves only (the stitched tiles have no tree layer): else not scored.
+    pub vegetation_c2m: Option<Stats>,
+    /// Points scored in `surface_c2m` and in `vegetation_c2m`.
+    pub layer_points: [u64; 2],
+    /// Points the store dropped by class (the `[classes] noise` list and the sources'
+    /// include/exclude lists): not scored.
+    pub dropped_class_points: u64,
     /// Cloud → mesh by ASPRS class of the stored points (vegetation and clutter are withheld
     /// from the surface, so theirs are large by design; noise is not stored).
     pub classes: Vec<ClassStats>,
@@ -190,7 +203,7 @@ pub struct RegionEval {
 fn published_leaves(
     plan: &Plan,
     index: &MeshIndex,
-) -> std::collections::HashMap<String, std::path::PathBuf> {
+) -> std::collections::HashMap<String, (PathBuf, Option<PathBuf>)> {
     let Some(lod) = std::fs::read(plan.out_dir.join("lod/index.json"))
         .ok()
         .and_then(|b| serde_json::from_slice::<crate::lod::LodIndex>(&b).ok())
@@ -213,7 +226,9 @@ fn published_leaves(
         // index means the stitched tiles are scored instead.
         match leaves.get(&(k.i, k.j)) {
             Some(n) if n.stitched_digest == e.digest => {
-                out.insert(e.key.clone(), plan.out_dir.join(&n.file));
+                let trees = n.trees.as_ref().filter(|t| t.faces > 0);
+                let trees = trees.map(|t| plan.out_dir.join(&t.file));
+                out.insert(e.key.clone(), (plan.out_dir.join(&n.file), trees));
             }
             _ => return Default::default(),
         }
@@ -245,6 +260,7 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
     let mut by_role: BTreeMap<String, Accum> = BTreeMap::new();
     let mut by_class: BTreeMap<u8, Accum> = BTreeMap::new();
     let mut surface = Accum::default();
+    let mut vegetation = Accum::default();
     let mut piece_meshes: Vec<(TileKey, PathBuf)> = Vec::new();
     let policy = &plan.classes;
     let mut city = CityEval::default();
@@ -264,20 +280,20 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
                     index_path.display()
                 ))
             })?;
-        let mesh_path = published
+        let (mesh_path, trees_path) = published
             .get(&e.key)
             .cloned()
-            .unwrap_or_else(|| plan.out_dir.join("meshes").join(&e.file));
+            .unwrap_or_else(|| (plan.out_dir.join("meshes").join(&e.file), None));
         let mesh = crate::mesh::read_mesh_file(&mesh_path)?;
         let chunk_path = store.join("tiles").join(&entry.file);
         let chunk =
             ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
         let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
-        let (own, tags): (Vec<[f64; 3]>, Vec<(u16, u8)>) = all
+        let (own, tags): (Vec<[f64; 3]>, Vec<PointTags>) = all
             .iter()
             .zip(chunk.records())
             .filter(|(p, _)| owner(plan, &meshed, p) == Some(entry.key))
-            .map(|(p, r)| (*p, (r.source, r.class)))
+            .map(|(p, r)| (*p, (r.source, r.class, r.ndvi)))
             .unzip();
         let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
         let d = eval::detailed(&mesh, &own, &all);
@@ -286,6 +302,24 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
         let mut tile_classes: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
         for (x, t) in d.c2m.iter().zip(&tags) {
             tile_classes.entry(t.1).or_default().push(*x);
+        }
+        if !published.is_empty() {
+            let trees = match &trees_path {
+                Some(p) => Some(crate::mesh::read_mesh_file(p)?),
+                None => None,
+            };
+            let grid = trees.as_ref().map(crate::mesh::distance::TriangleGrid::new);
+            let green =
+                |t: &PointTags| policy.role(t.1) == Role::Vegetation || policy.vegetated(t.1, t.2);
+            let v: Vec<f64> = d
+                .c2m
+                .iter()
+                .zip(&own)
+                .zip(&tags)
+                .filter(|(_, t)| green(t))
+                .map(|((&x, p), _)| grid.as_ref().map_or(x, |g| x.min(g.distance(*p))))
+                .collect();
+            vegetation.add(&v);
         }
         for (c, v) in tile_classes {
             if policy.role(c) == Role::Surface {
@@ -333,6 +367,9 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
         })
         .collect();
     city.surface_c2m = surface.stats();
+    city.vegetation_c2m = (!published.is_empty()).then(|| vegetation.stats());
+    city.layer_points = [surface.count(), vegetation.count()];
+    city.dropped_class_points = manifest.sources.iter().map(|s| s.dropped_class).sum();
     city.classes = by_class
         .into_iter()
         .map(|(class, a)| ClassStats {

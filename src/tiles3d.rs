@@ -18,6 +18,7 @@ use crate::mesh::ply;
 use crate::plan::Plan;
 use crate::texture::cloud_colour::{cloud_colours, surface_points_in, tiles_in};
 use crate::texture::nodes::NodeTexturer;
+use crate::vertex_classes::{class_colour, vertex_classes};
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -224,17 +225,15 @@ pub fn write_tiles(
         t.estimate_levels(&read_roots(plan, &index)?, &roots.join(" "))?;
     }
     let texture_digest = texture.as_ref().map(NodeTexturer::digest);
-    // The chunk store's tiles, for the colours of faces no view sees.
-    let manifest = match &texture {
-        Some(_) => Some(
-            tiling::Manifest::load(&plan.store_dir().join("manifest.json")).map_err(|e| {
-                Error::Resumable(format!(
-                    "the chunk store's manifest: {e}; run the build again"
-                ))
-            })?,
-        ),
-        None => None,
-    };
+    // The chunk store's tiles: every vertex's class and colour, and the colours of faces no
+    // view sees.
+    let manifest = Some(
+        tiling::Manifest::load(&plan.store_dir().join("manifest.json")).map_err(|e| {
+            Error::Resumable(format!(
+                "the chunk store's manifest: {e}; run the build again"
+            ))
+        })?,
+    );
     let tiles_dir = plan.out_dir.join("tiles");
     std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
     remove_stale_temporaries(&tiles_dir)?;
@@ -281,6 +280,7 @@ pub fn write_tiles(
                     text += &format!(" {}", by_key[&k].digest);
                 }
             }
+            text += &format!(" classes {}", crate::vertex_classes::VERSION);
             text += &format!(
                 " shared normals {SHARED_NORMALS_VERSION} {}",
                 border_digest(&contributions[&n.key], &shared[&n.key.level])
@@ -372,6 +372,27 @@ pub fn write_tiles(
                 }
                 _ => None,
             };
+            // Each written vertex's class and colour ([`crate::vertex_classes`]).
+            let written = tex
+                .as_ref()
+                .map_or(&m.vertices, |t| &t.textured.mesh.vertices);
+            let bounds = [n.min[0], n.min[1], n.max[0], n.max[1]];
+            let found = match &manifest {
+                Some(mf) => vertex_classes(plan, mf, n.key, bounds, written)?,
+                None => vec![None; written.len()],
+            };
+            let codes: Vec<u8> = found.iter().map(|c| c.map_or(1, |c| c.class)).collect();
+            let vertex_colours: Vec<[u8; 3]> = found
+                .iter()
+                .zip(&codes)
+                .map(|(f, &c)| f.and_then(|f| f.rgb).unwrap_or_else(|| class_colour(c)))
+                .collect();
+            let has_trees = !trees.faces.is_empty();
+            let features = glb::features::Features::new(&codes, has_trees);
+            let info = glb::VertexInfo {
+                colours: &vertex_colours,
+                features: &features,
+            };
             let local = |mut m: crate::mesh::Mesh| {
                 for v in &mut m.vertices {
                     for a in 0..3 {
@@ -392,7 +413,17 @@ pub fn write_tiles(
             let trees = Some(local(trees));
             let tr = trees.as_ref();
             let bytes = match tex {
-                None => glb::write_glb_shared(&local(m), skirt_faces, c, zr, q, None, sh, tr),
+                None => glb::write_glb_shared(
+                    &local(m),
+                    skirt_faces,
+                    c,
+                    zr,
+                    q,
+                    None,
+                    sh,
+                    tr,
+                    Some(&info),
+                ),
                 Some(t) => glb::write_glb_shared(
                     &local(t.textured.mesh),
                     skirt_faces,
@@ -408,6 +439,7 @@ pub fn write_tiles(
                     }),
                     sh,
                     tr,
+                    Some(&info),
                 ),
             }
             .ok_or_else(|| {

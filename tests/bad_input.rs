@@ -253,6 +253,34 @@ fn class_policies_that_do_not_hold() {
     }
 }
 
+/// `[mesh] max_gap` must be a width in metres (≥ 0, or `inf`), checked before any work.
+#[test]
+fn a_max_gap_that_is_no_width() {
+    let dir = tempfile::tempdir().unwrap();
+    write_las(&dir.path().join("a.las"), &pts(100), 0.01);
+    for (value, want) in [
+        ("-1", "[mesh] max_gap must be a width ≥ 0 in metres"),
+        ("nan", "[mesh] max_gap must be a width ≥ 0 in metres"),
+        (
+            "\"wide\"",
+            "[mesh] max_gap must be a distance in metres, not string",
+        ),
+    ] {
+        write_region(
+            dir.path(),
+            &format!(
+                "{REGION}[[sources]]\npath = \"a.las\"\ncrs = \"EPSG:2154\"\n[tiling]\ntile_size = 50\nskirt = 2\n[mesh]\nmax_gap = {value}\n"
+            ),
+        );
+        let e = bad_input(dir.path(), &["build", "region.toml"]);
+        assert!(
+            e.contains("region.toml:11:") && e.contains(want),
+            "{value}: {e}"
+        );
+        no_store(dir.path());
+    }
+}
+
 #[test]
 fn simplify_bounds_that_are_no_distance() {
     let dir = tempfile::tempdir().unwrap();

@@ -9,8 +9,8 @@ use serde_json::Value;
 /// All four algorithms on the six Montpellier tiles: every point is scored once per
 /// algorithm; the interpolating algorithms fit the points closest but leave holes, unscreened
 /// Poisson is far less accurate than screened (as in the paper's Table I); the pictures show
-/// where the Poisson variants invent surface over the fixture's data gap and ball pivoting
-/// leaves it open.
+/// the fixture's data gap open in every algorithm: the Poisson variants' surface is cropped to
+/// the data's footprint there, as the build crops its leaves.
 #[test]
 fn compare_four_algorithms() {
     let dir = montpellier_copy();
@@ -45,6 +45,21 @@ fn compare_four_algorithms() {
     assert!(holes("greedy") > 5 * holes("screened-poisson"));
     let dirp = dir.path().join("build/compare");
     let mut white = Vec::new();
+    // The first file's points end at x = 41.68 m of its 50 m tile and the next tile's start
+    // at 50 m: with the default reach (half of 8 cells of 0.25 m) nothing is left between
+    // 42.7 and 49 m, but the tile above covers its skirt (y > 49 m). The picture is 1600
+    // pixels over the 150 m × 100 m region, rows from the top.
+    let px = 150.0 / 1600.0;
+    let gap = |img: &image::RgbImage| {
+        let (mut n, mut open) = (0, 0);
+        for col in ((43.2 / px) as u32)..((48.5 / px) as u32) {
+            for row in ((51.5 / px) as u32)..((99.0 / px) as u32) {
+                n += 1;
+                open += usize::from(img.get_pixel(col, row).0 == [255, 255, 255]);
+            }
+        }
+        open as f64 / n as f64
+    };
     for a in algs {
         let name = a["algorithm"].as_str().unwrap();
         assert_eq!(a["non_manifold_edges"], 0, "{name}");
@@ -55,6 +70,20 @@ fn compare_four_algorithms() {
         assert_eq!(tiles.len(), 6);
         let tile_points: u64 = tiles.iter().map(|t| t["points"].as_u64().unwrap()).sum();
         assert_eq!(tile_points, points, "{name}: each point scored once");
+        // By layer: surface classes closer than the vegetation the algorithm meshed with them.
+        let layers = a["layers"].as_array().unwrap();
+        assert_eq!(
+            (&layers[0]["role"], &layers[1]["role"]),
+            (&Value::from("surface"), &Value::from("vegetation"))
+        );
+        let lp: Vec<u64> = layers
+            .iter()
+            .map(|l| l["points"].as_u64().unwrap())
+            .collect();
+        assert!(
+            lp[0] > 200_000 && lp[1] > 20_000 && lp[0] + lp[1] <= points,
+            "{name}: {lp:?}"
+        );
         let roles = a["roles"].as_array().unwrap();
         assert_eq!((roles.len(), &roles[0]["role"]), (1, &Value::from("lidar")));
         assert_eq!(roles[0]["points"].as_u64(), Some(points));
@@ -71,6 +100,8 @@ fn compare_four_algorithms() {
         assert_eq!(img.width().max(img.height()), 1600);
         let count = |f: &dyn Fn(&[u8; 3]) -> bool| img.pixels().filter(|p| f(&p.0)).count();
         white.push(count(&|p| *p == [255, 255, 255]));
+        let open = gap(&img);
+        assert!(open > 0.99, "{name}: {open} of the data gap open");
         let coloured = count(&|p| !(p[0] == p[1] && p[1] == p[2]));
         eprintln!(
             "{name}: {} white, {coloured} coloured pixels",
@@ -84,8 +115,9 @@ fn compare_four_algorithms() {
         }
         image::open(dirp.join(a["histogram_picture"].as_str().unwrap())).unwrap();
     }
-    // Ball pivoting leaves the data gap open where screened Poisson covers it.
-    assert!(white[2] > 3 * white[0] + 20_000, "{white:?}");
+    // Interpolating, ball pivoting and greedy projection also leave smaller holes open.
+    assert!(white[2] > white[0] + 20_000, "{white:?}");
+    assert!(white[3] > white[0] + 20_000, "{white:?}");
     let html = std::fs::read_to_string(dirp.join("report.html")).unwrap();
     for n in names {
         assert!(html.contains(&format!("<td>{n}</td>")), "{n} row");

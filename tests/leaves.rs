@@ -105,6 +105,47 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
         }
     }
     assert_eq!(drawn as u64, tree_faces);
+
+    // Classes a client can style and pick: every vertex carries its nearest surface point's
+    // class as a feature ID, named in the GLB's property table; its colour is that class's
+    // plain colour (the fixture's points have no RGB), with nothing of the height or the
+    // lighting baked in; the trees are high vegetation, green.
+    let mut heights: std::collections::BTreeMap<u8, Vec<f64>> = Default::default();
+    for p in &glbs {
+        let c = common::glb_classes(p, 0);
+        for (code, name) in &c.rows {
+            assert_eq!(name, &citytile::vertex_classes::class_name(*code));
+        }
+        for &(h, code, colour) in &c.vertices {
+            assert_eq!(
+                colour,
+                citytile::vertex_classes::class_colour(code),
+                "{code}"
+            );
+            heights.entry(code).or_default().push(h);
+        }
+        let t = common::glb_classes(p, 1);
+        assert!(t
+            .vertices
+            .iter()
+            .all(|v| v.1 == 5 && v.2 == citytile::glb::TREE_COLOUR));
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let counts: Vec<(u8, usize)> = heights.iter().map(|(c, v)| (*c, v.len())).collect();
+    eprintln!("vertices by class: {counts:?}");
+    let ground = median(heights.get_mut(&2).unwrap());
+    let building = median(heights.get_mut(&6).unwrap());
+    assert!(
+        building > ground + 5.0,
+        "building {building} m, ground {ground} m"
+    );
+    assert!(
+        heights[&2].len() > 10_000 && heights[&6].len() > 10_000,
+        "{counts:?}"
+    );
     let tiles: Vec<(String, Mesh)> = glbs
         .iter()
         .map(|p| {
@@ -136,6 +177,38 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     // and no edge of more than two faces.
     let lod = json(&build.join("lod/index.json"));
     let mut leaves = Vec::new();
+    // The data's footprint: every stored point, in 1 m buckets.
+    let points = common::data_footprint(&dir.path().join("data"));
+    let mut buckets: std::collections::HashMap<[i64; 2], Vec<[f64; 2]>> = Default::default();
+    for p in &points {
+        buckets
+            .entry(p.map(|c| c.floor() as i64))
+            .or_default()
+            .push(*p);
+    }
+    // Whether a point lies within `r` of `c` (r ≤ 1.5 m); the default reach is 1 m (half
+    // of 8 cells of 0.25 m).
+    let covered_within = |c: [f64; 2], r: f64| {
+        let b = c.map(|x| x.floor() as i64);
+        (-1..=1).any(|dj| {
+            (-1..=1).any(|di| {
+                buckets.get(&[b[0] + di, b[1] + dj]).is_some_and(|v| {
+                    v.iter()
+                        .any(|p| (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2) <= r * r)
+                })
+            })
+        })
+    };
+    let covered = |c: [f64; 2]| covered_within(c, 1.0);
+    let centroid = |m: &Mesh, f: &[u32; 3]| -> [f64; 2] {
+        let s = f.iter().fold([0.0; 2], |a, &v| {
+            let p = m.vertices[v as usize];
+            [a[0] + p[0], a[1] + p[1]]
+        });
+        s.map(|x| x / 3.0)
+    };
+    let footprint = citytile::coverage::Footprint::new(points.iter().copied());
+    let mut beyond = 0;
     for n in lod["nodes"].as_array().unwrap() {
         if n["key"]["level"] != 0 {
             continue;
@@ -151,10 +224,35 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
             (0, 0),
             "{key}: {t:?}"
         );
-        // The simplified leaf keeps the tile's topology; the published one is it less whole
-        // pieces (floating clutter), which takes no border vertex its neighbour keeps.
+        // No surface beyond the data: the stitched tile's faces with no point within the
+        // reach of their centroid (horizontally) are gone, so every published vertex (one of
+        // the kept faces', cells of 0.25 m) has a point within the reach and a cell diagonal.
+        assert!(
+            leaf.vertices
+                .iter()
+                .all(|v| covered_within([v[0], v[1]], 1.0 + 0.36)),
+            "{key}"
+        );
+        let extrapolated = tile.faces.iter().filter(|f| !covered(centroid(&tile, f)));
+        let extrapolated = extrapolated.count();
+        assert_eq!(
+            n["cropped_faces"].as_u64(),
+            Some(extrapolated as u64),
+            "{key}"
+        );
+        beyond += extrapolated;
+        // The simplified leaf keeps the topology of the tile less those faces; the published
+        // one is it less whole pieces (floating clutter), which takes no border vertex its
+        // neighbour keeps.
         let simplified = read(&build.join(format!("lod/simplified_0_{key}.ply.zst")));
-        let (s, tt) = (simplified.topology(), tile.topology());
+        let mut cropped = tile.clone();
+        citytile::coverage::crop_to_footprint(&mut cropped, &footprint, 1.0);
+        assert_eq!(
+            cropped.faces.len(),
+            tile.faces.len() - extrapolated,
+            "{key}"
+        );
+        let (s, tt) = (simplified.topology(), cropped.topology());
         assert_eq!(s.boundary_edges, tt.boundary_edges, "{key}: no hole opened");
         assert_eq!(s.euler, tt.euler, "{key}: topology kept");
         assert!(t.components <= s.components, "{key}");
@@ -162,9 +260,18 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
         assert!(e > 0.0 && e < 1.0, "{key}: measured deviation {e}");
         leaves.push((key, leaf));
     }
+    // The fixture's first file ends 8.3 m short of its tile's east border.
+    eprintln!("{beyond} stitched faces beyond the data");
+    assert!(beyond > 10_000, "{beyond}");
+    assert_eq!(l["cropped_faces"].as_u64(), Some(beyond as u64));
     let u = union(&leaves);
     let topo = u.topology();
-    assert_eq!(inner_boundary_edges(&u), 0, "cracks between leaves");
+    // The leaves meet without a crack; their only inner boundary is the rim of the data gap.
+    let rim = inner_boundary_edges(&u);
+    let cracks = common::cracks_in_data(&u, &footprint, 0.6);
+    eprintln!("{rim} rim edges, {cracks} within 0.6 m of a point");
+    assert!(rim > 50, "{rim}");
+    assert_eq!(cracks, 0, "cracks between leaves");
     assert_eq!(
         (topo.non_manifold_edges, topo.misoriented_edges),
         (0, 0),
@@ -196,8 +303,9 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     .unwrap();
     eprintln!("classes 2 and 6 → published leaves: {eval}");
     assert_eq!(eval["faces"].as_f64().unwrap(), triangles as f64);
-    // No hole and no edge of more than two faces in what a client draws.
-    assert_eq!(eval["holes"].as_u64(), Some(0), "{eval}");
+    // No hole but the data gap's rim (checked above: no boundary within the data), and no
+    // edge of more than two faces, in what a client draws.
+    assert!(eval["holes"].as_u64().unwrap() <= 2, "{eval}");
     assert_eq!(eval["non_manifold_edges"].as_u64(), Some(0), "{eval}");
     let c2m = eval["c2m_mean"].as_f64().unwrap();
     assert!(c2m <= 0.028, "cloud→mesh mean {c2m}");
@@ -209,6 +317,36 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     ))
     .unwrap();
     assert_eq!(region["city"]["faces"].as_f64().unwrap(), published);
+    // Per layer (the paper's Table I on the layered city): surface classes against the
+    // surface, vegetation against the nearer of the surface and the trees, which brings the
+    // high vegetation far closer than the surface alone does.
+    let city = &region["city"];
+    let [surface_points, vegetation_points] =
+        [0, 1].map(|i| city["layer_points"][i].as_u64().unwrap());
+    let veg = city["vegetation_c2m"]["mean"].as_f64().unwrap();
+    let high = city["classes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["class"] == 5)
+        .unwrap();
+    let high_to_surface = high["c2m"]["mean"].as_f64().unwrap();
+    eprintln!(
+        "layers: surface {surface_points} points {}, vegetation {vegetation_points} points {veg}          (high vegetation to the surface alone {high_to_surface})",
+        city["surface_c2m"]
+    );
+    assert!(
+        surface_points > 200_000 && vegetation_points > 20_000,
+        "{city}"
+    );
+    assert!(
+        city["surface_c2m"]["mean"].as_f64().unwrap() < 0.03,
+        "{city}"
+    );
+    assert!(
+        veg < 0.6 && veg * 3.0 < high_to_surface,
+        "{veg} {high_to_surface}"
+    );
     // No clutter on the surface: one main piece, at most one floating piece (the data's),
     // and almost every face in the main piece.
     let city = &region["city"];

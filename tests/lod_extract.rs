@@ -21,9 +21,15 @@ fn read(path: &Path) -> Mesh {
     citytile::mesh::ply::read(std::fs::File::open(path).unwrap()).unwrap()
 }
 
-/// The union of `files` (relative to `dir`) has no crack and no edge with more than two faces
+/// The union of `files` (relative to `dir`) has no crack in the data and no edge with more than two faces
 /// beyond `pinched` of them (simplification may pinch two sheets together, see `lod.rs`).
-fn assert_crack_free(dir: &Path, files: &[String], what: &str, pinched: f64) {
+fn assert_crack_free(
+    dir: &Path,
+    files: &[String],
+    what: &str,
+    pinched: f64,
+    footprint: &citytile::coverage::Footprint,
+) {
     let meshes: Vec<(String, Mesh)> = files
         .iter()
         .map(|f| (f.clone(), read(&dir.join(f))))
@@ -35,7 +41,11 @@ fn assert_crack_free(dir: &Path, files: &[String], what: &str, pinched: f64) {
         files.len(),
         u.faces.len()
     );
-    assert_eq!(inner_boundary_edges(&u), 0, "{what} has cracks");
+    // Its only inner boundary is the rim where the surface ends beyond the data.
+    let rim = inner_boundary_edges(&u);
+    let cracks = common::cracks_in_data(&u, footprint, 0.6);
+    eprintln!("{what}: {rim} rim edges, {cracks} within 0.6 m of a point");
+    assert_eq!(cracks, 0, "{what} has cracks");
     assert_eq!(topo.misoriented_edges, 0, "{what}: {topo:?}");
     assert!(
         topo.non_manifold_edges as f64 <= pinched * u.faces.len() as f64,
@@ -60,6 +70,8 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
     ))
     .unwrap();
     let build = dir.path().join("build");
+    let footprint =
+        citytile::coverage::Footprint::new(common::data_footprint(&dir.path().join("data")));
     let meshes = json(&build.join("meshes/index.json"));
     let tiles = meshes["tiles"].as_array().unwrap();
     assert_eq!(tiles.len(), 6);
@@ -87,17 +99,19 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
     }
     // The proxies meet across the tile borders exactly, as the tiles do: their union is one
     // edge-manifold surface with a boundary only on the region's edge.
-    assert_crack_free(&build, &proxy_files, "the proxies", 0.0);
+    assert_crack_free(&build, &proxy_files, "the proxies", 0.0, &footprint);
 
-    // The LOD stage uses them as they are (all within the budget), with a measured error.
+    // The LOD stage uses them as they are (all within the budget), with a measured error,
+    // but for the tile whose data ends 8.3 m short of its border: cropped to the data's
+    // footprint like its leaf, its proxy is written anew.
     let lod = json(&build.join("lod/index.json"));
     let proxies = lod["proxies"].as_array().unwrap();
     assert_eq!(proxies.len(), 6);
     for p in proxies {
-        assert!(
-            p["file"].as_str().unwrap().starts_with("meshes/proxy/"),
-            "{p}"
-        );
+        let (file, key) = (p["file"].as_str().unwrap(), &p["key"]);
+        let gap = key["i"] == 15410 && key["j"] == 125550;
+        assert_eq!(file.starts_with("lod/"), gap, "{p}");
+        assert!(gap || file.starts_with("meshes/proxy/"), "{p}");
         let e = p["error"].as_f64().unwrap();
         assert!(e > 0.0 && e < 20.0, "{p}");
     }
@@ -130,7 +144,7 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
             .map(|n| n["file"].as_str().unwrap().to_string())
             .collect();
         let pinched = if level == 0 { 0.0 } else { 0.01 };
-        assert_crack_free(&build, &cut, &format!("level {level}"), pinched);
+        assert_crack_free(&build, &cut, &format!("level {level}"), pinched, &footprint);
     }
 
     // The tileset is built from them as usual.
@@ -151,7 +165,7 @@ fn extracted_proxies_meet_and_every_level_is_crack_free() {
     assert_eq!(again["mesh"]["meshed"], 0, "{}", again["mesh"]);
     assert_eq!(again["mesh"]["reused"], 6);
     // Every node keeps the full-resolution border: any mix of levels meets exactly.
-    common::assert_every_cut_crack_free(&build);
+    common::assert_every_cut_crack_free(&build, &footprint);
     let lod = json(&build.join("lod/index.json"));
     assert!(lod["proxies"]
         .as_array()

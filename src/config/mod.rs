@@ -236,6 +236,12 @@ fn simplify_error_metres<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Spann
     metres(d, "[mesh] simplify_error")
 }
 
+fn max_gap_metres<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<Option<Spanned<f64>>, D::Error> {
+    metres(d, "[mesh] max_gap").map(Some)
+}
+
 fn vegetation_error_metres<'de, D: serde::Deserializer<'de>>(
     d: D,
 ) -> Result<Spanned<f64>, D::Error> {
@@ -359,6 +365,13 @@ pub struct MeshSection {
     /// across tile borders. Default 25.
     #[serde(default = "default_min_piece_area")]
     pub min_piece_area: Spanned<f64>,
+    /// The widest gap in the data (m) the published surface spans: a face with no stored
+    /// point within half of it horizontally is removed, so the surface ends beyond the
+    /// data's footprint (a partly covered tile, water without returns, a wide occlusion)
+    /// instead of extrapolating; `inf` keeps it everywhere. At most twice the `[tiling]
+    /// skirt` takes effect. Default 8 finest cells (see [`crate::coverage`]).
+    #[serde(default, deserialize_with = "max_gap_metres")]
+    pub max_gap: Option<Spanned<f64>>,
     /// Tiles meshed at once (each also uses every worker thread). Default 2: one tile's
     /// solve leaves a core of two idle part of the time (normals and extraction in parallel,
     /// the rest not), and two at once fill it; the output does not depend on it.
@@ -387,6 +400,7 @@ impl Default for MeshSection {
             simplify_error: default_simplify_error(),
             vegetation_error: default_vegetation_error(),
             min_piece_area: default_min_piece_area(),
+            max_gap: None,
             parallel_tiles: default_parallel_tiles(),
             threads: None,
         }

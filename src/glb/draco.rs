@@ -30,7 +30,7 @@ pub const EXTENSION: &str = "KHR_draco_mesh_compression";
 pub const SPEED: i32 = 0;
 
 /// Bump when [`compress`] writes other bytes for the same GLB: GLB names digest it.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Octahedral quantization bits of normals (Draco's normal coding): 0.2° steps.
 const NORMAL_BITS: i32 = 10;
@@ -346,7 +346,8 @@ pub fn compress(glb: &[u8], speed: i32) -> Result<Vec<u8>, String> {
             .bin
             .get(off..off + len)
             .ok_or("bufferView past the buffer")?;
-        while !bin.len().is_multiple_of(4) {
+        // 8-byte aligned: property tables' views must be (EXT_structural_metadata).
+        while !bin.len().is_multiple_of(8) {
             bin.push(0);
         }
         let mut v = v.clone();
@@ -374,6 +375,21 @@ pub fn compress(glb: &[u8], speed: i32) -> Result<Vec<u8>, String> {
         {
             if let Some(v) = x["bufferView"].as_u64() {
                 x["bufferView"] = json!(renumber[v as usize].ok_or("a dropped view is used")?);
+            }
+        }
+    }
+    // The property tables' views (EXT_structural_metadata).
+    let tables = g.json["extensions"]["EXT_structural_metadata"]["propertyTables"].as_array_mut();
+    for t in tables.into_iter().flatten() {
+        let props = t["properties"]
+            .as_object_mut()
+            .into_iter()
+            .flat_map(|p| p.values_mut());
+        for prop in props {
+            for key in ["values", "stringOffsets", "arrayOffsets"] {
+                if let Some(v) = prop[key].as_u64() {
+                    prop[key] = json!(renumber[v as usize].ok_or("a dropped view is used")?);
+                }
             }
         }
     }
@@ -586,6 +602,65 @@ mod tests {
         (d / l).clamp(-1.0, 1.0).acos().to_degrees()
     }
 
+    /// Feature IDs survive Draco (a generic attribute, coded losslessly) and the property
+    /// table's views are renumbered with the others and stay 8-byte aligned.
+    #[test]
+    fn feature_ids_and_the_property_table_survive_draco() {
+        let m = grid();
+        let codes: Vec<u8> = (0..m.vertices.len()).map(|i| [2, 6, 9][i % 3]).collect();
+        let features = crate::glb::features::Features::new(&codes, false);
+        let colours = vec![[1, 2, 3]; m.vertices.len()];
+        let info = crate::glb::VertexInfo {
+            colours: &colours,
+            features: &features,
+        };
+        let q = Some(2f64.powi(-9));
+        let plain = crate::glb::write_glb_shared(
+            &m,
+            0,
+            [5.1, 3.3, 1.0],
+            [0.0, 3.0],
+            q,
+            None,
+            None,
+            None,
+            Some(&info),
+        )
+        .unwrap();
+        let table = |glb: &[u8]| -> (Vec<u8>, Vec<u8>) {
+            let g = split(glb).unwrap();
+            let t = &g.json["extensions"]["EXT_structural_metadata"]["propertyTables"][0];
+            let view = |key: &Value| {
+                let v = &g.json["bufferViews"][key.as_u64().unwrap() as usize];
+                let off = v["byteOffset"].as_u64().unwrap() as usize;
+                assert_eq!(off % 8, 0);
+                g.bin[off..off + v["byteLength"].as_u64().unwrap() as usize].to_vec()
+            };
+            (
+                view(&t["properties"]["code"]["values"]),
+                view(&t["properties"]["name"]["values"]),
+            )
+        };
+        let want = table(&plain);
+        assert_eq!(want, (vec![2, 6, 9], b"groundbuildingwater".to_vec()));
+        let packed = compress(&plain, SPEED).unwrap();
+        assert_eq!(table(&packed), want);
+        let back = decompress(&packed).unwrap();
+        assert_eq!(table(&back), want);
+        // Each decoded vertex keeps its row: positions pair the rows up.
+        let rows = |glb: &[u8]| -> std::collections::HashMap<[u32; 3], u8> {
+            let g = split(glb).unwrap();
+            let p = &g.json["meshes"][0]["primitives"][0];
+            let a =
+                &g.json["accessors"][p["attributes"]["_FEATURE_ID_0"].as_u64().unwrap() as usize];
+            let pos = vertices(glb, 0);
+            (0..pos.len())
+                .map(|i| (pos[i].0.map(f32::to_bits), element(&g, a, i, 1).unwrap()[0]))
+                .collect()
+        };
+        assert_eq!(rows(&back), rows(&plain));
+    }
+
     #[test]
     fn draco_round_trip_keeps_every_quantized_triangle_bit_for_bit() {
         let m = grid();
@@ -665,6 +740,7 @@ mod tests {
                 None,
                 Some(&sums),
                 Some(&trees),
+                None,
             )
             .unwrap();
             decompress(&compress(&plain, SPEED).unwrap()).unwrap()
@@ -694,6 +770,7 @@ mod tests {
             None,
             None,
             Some(&trees),
+            None,
         )
         .unwrap();
         let packed = compress(&plain, SPEED).unwrap();

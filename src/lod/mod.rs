@@ -85,6 +85,8 @@ pub struct LodOptions {
     pub vegetation_error: f64,
     /// `[mesh] min_piece_area` (m²): see [`leaf_pieces`].
     pub min_piece_area: f64,
+    /// `[mesh] max_gap` (m; `None`: the default in cells): see [`crate::coverage`].
+    pub max_gap: Option<f64>,
     /// `[mesh] neighbours` and `plane_tolerance`: the surface rule's (see
     /// [`crate::classes::surface_mask`]), as the mesh stage used them.
     pub surface_rule: (usize, f32),
@@ -180,6 +182,7 @@ impl LodOptions {
             leaf_error,
             vegetation_error,
             min_piece_area,
+            max_gap: crate::coverage::max_gap(region)?,
             surface_rule: (m.neighbours.max(3), m.plane_tolerance),
         })
     }
@@ -219,6 +222,9 @@ pub struct LodNode {
     /// Leaves: digest of the stitched tile (`meshes/index.json`); empty above the leaves.
     #[serde(default)]
     pub stitched_digest: String,
+    /// Leaves: faces removed beyond the data's footprint ([`crate::coverage`]); 0 above.
+    #[serde(default)]
+    pub cropped_faces: usize,
     /// Leaves: the vegetation layer (see [`leaf_trees`]); `None` above the leaves and where a
     /// tile has no surface points.
     #[serde(default)]
@@ -320,6 +326,8 @@ pub struct LodSummary {
     pub pieces_removed: usize,
     /// Faces those pieces had.
     pub pieces_removed_faces: usize,
+    /// Faces of the leaves removed beyond the data's footprint ([`crate::coverage`]).
+    pub cropped_faces: usize,
     /// Trees of the vegetation layer.
     pub trees: usize,
     /// Their faces.
@@ -473,6 +481,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     summary.pieces = pieces.pieces;
     summary.pieces_removed = pieces.removed;
     summary.pieces_removed_faces = pieces.removed_faces;
+    summary.cropped_faces = nodes.iter().map(|n| n.cropped_faces).sum();
     let mut settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
     let extracted: HashMap<QuadKey, (String, usize)> = match opts.method {
         ProxyMethod::Simplify => HashMap::new(),
@@ -495,18 +504,25 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
                 .collect::<Result<_>>()?
         }
     };
+    let reach = crate::coverage::reach(opts.max_gap, world.cell, plan.grid.skirt);
     pb.set_length(nodes.len() as u64);
     pb.set_position(0);
     pb.set_message("LOD proxies");
     let made: Vec<Result<(Part, bool)>> = nodes
         .par_iter()
         .map(|leaf| {
+            let tile = tiling::TileKey {
+                i: leaf.key.i,
+                j: leaf.key.j,
+            };
+            let chunk = chunks.get(&tile.to_string()).map(String::as_str);
             let r = make_proxy(
                 plan,
                 world,
                 &dir,
                 leaf,
                 extracted.get(&leaf.key),
+                (chunk, reach),
                 opts,
                 &settings,
                 &old_proxies,
@@ -767,8 +783,8 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
     }
 }
 
-/// A published leaf: the stitched tile `e` simplified to `opts.leaf_error` with its tile
-/// border locked (`lod/leaf_<key>.ply.zst`), its deviation from the tile measured. Reused when
+/// A published leaf: the stitched tile `e` less its faces beyond the data's footprint
+/// ([`crate::coverage`]), simplified to `opts.leaf_error` with its tile border locked (`lod/leaf_<key>.ply.zst`), its deviation from the tile measured. Reused when
 /// the tile and the bound have not changed.
 #[allow(clippy::too_many_arguments)]
 fn make_leaf(
@@ -782,8 +798,9 @@ fn make_leaf(
     old: &HashMap<QuadKey, LodNode>,
 ) -> Result<LodNode> {
     let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
+    let reach = crate::coverage::reach(opts.max_gap, world.cell, plan.grid.skirt);
     let text = format!(
-        "{LOD_VERSION} leaf {:?} {:?} {:?} {} {}",
+        "{LOD_VERSION} leaf {:?} {:?} {:?} {} {} crop {reach:?}",
         opts.leaf_error,
         opts.vegetation_error,
         opts.metric,
@@ -799,8 +816,15 @@ fn make_leaf(
             return Ok(prev.clone());
         }
     }
-    let full = read_mesh(&plan.out_dir.join("meshes").join(&e.file))?;
+    let mut full = read_mesh(&plan.out_dir.join("meshes").join(&e.file))?;
+    let stitched_faces = full.faces.len();
     let t0 = std::time::Instant::now();
+    // Cropped at full resolution, where faces are about a cell each: judged after the
+    // simplification, a large face would stay on one point and small ones beside it go.
+    let cropped = match reach {
+        Some(r) => crate::coverage::crop_to_footprint(&mut full, &footprint(plan, chunk)?, r),
+        None => 0,
+    };
     let bounds = vertex_bounds(plan, chunk, &full, opts, rule)?;
     let s = crate::simplify::to_bounds(&full, Some(border_planes(plan, world, key)), &bounds);
     let t1 = std::time::Instant::now();
@@ -828,8 +852,9 @@ fn make_leaf(
         children: Vec::new(),
         skirt: 0.0,
         simplification,
-        stitched_faces: full.faces.len(),
+        stitched_faces,
         stitched_digest: e.digest.clone(),
+        cropped_faces: cropped,
         trees: None,
     })
 }
@@ -878,11 +903,28 @@ fn vertex_bounds(
     Ok(bounds)
 }
 
+/// Every stored point of a tile's chunk (core and skirt, any class), seen from above.
+fn footprint(plan: &Plan, chunk: Option<&str>) -> Result<crate::coverage::Footprint> {
+    let Some(file) = chunk else {
+        return Ok(crate::coverage::Footprint::new([]));
+    };
+    let path = plan.store_dir().join("tiles").join(file);
+    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
+    Ok(crate::coverage::Footprint::new(c.records().iter().map(
+        |r| {
+            let p = c.world(r);
+            [p[0], p[1]]
+        },
+    )))
+}
+
 /// A leaf's proxy. By default the leaf simplified alone to the budget with its tile border
 /// locked (the leaf itself up to [`PROXY_ABOVE`] times the budget); with `extracted` (`[lod]
-/// method = "extract"`) the mesh stage's coarser extraction (`meshes/proxy/`), simplified only
-/// if it is above [`PROXY_ABOVE`] times the budget. Its error is the measured deviation from
-/// the leaf either way. Reused when the leaf has not changed.
+/// method = "extract"`) the mesh stage's coarser extraction (`meshes/proxy/`), cropped to the
+/// data's footprint like the leaf (`crop`: the tile's chunk and the reach, see
+/// [`crate::coverage`]) and simplified only if it is above [`PROXY_ABOVE`] times the budget.
+/// Its error is the measured deviation from the leaf either way. Reused when the leaf has not
+/// changed.
 #[allow(clippy::too_many_arguments)]
 fn make_proxy(
     plan: &Plan,
@@ -890,6 +932,7 @@ fn make_proxy(
     dir: &Path,
     leaf: &LodNode,
     extracted: Option<&(String, usize)>,
+    crop: (Option<&str>, Option<f64>),
     opts: &LodOptions,
     settings: &str,
     old: &HashMap<QuadKey, Part>,
@@ -899,40 +942,44 @@ fn make_proxy(
     }
     let mut text = format!("{settings} proxy {}", leaf.digest);
     if let Some((file, faces)) = extracted {
-        text.push_str(&format!(" {file} {faces}"));
+        text.push_str(&format!(" {file} {faces} crop {:?}", crop.1));
     }
     let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
     let name = format!("{}.{INTERMEDIATE_EXT}", stem(&leaf.key));
-    let path = dir.join(&name);
-    // An extracted proxy within the budget stays where the mesh stage wrote it.
-    let (file, path) = match extracted {
-        Some((f, faces)) if *faces <= PROXY_ABOVE * opts.triangles => {
-            let file = format!("meshes/{f}");
-            let path = plan.out_dir.join(&file);
-            (file, path)
-        }
-        _ => (format!("lod/{name}"), path),
-    };
     if let Some(prev) = old.get(&leaf.key) {
-        if prev.digest == digest && prev.file == file && path.exists() {
+        if prev.digest == digest && plan.out_dir.join(&prev.file).exists() {
             return Ok((prev.clone(), true));
         }
     }
     let full = read_mesh(&plan.out_dir.join(&leaf.file))?;
     let t0 = std::time::Instant::now();
-    let simple = match extracted {
-        None => to_budget(&full, border_planes(plan, world, leaf.key), opts.triangles).0,
-        Some((f, faces)) => {
-            let coarse = read_mesh(&plan.out_dir.join("meshes").join(f))?;
-            if *faces <= PROXY_ABOVE * opts.triangles {
-                coarse
+    // An extracted proxy within the budget that the crop left whole stays where the mesh
+    // stage wrote it.
+    let (simple, file) = match extracted {
+        None => (
+            to_budget(&full, border_planes(plan, world, leaf.key), opts.triangles).0,
+            format!("lod/{name}"),
+        ),
+        Some((f, _)) => {
+            let mut coarse = read_mesh(&plan.out_dir.join("meshes").join(f))?;
+            let cropped = match crop {
+                (chunk, Some(reach)) => {
+                    crate::coverage::crop_to_footprint(&mut coarse, &footprint(plan, chunk)?, reach)
+                }
+                _ => 0,
+            };
+            if coarse.faces.len() <= PROXY_ABOVE * opts.triangles {
+                let file = match cropped {
+                    0 => format!("meshes/{f}"),
+                    _ => format!("lod/{name}"),
+                };
+                (coarse, file)
             } else {
-                to_budget(
-                    &coarse,
-                    border_planes(plan, world, leaf.key),
-                    opts.triangles,
+                let planes = border_planes(plan, world, leaf.key);
+                (
+                    to_budget(&coarse, planes, opts.triangles).0,
+                    format!("lod/{name}"),
                 )
-                .0
             }
         }
     };
@@ -960,7 +1007,7 @@ fn make_proxy(
     );
     if file.starts_with("lod/") {
         write_mesh(
-            &path,
+            &dir.join(&name),
             &simple,
             &format!("citytile LOD proxy {}", stem(&leaf.key)),
         )?;
@@ -1051,6 +1098,7 @@ fn make_node(
             simplification: 0.0,
             stitched_faces: 0,
             stitched_digest: String::new(),
+            cropped_faces: 0,
             trees: None,
         },
         false,

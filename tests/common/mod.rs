@@ -239,12 +239,54 @@ pub fn boundary_edges(m: &citytile::mesh::Mesh) -> Vec<[u32; 2]> {
 /// Boundary edges of `u` that do not lie on the outer edge of its footprint (the box of its
 /// vertices in x and y): cracks, for a union of tiles or LOD nodes of one region.
 pub fn inner_boundary_edges(u: &citytile::mesh::Mesh) -> usize {
+    inner_boundary(u).len()
+}
+
+/// The edges [`inner_boundary_edges`] counts.
+pub fn inner_boundary(u: &citytile::mesh::Mesh) -> Vec<[u32; 2]> {
     let (lo, hi) = u.bounds();
     let on_edge =
         |p: [f64; 3]| (0..2).any(|a| (p[a] - lo[a]).abs() < 1e-9 || (p[a] - hi[a]).abs() < 1e-9);
     boundary_edges(u)
         .into_iter()
         .filter(|e| !(on_edge(u.vertices[e[0] as usize]) && on_edge(u.vertices[e[1] as usize])))
+        .collect()
+}
+
+/// x and y of every point of the LAS/LAZ files in `dir` but noise (ASPRS 7 and 18, which
+/// never enter the store): the data's footprint.
+pub fn data_footprint(dir: &Path) -> Vec<[f64; 2]> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let mut out = Vec::new();
+    for f in files {
+        for (x, y, _, c) in read_las(&f) {
+            if c != 7 && c != 18 {
+                out.push([x, y]);
+            }
+        }
+    }
+    out
+}
+
+/// Inner boundary edges of `u` (see [`inner_boundary`]) whose midpoint has a point of
+/// `footprint` within `within` m horizontally: cracks in the data. The others are the rim
+/// where the surface ends beyond the data (`[mesh] max_gap`), about the crop's reach from the
+/// nearest point.
+pub fn cracks_in_data(
+    u: &citytile::mesh::Mesh,
+    footprint: &citytile::coverage::Footprint,
+    within: f64,
+) -> usize {
+    inner_boundary(u)
+        .into_iter()
+        .filter(|e| {
+            let (a, b) = (u.vertices[e[0] as usize], u.vertices[e[1] as usize]);
+            footprint.covers([(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0], within)
+        })
         .count()
 }
 
@@ -425,6 +467,107 @@ pub fn read_glb(path: &Path, origin: [f64; 3]) -> TexturedGlb {
     }
 }
 
+/// One primitive's vertices of a GLB as a client styles them by class: (height in the
+/// tileset's local frame, the class code its `_FEATURE_ID_0` row names in the
+/// `EXT_structural_metadata` property table, `COLOR_0`), and the table's (code, name) rows.
+pub struct GlbClasses {
+    /// Per vertex.
+    pub vertices: Vec<(f64, u8, [u8; 3])>,
+    /// The property table's rows.
+    pub rows: Vec<(u8, String)>,
+}
+
+/// Reads [`GlbClasses`] of primitive `prim` (0: the surface, 1: the trees) of a GLB, checking
+/// the extensions' structure on the way (feature count, table, 8-byte aligned views).
+pub fn glb_classes(path: &Path, prim: usize) -> GlbClasses {
+    let bytes = std::fs::read(path).unwrap();
+    let g = gltf::Gltf::from_slice_without_validation(&bytes).unwrap();
+    let blob = g.blob.as_deref().unwrap();
+    let json: serde_json::Value = {
+        let len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+        serde_json::from_slice(&bytes[20..20 + len]).unwrap()
+    };
+    let used: Vec<&str> = json["extensionsUsed"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e.as_str().unwrap())
+        .collect();
+    assert!(used.contains(&"EXT_mesh_features") && used.contains(&"EXT_structural_metadata"));
+    let view = |i: u64| {
+        let v = &json["bufferViews"][i as usize];
+        let off = v["byteOffset"].as_u64().unwrap_or(0) as usize;
+        assert_eq!(off % 8, 0, "property table views are 8-byte aligned");
+        &blob[off..off + v["byteLength"].as_u64().unwrap() as usize]
+    };
+    let table = &json["extensions"]["EXT_structural_metadata"]["propertyTables"][0];
+    let count = table["count"].as_u64().unwrap() as usize;
+    let codes = view(table["properties"]["code"]["values"].as_u64().unwrap()).to_vec();
+    let names = view(table["properties"]["name"]["values"].as_u64().unwrap());
+    let offsets: Vec<usize> = view(
+        table["properties"]["name"]["stringOffsets"]
+            .as_u64()
+            .unwrap(),
+    )
+    .chunks(4)
+    .map(|b| u32::from_le_bytes(b.try_into().unwrap()) as usize)
+    .collect();
+    assert_eq!((codes.len(), offsets.len()), (count, count + 1));
+    let rows: Vec<(u8, String)> = (0..count)
+        .map(|r| {
+            let name = std::str::from_utf8(&names[offsets[r]..offsets[r + 1]]).unwrap();
+            (codes[r], name.to_string())
+        })
+        .collect();
+    let pj = &json["meshes"][0]["primitives"][prim];
+    let ids = &pj["extensions"]["EXT_mesh_features"]["featureIds"][0];
+    assert_eq!(ids["featureCount"].as_u64(), Some(count as u64));
+    assert_eq!(
+        (ids["attribute"].as_u64(), ids["propertyTable"].as_u64()),
+        (Some(0), Some(0))
+    );
+    let node = g.nodes().next().unwrap();
+    let p = node.mesh().unwrap().primitives().nth(prim).unwrap();
+    let fa = &json["accessors"][pj["attributes"]["_FEATURE_ID_0"].as_u64().unwrap() as usize];
+    assert_eq!(
+        fa["componentType"].as_u64(),
+        Some(5121),
+        "unsigned byte feature IDs"
+    );
+    let fv = &json["bufferViews"][fa["bufferView"].as_u64().unwrap() as usize];
+    let (base, stride) = (
+        fv["byteOffset"].as_u64().unwrap_or(0) as usize,
+        fv["byteStride"].as_u64().unwrap_or(1) as usize,
+    );
+    let heights: Vec<f64> = if prim == 0 {
+        rendered_positions(&node, &p, blob)
+            .iter()
+            .map(|q| q[1])
+            .collect()
+    } else {
+        let r = p.reader(|_| Some(blob));
+        let (t, _, scale) = node.transform().decomposed();
+        r.read_positions()
+            .unwrap()
+            .map(|q| f64::from(q[1] * scale[1]) + f64::from(t[1]))
+            .collect()
+    };
+    let colours: Vec<[u8; 3]> = p
+        .reader(|_| Some(blob))
+        .read_colors(0)
+        .unwrap()
+        .into_rgb_u8()
+        .collect();
+    let vertices = (0..heights.len())
+        .map(|i| {
+            let row = blob[base + i * stride] as usize;
+            assert!(row < count, "feature ID {row} of {count}");
+            (heights[i], codes[row], colours[i])
+        })
+        .collect();
+    GlbClasses { vertices, rows }
+}
+
 /// A GLB's vertices as (position in its tileset's local frame, as a renderer computes it from
 /// the f32 or quantized i16 data, node scale and translation; glTF's `NORMAL`).
 pub fn glb_positions_normals(path: &Path) -> Vec<([f64; 3], [f32; 3])> {
@@ -487,8 +630,10 @@ fn read_json(path: &Path) -> serde_json::Value {
 }
 
 /// Every cut through the tree (the roots, then each node replaced by its children, down to
-/// the leaves) is one crack-free surface: edge-manifold, boundary only on the region's edge.
-pub fn assert_every_cut_crack_free(dir: &Path) {
+/// the leaves) is one crack-free surface: edge-manifold, boundary only on the region's edge
+/// and the rim where the surface ends beyond the data (`footprint`: no boundary edge within
+/// 0.6 m of a point).
+pub fn assert_every_cut_crack_free(dir: &Path, footprint: &citytile::coverage::Footprint) {
     let index = read_json(&dir.join("lod/index.json"));
     let nodes: std::collections::HashMap<String, &serde_json::Value> = index["nodes"]
         .as_array()
@@ -534,7 +679,7 @@ pub fn assert_every_cut_crack_free(dir: &Path) {
             assert_eq!(topo.non_manifold_edges, 0, "leaves: {topo:?}");
         }
         let (lo, hi) = u.bounds();
-        let inner = inner_boundary_edges(&u);
+        let inner = cracks_in_data(&u, footprint, 0.6);
         assert_eq!(inner, 0, "cut {cuts} ({} nodes) has cracks", cut.len());
         // The outer edge is the region's, on grid planes.
         assert!((lo[0] / cell).fract() == 0.0 && (hi[1] / cell).fract() == 0.0);
