@@ -20,8 +20,9 @@ use crate::plan::Plan;
 use tiling::chunk::{ChunkFile, FLAG_HAS_RGB};
 use tiling::QuadKey;
 
-/// Bump when the classes or colours of the same node change: GLB names digest it.
-pub const VERSION: u32 = 1;
+/// Bump when the classes or colours of the same node change, or how the GLB names them
+/// (2: feature ID label "surfaceClass"): GLB names digest it.
+pub const VERSION: u32 = 2;
 
 /// How far (m) around a node's bounds its points are read.
 const MARGIN: f64 = 5.0;

@@ -386,18 +386,74 @@ fn serve_speaks_http_for_3d_tiles_clients() {
 
 /// CesiumJS (npm `cesium`) in Debian's headless Chromium loads the city through `citytile
 /// serve`: every tile loads, none fails, and the screenshot shows the city, not an empty globe.
-/// The screenshot is kept in `target/test-artifacts/`.
+/// Then two low oblique views, one from beyond the region's southern edge and one at street
+/// level, both streaming the leaves (screen-space error 1 px), pass the pixel checks of
+/// `tools/web/view_checks.mjs`: nothing is drawn below the lowest data near it (such as a skirt
+/// hanging at the region's edge), and the shading of the normals jumps no more across tile
+/// borders than across lines inside the tiles (no seam lines). Each check is seen to fail on
+/// what it looks for: a floor raised 5 m flags a fifth of the city or more (the ground), a 0.12
+/// shading step added on one side of the borders shows as a seam. The screenshots are kept in
+/// `target/test-artifacts/`.
 #[test]
 fn cesium_streams_the_city() {
     let _serial = serial();
     let artifacts = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/test-artifacts");
     let shot = artifacts.join("cesium-montpellier.png");
-    let r = common::cesium_loads(&build().join("build"), &shot);
+    let points: Vec<[f64; 3]> = std::fs::read_dir(build().join("data"))
+        .unwrap()
+        .flat_map(|e| common::read_las(&e.unwrap().path()))
+        .filter(|p| p.3 != 7 && p.3 != 18)
+        .map(|p| [p.0, p.1, p.2])
+        .collect();
+    let views = [
+        common::View {
+            name: "edge",
+            hpr: [0.0, -0.2, 1.3],
+            sse: 1.0,
+            shot: artifacts.join("cesium-montpellier-edge.png"),
+        },
+        common::View {
+            name: "street",
+            hpr: [3.3, -0.15, 0.35],
+            sse: 1.0,
+            shot: artifacts.join("cesium-montpellier-street.png"),
+        },
+    ];
+    let checks = common::view_checks(&build().join("build"), &points, 50.0, &views);
+    let r = common::cesium_views(&build().join("build"), &shot, "", Some(&checks));
     assert!(
         r["city_pixels"].as_f64().unwrap() > 0.05,
         "the city covers too little: {r}"
     );
     assert!(std::fs::metadata(&shot).unwrap().len() > 10_000);
+    eprintln!("views: {}", r["views"]);
+    let got = r["views"].as_array().unwrap();
+    assert_eq!(got.len(), 2, "{r}");
+    for v in got {
+        let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k}: {v}"));
+        assert!(f("city_pixels") > 0.05, "the city covers too little: {v}");
+        assert!(f("below_floor") < 0.001, "drawn below the data: {v}");
+        assert!(
+            f("below_floor_raised") > 0.2,
+            "the floor check sees nothing: {v}"
+        );
+        let (seam, control, added) = (&v["seam"], &v["control"], &v["seam_added"]);
+        for s in [seam, control, added] {
+            assert!(s["pairs"].as_u64().unwrap() >= 200, "too few pairs: {v}");
+        }
+        let jump = |s: &Value| s["jump"].as_f64().unwrap();
+        assert!(
+            jump(seam) <= 1.5 * jump(control) + 3.0,
+            "the shading jumps across tile borders: {v}"
+        );
+        assert!(
+            jump(added) > 1.5 * jump(control) + 3.0,
+            "the seam check does not see a seam: {v}"
+        );
+    }
+    for v in &views {
+        assert!(std::fs::metadata(&v.shot).unwrap().len() > 10_000);
+    }
 }
 
 /// `citytile eval --mesh tileset.json` reads the leaves' GLBs back into the working CRS and

@@ -13,6 +13,9 @@ use serde_json::{json, Value};
 /// The schema's class of the property table.
 pub const CLASS: &str = "surfaceClass";
 
+/// The feature ID set's label (see [`Features::primitive_extension`]).
+pub const LABEL: &str = "surfaceClass";
+
 /// The code the trees' primitive is given (ASPRS high vegetation).
 pub const TREE_CODE: u8 = 5;
 
@@ -71,14 +74,17 @@ impl Features {
         ]
     }
 
-    /// The primitive extension: one feature ID set from attribute 0, rows of table 0.
+    /// The primitive extension: one feature ID set from attribute 0, rows of table 0. CesiumJS
+    /// names the set by its label in the shaders it generates (`featureIds.<label>`), so the
+    /// label must be a GLSL identifier that is not a reserved word: "class" is one, and with
+    /// it every custom shader or style on the tiles failed to compile.
     pub fn primitive_extension(&self) -> Value {
         json!({
             "featureIds": [{
                 "featureCount": self.codes.len(),
                 "attribute": 0,
                 "propertyTable": 0,
-                "label": "class"
+                "label": LABEL
             }]
         })
     }
@@ -123,6 +129,34 @@ impl Features {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// GLSL ES 3.00 keywords and reserved words (section 3.8) a label might collide with.
+    #[test]
+    fn the_label_is_a_glsl_identifier() {
+        let reserved = [
+            "class",
+            "struct",
+            "union",
+            "enum",
+            "template",
+            "namespace",
+            "public",
+            "static",
+            "input",
+            "output",
+            "filter",
+            "sample",
+            "attribute",
+            "varying",
+            "uniform",
+            "in",
+            "out",
+        ];
+        assert!(!reserved.contains(&LABEL));
+        assert!(!LABEL.starts_with("gl_") && !LABEL.contains("__"));
+        assert!(LABEL.chars().next().unwrap().is_ascii_alphabetic());
+        assert!(LABEL.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'));
+    }
 
     #[test]
     fn rows_are_the_present_classes_in_code_order() {

@@ -348,6 +348,90 @@ pub fn cesium_loads(build: &Path, shot: &Path) -> serde_json::Value {
 /// [`cesium_loads`] with the viewer's URL query `query` (`?sse=1&range=1`: see
 /// `src/viewer.html`).
 pub fn cesium_loads_at(build: &Path, shot: &Path, query: &str) -> serde_json::Value {
+    cesium_views(build, shot, query, None)
+}
+
+/// A view for [`cesium_views`]: heading and pitch (radians) and range (bounding radii) about
+/// the tileset's bounding sphere, as in `src/viewer.html`, and where its screenshot goes.
+pub struct View<'a> {
+    /// Name in the summary.
+    pub name: &'a str,
+    /// Heading, pitch (radians), range (bounding radii).
+    pub hpr: [f64; 3],
+    /// The tileset's maximum screen-space error (px) in this view.
+    pub sse: f64,
+    /// Screenshot.
+    pub shot: PathBuf,
+}
+
+/// The pixel checks of `tools/web/view_checks.mjs` for a build whose data (x, y, z of every
+/// point but noise, working CRS) is `points` and whose tiles are `tile_size` m squares aligned
+/// to multiples of it: the floor is, per 2 m cell, the lowest point within 4 m less 1 m.
+pub fn view_checks(
+    build: &Path,
+    points: &[[f64; 3]],
+    tile_size: f64,
+    views: &[View],
+) -> serde_json::Value {
+    let o = frame_origin(build);
+    let (cell, reach, margin, step) = (2.0, 2i64, 1.0, 0.05);
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for p in points {
+        for a in 0..3 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    let (x0, y0) = (lo[0] - 10.0, lo[1] - 10.0);
+    let (w, h) = (
+        ((hi[0] + 10.0 - x0) / cell).ceil() as i64,
+        ((hi[1] + 10.0 - y0) / cell).ceil() as i64,
+    );
+    let mut low = vec![f64::INFINITY; (w * h) as usize];
+    for p in points {
+        let (i, j) = (((p[0] - x0) / cell) as i64, ((p[1] - y0) / cell) as i64);
+        let k = (j * w + i) as usize;
+        low[k] = low[k].min(p[2]);
+    }
+    let z0 = lo[2] - 2.0 * margin;
+    let mut cells = vec![-1i64; (w * h) as usize];
+    for j in 0..h {
+        for i in 0..w {
+            let mut m = f64::INFINITY;
+            for jj in (j - reach).max(0)..=(j + reach).min(h - 1) {
+                for ii in (i - reach).max(0)..=(i + reach).min(w - 1) {
+                    m = m.min(low[(jj * w + ii) as usize]);
+                }
+            }
+            if m.is_finite() {
+                cells[(j * w + i) as usize] = ((m - margin - z0) / step).floor() as i64;
+            }
+        }
+    }
+    let border = |o: f64| (o / tile_size).ceil() * tile_size - o;
+    serde_json::json!({
+        "views": views.iter().map(|v| serde_json::json!({
+            "name": v.name, "heading": v.hpr[0], "pitch": v.hpr[1], "range": v.hpr[2],
+            "sse": v.sse, "shot": v.shot,
+        })).collect::<Vec<_>>(),
+        "band": 0.5,
+        "raise": 5.0,
+        "floor": {
+            "x0": x0 - o[0], "y0": y0 - o[1], "cell": cell, "width": w, "height": h,
+            "z0": z0 - o[2], "step": step, "cells": cells,
+        },
+        "grid": { "x0": border(o[0]), "y0": border(o[1]), "size": tile_size },
+    })
+}
+
+/// [`cesium_loads_at`], then, with `checks` (see [`view_checks`]), the views' screenshots and
+/// pixel checks, under `views` in the summary.
+pub fn cesium_views(
+    build: &Path,
+    shot: &Path,
+    query: &str,
+    checks: Option<&serde_json::Value>,
+) -> serde_json::Value {
     use std::io::BufRead;
     let web = web_tools();
     let mut server = Command::new(env!("CARGO_BIN_EXE_citytile"))
@@ -368,13 +452,17 @@ pub fn cesium_loads_at(build: &Path, shot: &Path, query: &str) -> serde_json::Va
         .to_string()
         + query;
     std::fs::create_dir_all(shot.parent().unwrap()).unwrap();
+    let checks_file = tempfile::NamedTempFile::new().unwrap();
+    if let Some(c) = checks {
+        std::fs::write(checks_file.path(), serde_json::to_vec(c).unwrap()).unwrap();
+    }
     let run = || {
-        Command::new("node")
-            .arg(web.join("browser_test.mjs"))
-            .arg(&url)
-            .arg(shot)
-            .output()
-            .expect("node runs")
+        let mut cmd = Command::new("node");
+        cmd.arg(web.join("browser_test.mjs")).arg(&url).arg(shot);
+        if checks.is_some() {
+            cmd.arg(checks_file.path());
+        }
+        cmd.output().expect("node runs")
     };
     let mut out = run();
     // Headless Chromium on a loaded 2-core machine has been seen to stall before its first tile

@@ -1,13 +1,16 @@
 // Loads a citytile build in CesiumJS in headless Chromium (Debian's, driven by playwright-core):
 // waits until every tile is loaded, fails if a tile failed or nothing of the city is drawn,
 // saves a screenshot and prints a JSON summary (with `load_seconds`, page open to all tiles loaded).
-//   node tools/web/browser_test.mjs http://127.0.0.1:PORT/ screenshot.png
+//   node tools/web/browser_test.mjs http://127.0.0.1:PORT/ screenshot.png [checks.json]
+// With `checks.json` (see `view_checks.mjs`), it then looks from each of its views, saves a
+// screenshot of each and adds the pixel checks' figures to the summary under `views`.
 import { chromium } from "playwright-core";
-import { mkdtempSync, rmSync } from "node:fs";
+import { mkdtempSync, readFileSync, rmSync } from "node:fs";
+import { viewChecks } from "./view_checks.mjs";
 import { tmpdir } from "node:os";
 import { join } from "node:path";
 
-const [url, shot] = process.argv.slice(2);
+const [url, shot, checksFile] = process.argv.slice(2);
 const exe = process.env.CHROMIUM ?? "/usr/bin/chromium";
 const profile = mkdtempSync(join(tmpdir(), "citytile-chromium-"));
 // A fresh profile (playwright passes it as --user-data-dir).
@@ -56,6 +59,7 @@ try {
   // waits for one: stop the render loop on the last frame drawn, then capture it.
   await page.evaluate(() => { window.viewer.useDefaultRenderLoop = false; window.viewer.render(); });
   if (shot) await page.screenshot({ path: shot, timeout: 120000 });
+  if (checksFile) out.views = await viewChecks(page, JSON.parse(readFileSync(checksFile, "utf8")));
 } catch (e) {
   out.error = out.error ?? String(e);
 } finally {
