@@ -150,7 +150,8 @@ pub struct CityEval {
     /// Cloud → mesh of the vegetation points (vegetation classes, and points in no list that
     /// their NDVI makes vegetation) against the layered city: each to the nearer of the
     /// surface and the tree layer (crowns for trees, the ground for grass). Over the published
-    /// leaves only (the stitched tiles have no tree layer): else not scored.
+    /// leaves only (the stitched tiles have no tree layer), and only where there are such points
+    /// (AHN has no vegetation class: its trees are among class 1): else not scored.
     pub vegetation_c2m: Option<Stats>,
     /// Points scored in `surface_c2m` and in `vegetation_c2m`.
     pub layer_points: [u64; 2],
@@ -367,7 +368,8 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
         })
         .collect();
     city.surface_c2m = surface.stats();
-    city.vegetation_c2m = (!published.is_empty()).then(|| vegetation.stats());
+    city.vegetation_c2m =
+        (!published.is_empty() && vegetation.count() > 0).then(|| vegetation.stats());
     city.layer_points = [surface.count(), vegetation.count()];
     city.dropped_class_points = manifest.sources.iter().map(|s| s.dropped_class).sum();
     city.classes = by_class
