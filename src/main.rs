@@ -694,8 +694,9 @@ fn compare(
 fn eval_region(g: &Global, region: &std::path::Path, stitched: bool) -> Result<(), Error> {
     let region = citytile::config::load(region)?;
     let plan = Plan::prepare(&region)?;
+    let lod = citytile::lod::LodOptions::from_region(&region)?;
     let pb = progress(g);
-    let r = citytile::region_eval::evaluate_region(&plan, stitched, &pb)?;
+    let r = citytile::region_eval::evaluate_region(&plan, lod.surface_rule, stitched, &pb)?;
     pb.finish_and_clear();
     if g.json {
         println!("{}", serde_json::to_string_pretty(&r).expect("json"));

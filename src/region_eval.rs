@@ -147,11 +147,12 @@ pub struct CityEval {
     /// Cloud → mesh of the points of `[classes] surface` classes (the points the surface is
     /// meshed from; unclassified points the planar rule kept are not among them).
     pub surface_c2m: Stats,
-    /// Cloud → mesh of the vegetation points (vegetation classes, and points in no list that
-    /// their NDVI makes vegetation) against the layered city: each to the nearer of the
-    /// surface and the tree layer (crowns for trees, the ground for grass). Over the published
-    /// leaves only (the stitched tiles have no tree layer), and only where there are such points
-    /// (AHN has no vegetation class: its trees are among class 1): else not scored.
+    /// Cloud → mesh of the vegetation points (vegetation classes, points in no list that
+    /// their NDVI makes vegetation, and clutter the tree finder puts in a tree: AHN has no
+    /// vegetation class, its trees are among class 1) against the layered city: each to the
+    /// nearer of the surface and the tree layers of its tile and the tile's neighbours (crowns
+    /// for trees, the ground for grass). Over the published leaves only (the stitched tiles
+    /// have no tree layer), and only where there are such points: else not scored.
     pub vegetation_c2m: Option<Stats>,
     /// Points scored in `surface_c2m` and in `vegetation_c2m`.
     pub layer_points: [u64; 2],
@@ -163,8 +164,9 @@ pub struct CityEval {
     pub classes: Vec<ClassStats>,
     /// Connected pieces of the city's surface, joined across tile borders.
     pub pieces: usize,
-    /// Pieces whose lowest point is more than a metre above the largest piece beneath it, or
-    /// over none of it.
+    /// Pieces that hang in the air: their lowest point more than a metre above the largest
+    /// piece beneath it, or, with none beneath, above the largest piece within 2 m beside it,
+    /// or with none of it near ([`pieces::Lowest::beside`]).
     pub floating_pieces: usize,
     /// Faces not in the largest piece.
     pub faces_outside_largest: usize,
@@ -239,7 +241,12 @@ fn published_leaves(
 
 /// Evaluates every tile of the last build of `plan` (see the module notes): the published
 /// leaves, or with `stitched` the stitched full-resolution tiles.
-pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<RegionEval> {
+pub fn evaluate_region(
+    plan: &Plan,
+    surface_rule: (usize, f32),
+    stitched: bool,
+    pb: &ProgressBar,
+) -> Result<RegionEval> {
     let t = std::time::Instant::now();
     let store = plan.store_dir();
     let manifest = Manifest::load(&store.join("manifest.json"))
@@ -264,6 +271,7 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
     let mut vegetation = Accum::default();
     let mut piece_meshes: Vec<(TileKey, PathBuf)> = Vec::new();
     let policy = &plan.classes;
+    let rule = crate::classes::SurfaceRule::new(&manifest, policy, surface_rule.0, surface_rule.1);
     let mut city = CityEval::default();
     let mut tiles = Vec::new();
     pb.set_length(index.tiles.len() as u64);
@@ -281,21 +289,26 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
                     index_path.display()
                 ))
             })?;
-        let (mesh_path, trees_path) = published
+        let mesh_path = published
             .get(&e.key)
-            .cloned()
-            .unwrap_or_else(|| (plan.out_dir.join("meshes").join(&e.file), None));
+            .map(|p| p.0.clone())
+            .unwrap_or_else(|| plan.out_dir.join("meshes").join(&e.file));
         let mesh = crate::mesh::read_mesh_file(&mesh_path)?;
         let chunk_path = store.join("tiles").join(&entry.file);
         let chunk =
             ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
         let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
-        let (own, tags): (Vec<[f64; 3]>, Vec<PointTags>) = all
+        let owned: Vec<usize> = (0..all.len())
+            .filter(|&i| owner(plan, &meshed, &all[i]) == Some(entry.key))
+            .collect();
+        let own: Vec<[f64; 3]> = owned.iter().map(|&i| all[i]).collect();
+        let tags: Vec<PointTags> = owned
             .iter()
-            .zip(chunk.records())
-            .filter(|(p, _)| owner(plan, &meshed, p) == Some(entry.key))
-            .map(|(p, r)| (*p, (r.source, r.class, r.ndvi)))
-            .unzip();
+            .map(|&i| {
+                let r = &chunk.records()[i];
+                (r.source, r.class, r.ndvi)
+            })
+            .collect();
         let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
         let d = eval::detailed(&mesh, &own, &all);
         c2m.add(&d.c2m);
@@ -305,19 +318,19 @@ pub fn evaluate_region(plan: &Plan, stitched: bool, pb: &ProgressBar) -> Result<
             tile_classes.entry(t.1).or_default().push(*x);
         }
         if !published.is_empty() {
-            let trees = match &trees_path {
-                Some(p) => Some(crate::mesh::read_mesh_file(p)?),
-                None => None,
+            let trees = tree_layers(&published, entry.key)?;
+            let grid =
+                (!trees.faces.is_empty()).then(|| crate::mesh::distance::TriangleGrid::new(&trees));
+            let in_tree = tree_points(plan, &chunk, entry.key, &rule);
+            let green = |i: usize, t: &PointTags| {
+                policy.role(t.1) == Role::Vegetation || policy.vegetated(t.1, t.2) || in_tree[i]
             };
-            let grid = trees.as_ref().map(crate::mesh::distance::TriangleGrid::new);
-            let green =
-                |t: &PointTags| policy.role(t.1) == Role::Vegetation || policy.vegetated(t.1, t.2);
             let v: Vec<f64> = d
                 .c2m
                 .iter()
                 .zip(&own)
-                .zip(&tags)
-                .filter(|(_, t)| green(t))
+                .zip(owned.iter().zip(&tags))
+                .filter(|(_, (&i, t))| green(i, t))
                 .map(|((&x, p), _)| grid.as_ref().map_or(x, |g| x.min(g.distance(*p))))
                 .collect();
             vegetation.add(&v);
@@ -425,7 +438,14 @@ fn evaluate_pieces(plan: &Plan, meshes: &[(TileKey, PathBuf)]) -> Result<(usize,
         let mesh = crate::mesh::read_mesh_file(path)?;
         let (labels, n) = pieces::label(&mesh);
         let near = vec![true; mesh.vertices.len()];
-        tiles.push(pieces::summarize(&mesh, &labels, n, on_border(*key), &near));
+        tiles.push(pieces::summarize(
+            &mesh,
+            &labels,
+            n,
+            on_border(*key),
+            &near,
+            &near,
+        ));
     }
     let j = pieces::join(&tiles);
     let main = j.main();
@@ -435,7 +455,7 @@ fn evaluate_pieces(plan: &Plan, meshes: &[(TileKey, PathBuf)]) -> Result<(usize,
         let (labels, _) = pieces::label(&mesh);
         heights.push(pieces::heights_above(&mesh, &labels, main, 0.01));
     }
-    let floating = pieces::floating(&j, &heights);
+    let floating = pieces::floating(&j, &heights, true);
     let outside: usize = (0..j.pieces())
         .filter(|&c| Some(c as u32) != j.largest)
         .map(|c| j.faces[c])
@@ -444,6 +464,49 @@ fn evaluate_pieces(plan: &Plan, meshes: &[(TileKey, PathBuf)]) -> Result<(usize,
         .filter(|&c| Some(c as u32) != j.largest && floating[c])
         .count();
     Ok((j.pieces(), floating, outside))
+}
+
+/// The tree layers of tile `key` and its eight neighbours in one mesh (a tree whose top lies in
+/// a neighbour's core is drawn there, though some of its points lie in this one).
+fn tree_layers(
+    published: &std::collections::HashMap<String, (PathBuf, Option<PathBuf>)>,
+    key: TileKey,
+) -> Result<crate::mesh::Mesh> {
+    let mut out = crate::mesh::Mesh::default();
+    for di in -1..=1 {
+        for dj in -1..=1 {
+            let k = TileKey {
+                i: key.i + di,
+                j: key.j + dj,
+            };
+            if let Some((_, Some(p))) = published.get(&k.to_string()) {
+                out.append(&crate::mesh::read_mesh_file(p)?);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Per record of `chunk` (tile `key`): whether the build's tree finder puts it in a tree
+/// ([`crate::lod::leaf_trees::tile_trees`]; AHN's trees are class 1, so its vegetation points
+/// are known only this way).
+fn tree_points(
+    plan: &Plan,
+    chunk: &ChunkFile,
+    key: TileKey,
+    rule: &crate::classes::SurfaceRule,
+) -> Vec<bool> {
+    let mut out = vec![false; chunk.records().len()];
+    let found =
+        crate::lod::leaf_trees::tile_trees(plan, chunk, key, rule, crate::trees::Params::default());
+    for t in found.iter() {
+        for tree in &t.trees {
+            for &i in &tree.points {
+                out[t.records[i as usize] as usize] = true;
+            }
+        }
+    }
+    out
 }
 
 /// The tile a stored point is scored in: the one whose core holds it, or, when that tile has

@@ -347,14 +347,15 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
         veg < 0.6 && veg * 3.0 < high_to_surface,
         "{veg} {high_to_surface}"
     );
-    // No clutter on the surface: one main piece, at most one floating piece (the data's),
-    // and almost every face in the main piece.
+    // No clutter on the surface: one main piece, nothing hanging in the air (the last sheet
+    // on clutter alone went with the surface-class support rule), and almost every face in
+    // the main piece.
     let city = &region["city"];
     eprintln!(
         "pieces {} floating {} faces outside the largest {}",
         city["pieces"], city["floating_pieces"], city["faces_outside_largest"]
     );
-    assert!(city["floating_pieces"].as_u64().unwrap() <= 1, "{city}");
+    assert_eq!(city["floating_pieces"].as_u64(), Some(0), "{city}");
     assert!(city["faces_outside_largest"].as_f64().unwrap() < 0.05 * published);
     assert_eq!(
         l["pieces_removed"].as_u64().unwrap() + city["pieces"].as_u64().unwrap(),

@@ -341,4 +341,33 @@ fn delft_files_stitch_across_their_seam() {
     // (fewer since `[classes]` withholds AHN's trees and clutter in class 1: 910 measured).
     let on_seam = u.vertices.iter().filter(|v| v[0] == 85_000.0).count();
     assert!(on_seam > 500, "{on_seam} vertices on X = 85000");
+
+    // AHN has no vegetation class: its trees are among class 1, so the vegetation layer is
+    // scored on the class-1 points the tree finder puts in a tree, against the nearer of the
+    // surface and the trees, and that brings them far closer than the surface alone brings
+    // class 1 (which also holds cars and street furniture). What hangs in the air is at most
+    // one large piece on building points (a roof overhang).
+    let e: serde_json::Value = serde_json::from_str(&ok(
+        dir.path(),
+        &["eval", "region.toml", "--json", "--quiet"],
+    ))
+    .unwrap();
+    let city = &e["city"];
+    let trees = city["layer_points"][1].as_u64().unwrap();
+    let veg = city["vegetation_c2m"]["mean"].as_f64().unwrap();
+    let class1 = city["classes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["class"] == 1)
+        .unwrap()["c2m"]["mean"]
+        .as_f64()
+        .unwrap();
+    eprintln!(
+        "vegetation: {trees} points, {veg} m (class 1 to the surface alone {class1} m); floating {}",
+        city["floating_pieces"]
+    );
+    assert!(trees > 100_000, "{city}");
+    assert!(veg < 0.8 && veg * 4.0 < class1, "{veg} {class1}");
+    assert!(city["floating_pieces"].as_u64().unwrap() <= 1, "{city}");
 }

@@ -1,10 +1,11 @@
 //! The published leaves: the simplified leaves less the pieces of the city that are neither
 //! its main surface nor large and supported by data (see [`crate::pieces`]).
 //!
-//! Each simplified leaf is summarized once (its pieces, their area near a surface point, their
-//! tile-border vertices; `lod/pieces_<key>.json`, reused by digest), the summaries of all
-//! leaves are joined, and each leaf is written less its removed pieces. A piece cut by a tile
-//! border is judged whole, so both sides drop or keep it together.
+//! Each simplified leaf is summarized once (its pieces, their area near a surface point and
+//! near one of a surface class, their tile-border vertices; `lod/pieces_<key>.json`, reused by
+//! digest), the summaries of all leaves are joined, and each leaf is written less its removed
+//! pieces. A piece cut by a tile border is judged whole, so both sides drop or keep it
+//! together.
 
 use super::{read_mesh, stem, write_mesh, LodNode, QuadKey};
 use crate::classes::SurfaceRule;
@@ -67,19 +68,24 @@ pub(super) fn publish_leaves(
             Ok(pieces::heights_above(&mesh, &labels, main, HEIGHT_SLACK))
         })
         .collect::<Result<_>>()?;
-    let floating = pieces::floating(&joined, &heights);
+    let floating = pieces::floating(&joined, &heights, false);
+    let in_air = pieces::floating(&joined, &heights, true);
     for (c, f) in floating.iter().enumerate() {
+        let area = joined.area[c].max(1e-12);
         tracing::debug!(
             piece = c,
             area = joined.area[c],
-            support = joined.supported[c] / joined.area[c].max(1e-12),
+            support = joined.supported[c] / area,
+            class_support = joined.class_supported[c] / area,
             floating = f,
+            in_air = in_air[c],
             "piece"
         );
     }
     let j: Judgement = pieces::decide(
         &joined,
         &floating,
+        &in_air,
         Rule {
             min_area,
             min_support: MIN_SUPPORT,
@@ -110,19 +116,27 @@ fn summarize(
     rule: &SurfaceRule,
     reach: f64,
 ) -> Result<Vec<Piece>> {
-    let digest = format!("{} support {reach}", node.digest);
+    let digest = format!("{} support {reach} by class", node.digest);
     let path = dir.join(format!("pieces_{}.json", stem(&node.key)));
     crate::json_cache::reuse_or_make(&path, &digest, || {
         let mesh = read_mesh(&plan.out_dir.join(&node.file))?;
-        let near = near_surface_points(plan, chunks, &node.key, &mesh, rule, reach)?;
+        let (near, near_class) = near_surface_points(plan, chunks, &node.key, &mesh, rule, reach)?;
         let planes = super::border_planes(plan, world, node.key);
         let (labels, count) = pieces::label(&mesh);
         let on_border = |p: &[f64; 3]| super::on_planes(&planes, p);
-        Ok(pieces::summarize(&mesh, &labels, count, on_border, &near))
+        Ok(pieces::summarize(
+            &mesh,
+            &labels,
+            count,
+            on_border,
+            &near,
+            &near_class,
+        ))
     })
 }
 
-/// Per vertex: whether a surface point of the tile's chunk lies within `reach`.
+/// Per vertex: whether a surface point of the tile's chunk lies within `reach`, and whether
+/// one of a surface class (or of an unclassified source: an MVS cloud has no classes) does.
 fn near_surface_points(
     plan: &Plan,
     chunks: &HashMap<String, String>,
@@ -130,10 +144,16 @@ fn near_surface_points(
     mesh: &Mesh,
     rule: &SurfaceRule,
     reach: f64,
-) -> Result<Vec<bool>> {
+) -> Result<(Vec<bool>, Vec<bool>)> {
     let tile = tiling::TileKey { i: key.i, j: key.j };
+    let none = || {
+        (
+            vec![false; mesh.vertices.len()],
+            vec![false; mesh.vertices.len()],
+        )
+    };
     let Some(file) = chunks.get(&tile.to_string()) else {
-        return Ok(vec![false; mesh.vertices.len()]);
+        return Ok(none());
     };
     let path = plan.store_dir().join("tiles").join(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
@@ -141,23 +161,30 @@ fn near_surface_points(
     let o = plan.grid.tile_origin(tile);
     let local =
         |p: [f64; 3]| -> [f32; 3] { [(p[0] - o[0]) as f32, (p[1] - o[1]) as f32, p[2] as f32] };
-    let pos: Vec<[f32; 3]> = c
+    let kept: Vec<&tiling::PointRecord> = c
         .records()
         .iter()
         .zip(&mask)
         .filter(|(_, &m)| m)
-        .map(|(r, _)| r.pos)
+        .map(|(r, _)| r)
         .collect();
-    if pos.is_empty() {
-        return Ok(vec![false; mesh.vertices.len()]);
-    }
-    let tree = crate::normals::PointTree::new(&pos);
-    let r2 = (reach * reach) as f32;
-    Ok(mesh
-        .vertices
-        .par_iter()
-        .map(|v| tree.nearest_one(&local(*v)).is_some_and(|(_, d)| d <= r2))
-        .collect())
+    let of_class = |r: &&&tiling::PointRecord| {
+        plan.classes.role(r.class) == crate::classes::Role::Surface || !rule.classifies(r.source)
+    };
+    let near = |points: Vec<[f32; 3]>| -> Vec<bool> {
+        if points.is_empty() {
+            return vec![false; mesh.vertices.len()];
+        }
+        let tree = crate::normals::PointTree::new(&points);
+        let r2 = (reach * reach) as f32;
+        mesh.vertices
+            .par_iter()
+            .map(|v| tree.nearest_one(&local(*v)).is_some_and(|(_, d)| d <= r2))
+            .collect()
+    };
+    let classed: Vec<[f32; 3]> = kept.iter().filter(of_class).map(|r| r.pos).collect();
+    let all_near = near(kept.iter().map(|r| r.pos).collect());
+    Ok((all_near, near(classed)))
 }
 
 /// One published leaf: the simplified leaf less its removed pieces (`lod/leaf_<key>.ply.zst`).

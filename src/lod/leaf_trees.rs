@@ -53,8 +53,75 @@ pub(super) fn make_trees(
     }
     let cpath = plan.store_dir().join("tiles").join(file);
     let c = tiling::ChunkFile::open(&cpath).map_err(|err| Error::io("open", &cpath, err))?;
-    let mask = rule.mask(&c);
     let tile = tiling::TileKey { i: key.i, j: key.j };
+    let Some(t) = tile_trees(plan, &c, tile, rule, p) else {
+        return Ok(None);
+    };
+    let core = plan.grid.core_bounds(tile);
+    let found: Vec<(&trees::Tree, f64)> = t
+        .trees
+        .iter()
+        .zip(&t.bases)
+        .filter(|(t, _)| {
+            t.top[0] >= core.min[0]
+                && t.top[0] < core.max[0]
+                && t.top[1] >= core.min[1]
+                && t.top[1] < core.max[1]
+        })
+        .map(|(t, &b)| (t, b))
+        .collect();
+    let crown = &t.crown;
+    let mut mesh = Mesh::default();
+    let mut distance = (0.0, 0usize);
+    for &(t, base) in &found {
+        let m = trees::tree_mesh(crown, t, base);
+        let grid = TriangleGrid::new(&m);
+        for &i in &t.points {
+            distance.0 += grid.distance(crown[i as usize]);
+            distance.1 += 1;
+        }
+        mesh.append(&m);
+    }
+    write_mesh(
+        &path,
+        &mesh,
+        &format!("citytile trees {}", super::stem(&key)),
+    )?;
+    Ok(Some(TreeLayer {
+        file: format!("lod/{name}"),
+        digest,
+        trees: found.len(),
+        faces: mesh.faces.len(),
+        points: distance.1,
+        crown_distance: distance.0 / distance.1.max(1) as f64,
+    }))
+}
+
+/// The trees of one tile's chunk, whatever tile's core their tops lie in.
+pub(crate) struct TileTrees {
+    /// The crown candidates: points withheld from the surface that stand [`ABOVE_GROUND`] or
+    /// more above it (world coordinates).
+    pub crown: Vec<[f64; 3]>,
+    /// Per candidate, its record's index in the chunk.
+    pub records: Vec<u32>,
+    /// The trees found among them (their points index `crown`).
+    pub trees: Vec<trees::Tree>,
+    /// Per tree, the ground height under its top.
+    pub bases: Vec<f64>,
+}
+
+/// Finds the trees among the points of chunk `c` (tile `tile`) that `rule` withholds from the
+/// surface: the vegetation classes, and clutter of classified sources (or green by its NDVI)
+/// standing [`ABOVE_GROUND`] or more above the lowest surface point within two ground cells.
+/// `None` when the chunk has no surface point to take the ground from.
+pub(crate) fn tile_trees(
+    plan: &Plan,
+    c: &tiling::ChunkFile,
+    tile: tiling::TileKey,
+    rule: &SurfaceRule,
+    p: trees::Params,
+) -> Option<TileTrees> {
+    let mask = rule.mask(c);
     let o = plan.grid.tile_origin(tile);
     let world = |r: &tiling::PointRecord| {
         [
@@ -82,6 +149,9 @@ pub(super) fn make_trees(
             lowest = lowest.min(w[2]);
         }
     }
+    if !lowest.is_finite() {
+        return None;
+    }
     // The lowest surface within two cells, else the tile's lowest surface point.
     let ground = |x: f64, y: f64| -> f64 {
         let (cx, cy) = cell(x, y);
@@ -95,14 +165,12 @@ pub(super) fn make_trees(
             lowest
         }
     };
-    if !lowest.is_finite() {
-        return Ok(None);
-    }
-    let crown: Vec<[f64; 3]> = c
+    let (crown, records): (Vec<[f64; 3]>, Vec<u32>) = c
         .records()
         .iter()
         .zip(&mask)
-        .filter(|(r, &m)| {
+        .enumerate()
+        .filter(|(_, (r, &m))| {
             !m && match plan.classes.role(r.class) {
                 Role::Vegetation => true,
                 // Clutter of a classified source, or green by its NDVI in any source.
@@ -110,41 +178,15 @@ pub(super) fn make_trees(
                 Role::Surface | Role::Noise => false,
             }
         })
-        .map(|(r, _)| world(r))
-        .filter(|w| w[2] - ground(w[0], w[1]) >= ABOVE_GROUND)
-        .collect();
-    let core = plan.grid.core_bounds(tile);
-    let found: Vec<trees::Tree> = trees::find(&crown, ground, p)
-        .into_iter()
-        .filter(|t| {
-            t.top[0] >= core.min[0]
-                && t.top[0] < core.max[0]
-                && t.top[1] >= core.min[1]
-                && t.top[1] < core.max[1]
-        })
-        .collect();
-    let mut mesh = Mesh::default();
-    let mut distance = (0.0, 0usize);
-    for t in &found {
-        let m = trees::tree_mesh(&crown, t, ground(t.top[0], t.top[1]));
-        let grid = TriangleGrid::new(&m);
-        for &i in &t.points {
-            distance.0 += grid.distance(crown[i as usize]);
-            distance.1 += 1;
-        }
-        mesh.append(&m);
-    }
-    write_mesh(
-        &path,
-        &mesh,
-        &format!("citytile trees {}", super::stem(&key)),
-    )?;
-    Ok(Some(TreeLayer {
-        file: format!("lod/{name}"),
-        digest,
-        trees: found.len(),
-        faces: mesh.faces.len(),
-        points: distance.1,
-        crown_distance: distance.0 / distance.1.max(1) as f64,
-    }))
+        .map(|(i, (r, _))| (world(r), i as u32))
+        .filter(|(w, _)| w[2] - ground(w[0], w[1]) >= ABOVE_GROUND)
+        .unzip();
+    let trees = trees::find(&crown, ground, p);
+    let bases = trees.iter().map(|t| ground(t.top[0], t.top[1])).collect();
+    Some(TileTrees {
+        crown,
+        records,
+        trees,
+        bases,
+    })
 }

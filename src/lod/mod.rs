@@ -34,7 +34,7 @@ use crate::error::{Error, Result};
 use crate::ingest::store::remove_stale_temporaries;
 
 mod leaf_pieces;
-mod leaf_trees;
+pub(crate) mod leaf_trees;
 use crate::mesh::distance::TriangleGrid;
 use crate::mesh::{ply, Mesh, INTERMEDIATE_EXT};
 use crate::meshing::{MeshIndex, WorldGrid};
