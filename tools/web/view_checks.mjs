@@ -50,9 +50,9 @@ export async function viewChecks(page, checks) {
   await page.evaluate(install, { checks, shaderText: SHADER });
   const out = [];
   for (const v of checks.views) {
-    await page.evaluate((v) => window.citytileChecks.look(v), v);
+    const settled = await page.evaluate((v) => window.citytileChecks.look(v), v);
     await page.screenshot({ path: v.shot, timeout: 120000 });
-    out.push(await page.evaluate((v) => window.citytileChecks.check(v), v));
+    out.push({ ...settled, ...(await page.evaluate((v) => window.citytileChecks.check(v), v)) });
   }
   return out;
 }
@@ -68,15 +68,18 @@ function install(arg) {
   // the last good frame as theirs.
   scene.rethrowRenderErrors = true;
   scene.renderError.addEventListener((_, e) => { renderError = renderError ?? String(e); });
-  // Streams the tiles this camera wants, then freezes the render loop.
+  // Streams the tiles this camera wants, then freezes the render loop; says how long that took
+  // and whether every tile it wanted had loaded (else it gave up after 300 s).
   const settle = async () => {
     viewer.useDefaultRenderLoop = true;
     const start = frames, t0 = Date.now();
     while (frames < start + 3 && Date.now() - t0 < 60000) await sleep(100);
     if (frames < start + 3) throw new Error("CesiumJS stopped rendering");
     while (!tileset.tilesLoaded && Date.now() - t0 < 300000) await sleep(250);
+    const settled = { settle_seconds: (Date.now() - t0) / 1000, tiles_loaded: tileset.tilesLoaded };
     await sleep(1000);
     viewer.useDefaultRenderLoop = false;
+    return settled;
   };
   const grab = () => {
     viewer.render();
@@ -158,8 +161,9 @@ function install(arg) {
     const s = tileset.boundingSphere;
     viewer.camera.viewBoundingSphere(s, new Cesium.HeadingPitchRange(v.heading, v.pitch, s.radius * v.range));
     viewer.camera.lookAtTransform(Cesium.Matrix4.IDENTITY);
-    await settle();
+    const settled = await settle();
     viewer.render();
+    return settled;
   };
   const check = (v) => {
     // No globe (nothing hides what hangs below), no fog (exact colours).
