@@ -11,48 +11,126 @@
 
 use crate::config::Region;
 use crate::mesh::Mesh;
-use crate::normals::PointTree;
 use crate::Result;
 
 /// `[mesh] max_gap`'s default, in finest cells: gaps up to this wide are spanned.
 pub const DEFAULT_GAP_CELLS: f64 = 8.0;
 
-/// The stored points seen from above, for horizontal distance queries.
+/// The stored points seen from above, for horizontal distance queries: bucketed in a grid of
+/// square cells (counting sort), so that a query near data is answered by the first point of
+/// its own cell, and one over a gap looks at the cells within its reach only.
 pub struct Footprint {
-    tree: PointTree,
+    /// The lowest corner of the points' bounding box.
     origin: [f64; 2],
-    empty: bool,
+    /// Side of a cell (m).
+    cell: f64,
+    /// Cells along x and y.
+    size: [usize; 2],
+    /// Per cell (row-major), where its points start in `points`; one more at the end.
+    start: Vec<u32>,
+    /// The points relative to `origin`, by cell.
+    points: Vec<[f64; 2]>,
 }
+
+/// Side (m) of a footprint cell, unless the points spread so far that the grid would pass
+/// [`MAX_CELLS`] cells a side.
+const CELL: f64 = 1.0;
+
+/// Most cells along a side of a footprint's grid.
+const MAX_CELLS: f64 = 2048.0;
 
 impl Footprint {
     /// The footprint of `points` (world coordinates; heights are ignored).
     pub fn new(points: impl IntoIterator<Item = [f64; 2]>) -> Footprint {
         let points: Vec<[f64; 2]> = points.into_iter().collect();
-        let origin = points.first().copied().unwrap_or([0.0; 2]);
-        let flat: Vec<[f32; 3]> = points
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in &points {
+            for a in 0..2 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        if points.is_empty() {
+            return Footprint {
+                origin: [0.0; 2],
+                cell: CELL,
+                size: [0, 0],
+                start: vec![0],
+                points,
+            };
+        }
+        let extent = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        let cell = CELL.max(extent / MAX_CELLS);
+        let size = [0, 1].map(|a| ((hi[a] - lo[a]) / cell).floor() as usize + 1);
+        let rel: Vec<[f64; 2]> = points
             .iter()
-            .map(|p| [(p[0] - origin[0]) as f32, (p[1] - origin[1]) as f32, 0.0])
+            .map(|p| [p[0] - lo[0], p[1] - lo[1]])
             .collect();
+        let index = |q: &[f64; 2]| {
+            let [i, j] = [0, 1].map(|a| ((q[a] / cell).floor() as usize).min(size[a] - 1));
+            j * size[0] + i
+        };
+        let mut start = vec![0u32; size[0] * size[1] + 1];
+        for q in &rel {
+            start[index(q) + 1] += 1;
+        }
+        for k in 1..start.len() {
+            start[k] += start[k - 1];
+        }
+        let mut next = start.clone();
+        let mut sorted = vec![[0.0; 2]; rel.len()];
+        for q in &rel {
+            let k = index(q);
+            sorted[next[k] as usize] = *q;
+            next[k] += 1;
+        }
         Footprint {
-            tree: PointTree::new(&flat),
-            origin,
-            empty: flat.is_empty(),
+            origin: lo,
+            cell,
+            size,
+            start,
+            points: sorted,
         }
     }
 
     /// Whether a point lies within `reach` of `p` horizontally.
     pub fn covers(&self, p: [f64; 2], reach: f64) -> bool {
-        if self.empty {
+        if self.points.is_empty() || reach.is_nan() || reach < 0.0 {
             return false;
         }
-        let q = [
-            (p[0] - self.origin[0]) as f32,
-            (p[1] - self.origin[1]) as f32,
-            0.0,
-        ];
-        self.tree
-            .nearest_one(&q)
-            .is_some_and(|(_, d2)| f64::from(d2) <= reach * reach)
+        let q = [p[0] - self.origin[0], p[1] - self.origin[1]];
+        let c = [0, 1].map(|a| (q[a] / self.cell).floor());
+        let rings = (reach / self.cell).ceil() + 1.0;
+        let r2 = reach * reach;
+        let near = |i: i64, j: i64| -> bool {
+            if i < 0 || j < 0 || i >= self.size[0] as i64 || j >= self.size[1] as i64 {
+                return false;
+            }
+            let k = j as usize * self.size[0] + i as usize;
+            self.points[self.start[k] as usize..self.start[k + 1] as usize]
+                .iter()
+                .any(|s| (s[0] - q[0]).powi(2) + (s[1] - q[1]).powi(2) <= r2)
+        };
+        // The query's own cell first, then rings of cells around it out to the reach; cells
+        // beyond the grid hold nothing.
+        let far = |a: usize, k: f64| c[a] + k < 0.0 || c[a] - k >= self.size[a] as f64;
+        let rings = rings.min(2.0 * MAX_CELLS) as i64;
+        let (ci, cj) = (c[0] as i64, c[1] as i64);
+        for k in 0..=rings {
+            if far(0, k as f64) || far(1, k as f64) {
+                continue;
+            }
+            for dj in -k..=k {
+                let edge = dj == -k || dj == k;
+                let step = if edge { 1 } else { (2 * k).max(1) as usize };
+                for di in (-k..=k).step_by(step) {
+                    if near(ci + di, cj + dj) {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
     }
 }
 
@@ -179,6 +257,32 @@ mod tests {
         let mut m = sheet(2);
         assert_eq!(crop_to_footprint(&mut m, &Footprint::new([]), 5.0), 8);
         assert!(m.faces.is_empty());
+    }
+
+    #[test]
+    fn the_grid_answers_as_a_search_of_every_point() {
+        let mut rng = crate::test_rng::Lcg(11);
+        // Clustered points with gaps, on a small patch and spread over 10 km (coarser cells).
+        for spread in [30.0, 10_000.0] {
+            let pts: Vec<[f64; 2]> = (0..2000)
+                .map(|_| {
+                    let c = (rng.uniform() * 4.0).floor() * spread / 4.0;
+                    [c + rng.uniform() * spread / 10.0, rng.uniform() * spread]
+                })
+                .collect();
+            let fp = Footprint::new(pts.iter().copied());
+            for _ in 0..3000 {
+                let q = [
+                    rng.uniform() * spread * 1.4 - spread * 0.2,
+                    rng.uniform() * spread * 1.4 - spread * 0.2,
+                ];
+                let reach = rng.uniform() * spread / 20.0;
+                let exact = pts
+                    .iter()
+                    .any(|p| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) <= reach * reach);
+                assert_eq!(fp.covers(q, reach), exact, "{q:?} {reach}");
+            }
+        }
     }
 
     #[test]
