@@ -9,7 +9,6 @@
 
 pub mod ball_pivoting;
 pub mod build;
-pub mod build_html;
 pub mod classes;
 pub mod compare;
 pub mod config;

@@ -7,13 +7,18 @@
 //! the LOD pyramid and publishes. Every stage reuses what its inputs did not change, so the
 //! result is byte-identical to a one-process build, and any job can be re-run after a crash.
 
+mod html;
+mod report;
+
+pub use report::{BuildReport, Skipped};
+
 use crate::config::Region;
 use crate::error::{Error, Result};
-use crate::ingest::{ingest, IngestOptions, IngestSummary};
-use crate::lod::{build_lod, LodOptions, LodSummary};
-use crate::meshing::{mesh_tiles, MeshOptions, MeshSummary};
+use crate::ingest::{ingest, IngestOptions};
+use crate::lod::{build_lod, LodOptions};
+use crate::meshing::{mesh_tiles, MeshOptions};
 use crate::plan::Plan;
-use crate::tiles3d::{write_tiles, TilesOptions, TilesSummary};
+use crate::tiles3d::{write_tiles, TilesOptions};
 use indicatif::ProgressBar;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -28,52 +33,6 @@ pub enum Mode {
     Shard(Shard),
     /// After the shards: the rest (stitch, LOD, publish).
     Assemble,
-}
-
-/// `report.json` (and `--json`): what a build did.
-#[derive(Clone, Debug, Serialize)]
-pub struct BuildReport {
-    /// `build`, `build --shard K/N` or `assemble`.
-    pub command: String,
-    /// `done` or `failed`.
-    pub status: &'static str,
-    /// The error, when failed.
-    pub error: Option<String>,
-    /// Exit code of the process (0 done, 2 bad input, 3 resumable failure, 1 bug).
-    pub exit_code: i32,
-    /// Tiles solved now, reused from an earlier run, and failed.
-    pub tiles_built: usize,
-    /// See `tiles_built`.
-    pub tiles_reused: usize,
-    /// See `tiles_built`.
-    pub tiles_failed: Vec<String>,
-    /// Stage summaries (absent: the stage did not run).
-    pub ingest: Option<IngestSummary>,
-    /// Meshing.
-    pub mesh: Option<MeshSummary>,
-    /// Per-tile accuracy, holes and manifoldness of the stitched meshes.
-    pub quality: Option<crate::quality::QualitySummary>,
-    /// Tiles that have no mesh, and why.
-    pub skipped: Vec<Skipped>,
-    /// LOD.
-    pub lod: Option<LodSummary>,
-    /// 3D Tiles output and publishing.
-    pub tiles: Option<TilesSummary>,
-    /// Mirroring to `[output] publish`.
-    pub mirror: Option<crate::remote::MirrorSummary>,
-    /// Wall time of the whole run (s).
-    pub seconds: f64,
-    /// Peak resident memory (bytes, Linux).
-    pub peak_rss_bytes: Option<u64>,
-}
-
-/// A tile the build made no mesh for.
-#[derive(Clone, Debug, Serialize)]
-pub struct Skipped {
-    /// Tile key.
-    pub key: String,
-    /// Why.
-    pub reason: String,
 }
 
 /// Where a mode's report goes: `report.json`, or `reports/shard-K-of-N.json` for a shard (so
@@ -137,11 +96,8 @@ pub fn run(
         .map_err(|e| Error::io("write", &path, e));
     if written.is_ok() && !matches!(mode, Mode::Shard(_)) {
         let html = path.with_extension("html");
-        written = tiling::atomic::write_atomic(
-            &html,
-            crate::build_html::html(&plan.name, &report).as_bytes(),
-        )
-        .map_err(|e| Error::io("write", &html, e));
+        written = tiling::atomic::write_atomic(&html, html::html(&plan.name, &report).as_bytes())
+            .map_err(|e| Error::io("write", &html, e));
     }
     (report, r.and(written))
 }

@@ -1,7 +1,7 @@
 //! `report.html`: the build's `report.json` for people — status, stage times, per tile points,
 //! faces, accuracy, holes and solve time, and the tiles skipped with the reason.
 
-use crate::build::BuildReport;
+use super::report::BuildReport;
 
 fn esc(s: &str) -> String {
     s.replace('&', "&amp;")
