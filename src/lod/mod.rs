@@ -400,6 +400,12 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         })
         .collect::<Result<_>>()?;
     nodes.sort_by_key(|n| (n.key.j, n.key.i));
+    let phase = |name: &str, since: &mut std::time::Instant| {
+        tracing::info!(phase = name, seconds = since.elapsed().as_secs_f64(), "LOD phase");
+        *since = std::time::Instant::now();
+    };
+    let mut since = t;
+    phase("leaves simplified", &mut since);
     let mut summary = LodSummary {
         triangles: [usize::MAX, 0],
         ..LodSummary::default()
@@ -428,6 +434,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     )?;
     // A tile whose every piece went has no leaf.
     nodes.retain(|n| n.faces > 0);
+    phase("floating pieces", &mut since);
     pb.set_message("finding trees");
     let tile_chunks: HashMap<String, (String, String)> = manifest
         .tiles
@@ -477,6 +484,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         summary.tree_faces += t.faces;
         summary.crown_distance += t.crown_distance * t.points as f64 / tree_points.max(1) as f64;
     }
+    phase("trees", &mut since);
     summary.leaf_faces[1] = nodes.iter().map(|n| n.faces).sum();
     summary.pieces = pieces.pieces;
     summary.pieces_removed = pieces.removed;
@@ -543,6 +551,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         proxies.insert(p.key, p.clone());
         proxy_list.push(p);
     }
+    phase("proxies", &mut since);
     // A leaf needs the skirt its proxy's border calls for: either may be drawn beside the other
     // one's neighbour.
     for leaf in &mut nodes {
@@ -617,6 +626,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         nodes.extend(next.iter().filter(|n| n.key.level as u32 == depth).cloned());
         level = next;
     }
+    phase("levels", &mut since);
     if summary.triangles[0] == usize::MAX {
         summary.triangles[0] = 0;
     }
