@@ -30,15 +30,15 @@ fn scratch(name: &str, data: &[u8]) -> PathBuf {
 /// LAS/LAZ: the header as `plan` reads it, then every point as `ingest` reads them.
 pub fn las(data: &[u8]) {
     let path = scratch("input.las", data);
-    let _ = citytile::ingest::las::read_header(&path);
-    let _ = citytile::ingest::read_cloud(&path);
+    let _ = citytile::cloud::las::read_header(&path);
+    let _ = citytile::cloud::read_cloud(&path);
 }
 
 /// PLY: the ingest reader (header and points) and the mesh reader.
 pub fn ply(data: &[u8]) {
     let path = scratch("input.ply", data);
-    let _ = citytile::ingest::ply::read_header(&path);
-    let _ = citytile::ingest::read_cloud(&path);
+    let _ = citytile::cloud::ply::read_header(&path);
+    let _ = citytile::cloud::read_cloud(&path);
     let _ = citytile::mesh::ply::read(data);
     let _ = citytile::mesh::ply::read_any(&path);
 }
@@ -46,7 +46,7 @@ pub fn ply(data: &[u8]) {
 /// XYZ/CSV text with the default column spec.
 pub fn xyz(data: &[u8]) {
     let path = scratch("input.xyz", data);
-    let _ = citytile::ingest::read_cloud(&path);
+    let _ = citytile::cloud::read_cloud(&path);
 }
 
 /// A COLMAP text model: the input split at 0xFF bytes into cameras.txt, images.txt and
@@ -90,7 +90,7 @@ pub fn region(data: &[u8]) {
 /// the same triangles; the quantized variant must parse with the same counts.
 pub fn glb(data: &[u8]) {
     // The reader `eval` uses, on the raw input as a GLB.
-    let _ = citytile::mesh::glb_read::read_glb(&scratch("input.glb", data));
+    let _ = citytile::glb::read::read_glb(&scratch("input.glb", data));
     let Some((&head, rest)) = data.split_first() else {
         return;
     };

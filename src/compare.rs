@@ -117,7 +117,7 @@ pub fn compare(
     pb: &ProgressBar,
 ) -> Result<CompareReport> {
     let store = plan.store_dir();
-    let manifest = Manifest::load(&store.join("manifest.json"))
+    let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
     // The build's finest cell, so the crop's reach is the build's.
     let cell = crate::meshing::world_grid(&manifest, plan, &mesh.settings)?.cell;
@@ -182,7 +182,7 @@ pub fn compare(
             let (own, tags): (Vec<[f64; 3]>, Vec<crate::region_eval::PointTags>) = pts
                 .iter()
                 .zip(chunk.records())
-                .filter(|(p, _)| crate::region_eval::owner(plan, &keys, p) == Some(entry.key))
+                .filter(|(p, _)| crate::eval::owner(plan, &keys, p) == Some(entry.key))
                 .map(|(p, r)| (*p, (r.source, r.class, r.ndvi)))
                 .unzip();
             let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
@@ -218,7 +218,7 @@ pub fn compare(
             });
             pb.inc(1);
         }
-        let peak = crate::ingest::run::peak_rss_bytes();
+        let peak = crate::memory::peak_rss_bytes();
         let st = c2m.stats();
         let top = (quantile(&mut all_c2m, 0.99) * 1.05).max(0.01);
         let histogram = report_image::histogram(&all_c2m, top, BINS);

@@ -262,6 +262,33 @@ pub fn holes(mesh: &Mesh) -> usize {
     inner.values().filter(|&&v| v).count()
 }
 
+/// The tile a stored point is scored in: the one whose core holds it, or, when that tile has
+/// no mesh (a point on the region's outer edge, or in a tile without a surface), the smallest
+/// key among the meshed tiles whose skirt holds it; `None` if there is none.
+pub fn owner(
+    plan: &crate::plan::Plan,
+    meshed: &std::collections::HashSet<tiling::TileKey>,
+    p: &[f64; 3],
+) -> Option<tiling::TileKey> {
+    let k = plan.grid.key_of(p[0], p[1]);
+    if meshed.contains(&k) {
+        return Some(k);
+    }
+    (-1..=1)
+        .flat_map(|di| {
+            (-1..=1).map(move |dj| tiling::TileKey {
+                i: k.i + di,
+                j: k.j + dj,
+            })
+        })
+        .filter(|n| meshed.contains(n))
+        .filter(|&n| {
+            let b = plan.grid.skirt_bounds(n);
+            (0..2).all(|a| p[a] >= b.min[a] && p[a] <= b.max[a])
+        })
+        .min()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,6 +8,7 @@
 
 pub mod draco;
 pub mod features;
+pub mod read;
 
 use crate::mesh::Mesh;
 use gltf_json as json;
@@ -60,15 +61,12 @@ pub fn write_glb_with(
 
 /// The primitive `extras` key giving how many of its last triangles are a skirt
 /// ([`crate::skirts`]): geometry that closes gaps between LOD levels, not surface. Readers
-/// that measure the surface ([`crate::mesh::glb_read`]) leave them out.
+/// that measure the surface ([`read`]) leave them out.
 pub const SKIRT_EXTRAS_KEY: &str = "citytile_skirt_triangles";
 
 /// The primitive `extras` key naming a primitive's layer (`"vegetation"` for the trees; the
 /// surface primitive, first, has none).
 pub const LAYER_EXTRAS_KEY: &str = "citytile_layer";
-
-/// The trees' colour (sRGB).
-pub const TREE_COLOUR: [u8; 3] = [86, 125, 70];
 
 /// [`write_glb_with`] where the last `skirt_faces` faces of `mesh` are its skirt (recorded in
 /// the primitive's `extras` under [`SKIRT_EXTRAS_KEY`]).
@@ -137,7 +135,7 @@ pub struct VertexInfo<'a> {
 
 /// [`write_glb_skirted`] where vertices at a position in `shared` take its normal
 /// ([`border_normal_sums`]; positions as `mesh` gives them), and `trees` (same frame), when
-/// given, is a second primitive with its own plain green material ([`TREE_COLOUR`]), so
+/// given, is a second primitive with its own plain green material ([`crate::vertex_classes::TREE_COLOUR`]), so
 /// clients can style or hide the vegetation layer. With `vertex`, untextured vertices take its
 /// colours and every primitive carries its feature IDs (`EXT_mesh_features`, the property
 /// table in `EXT_structural_metadata`).
@@ -288,8 +286,15 @@ pub fn write_glb_shared(
             .iter()
             .map(|v| to_yup(*v).map(|c| c as f32))
             .collect();
-        let tc: Vec<[u8; 4]> =
-            vec![[TREE_COLOUR[0], TREE_COLOUR[1], TREE_COLOUR[2], 255]; tpos.len()];
+        let tc: Vec<[u8; 4]> = vec![
+            [
+                crate::vertex_classes::TREE_COLOUR[0],
+                crate::vertex_classes::TREE_COLOUR[1],
+                crate::vertex_classes::TREE_COLOUR[2],
+                255
+            ];
+            tpos.len()
+        ];
         let ti: Vec<u32> = t.faces.iter().flatten().copied().collect();
         // After positions, normals, colours, UVs, indices and the image.
         let first = 4 + 2 * usize::from(texture.is_some());

@@ -9,18 +9,23 @@
 
 pub mod ball_pivoting;
 pub mod build;
+pub mod build_dir;
 pub mod classes;
+pub mod cloud;
 pub mod compare;
 pub mod config;
 pub mod coverage;
 pub mod error;
 pub mod eval;
+pub mod file_digests;
 pub mod glb;
 pub mod greedy;
 pub mod ingest;
 pub mod json_cache;
 pub mod lod;
+pub mod memory;
 pub mod mesh;
+pub mod mesh_file;
 pub mod meshing;
 pub mod normals;
 pub mod oriented;
@@ -39,10 +44,12 @@ pub mod serve;
 pub mod simplify;
 pub mod skirts;
 pub mod texture;
+pub mod texture_command;
 pub mod tiles3d;
 pub mod trees;
 pub mod vec3;
 pub mod vertex_classes;
+pub mod vertex_colours;
 
 #[cfg(test)]
 mod test_rng;

@@ -390,7 +390,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
     // the default 2 MiB.
     rayon::ThreadPoolBuilder::new()
         .num_threads(g.threads.unwrap_or(0))
-        .stack_size(citytile::ingest::las::DECODER_STACK)
+        .stack_size(citytile::cloud::las::DECODER_STACK)
         .build_global()
         .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
     match &cli.command {
@@ -445,7 +445,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
                         .map_err(|e| Error::Input(format!("--similarity: {e}")))?,
                 ),
                 ([], Some(f)) => {
-                    let (m, w) = citytile::texture::run::read_control_points(f)?;
+                    let (m, w) = citytile::texture::similarity::read_control_points(f)?;
                     Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(f, e))?)
                 }
                 _ => {
@@ -465,7 +465,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
                     "--images: give the folder the cameras' image names are relative to".into(),
                 ));
             }
-            let job = citytile::texture::run::TextureJob {
+            let job = citytile::texture_command::TextureJob {
                 mesh: a.mesh.clone(),
                 cameras,
                 images: a.images.clone().unwrap_or_default(),
@@ -478,7 +478,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
                 similarity,
                 cloud: a.cloud.clone(),
             };
-            let r = citytile::texture::run::texture_mesh(&job)?;
+            let r = citytile::texture_command::texture_mesh(&job)?;
             if g.json {
                 let v = serde_json::json!({"command": "texture", "out": a.out, "summary": r});
                 println!("{}", serde_json::to_string_pretty(&v).expect("json"));
@@ -514,8 +514,8 @@ fn run(cli: &Cli) -> Result<(), Error> {
             cloud: Some(cloud),
             ..
         } => {
-            let m = citytile::mesh::read_mesh_file(mesh)?;
-            let c = citytile::ingest::read_cloud(cloud)?;
+            let m = citytile::mesh_file::read_mesh_file(mesh)?;
+            let c = citytile::cloud::read_cloud(cloud)?;
             if c.points.is_empty() {
                 return Err(Error::input(cloud, "the cloud has no points"));
             }
@@ -899,7 +899,7 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
         clip: None,
         cube: None,
     };
-    let cloud = citytile::ingest::read_cloud(&a.input)?;
+    let cloud = citytile::cloud::read_cloud(&a.input)?;
     tracing::info!(points = cloud.points.len(), "read {}", a.input.display());
     let mut settings = settings;
     if a.crop {

@@ -10,16 +10,16 @@
 //! and re-stitches itself and its neighbours. Every file is written atomically and
 //! `meshes/index.json` last, so a killed build resumes where it stopped.
 
+use crate::build_dir::{remove_stale_temporaries, MeshEntry, MeshIndex, WorldGrid};
 use crate::config::{MeshSection, Region};
 use crate::error::{Error, Result};
-use crate::ingest::store::remove_stale_temporaries;
 use crate::mesh::{ply, write_intermediate, INTERMEDIATE_EXT};
 use crate::plan::Plan;
 use crate::reconstruct::{self, Resolution, Settings};
-use crate::seams::{self, Border, Core};
+use crate::seams::{self, Border};
 use indicatif::ProgressBar;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::path::Path;
 use tiling::manifest::{Manifest, TileEntry};
 use tiling::{ChunkFile, Shard, TileKey};
@@ -176,75 +176,6 @@ impl MeshOptions {
     }
 }
 
-/// One tile's entry in `meshes/index.json`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct MeshEntry {
-    /// Tile key.
-    pub key: String,
-    /// Mesh file, relative to `meshes/`.
-    pub file: String,
-    /// Digest of the solves the stitch read (this tile's and its neighbours').
-    pub digest: String,
-    /// Digest of the chunk, settings and grid the tile was solved from.
-    pub solve_digest: String,
-    /// Faces.
-    pub faces: usize,
-    /// Vertices.
-    pub vertices: usize,
-    /// Input points (core and skirt).
-    pub points: usize,
-    /// The tile's LOD proxy extracted from its coarser solution (`[lod] method = "extract"`),
-    /// relative to `meshes/`, and its faces.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub proxy: Option<(String, usize)>,
-}
-
-/// `meshes/index.json`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct MeshIndex {
-    /// [`MESH_VERSION`].
-    pub version: u32,
-    /// Finest cell size used (m).
-    pub cell_size: f64,
-    /// World position of grid index 0 (the tiling grid's origin, z = 0).
-    pub anchor: [f64; 3],
-    /// z range every tile was solved in (m).
-    pub z_range: [f64; 2],
-    /// [`settings_digest`] of the build.
-    #[serde(default)]
-    pub settings: String,
-    /// Tiles with a surface, in key order.
-    pub tiles: Vec<MeshEntry>,
-}
-
-impl MeshIndex {
-    /// The world grid the tiles were meshed on.
-    pub fn world(&self) -> WorldGrid {
-        WorldGrid {
-            cell: self.cell_size,
-            anchor: self.anchor,
-            z: self.z_range,
-        }
-    }
-
-    /// The last build's `meshes/index.json`; `None` if it is missing or unreadable.
-    pub fn read(plan: &Plan) -> Option<MeshIndex> {
-        std::fs::read(plan.out_dir.join("meshes/index.json"))
-            .ok()
-            .and_then(|b| serde_json::from_slice(&b).ok())
-    }
-
-    /// [`MeshIndex::read`], or a resumable error naming the file and `what_to_do`.
-    pub fn load(plan: &Plan, what_to_do: &str) -> Result<MeshIndex> {
-        MeshIndex::read(plan).ok_or_else(|| {
-            Error::Resumable(format!(
-                "{}: missing or unreadable; {what_to_do}",
-                plan.out_dir.join("meshes/index.json").display()
-            ))
-        })
-    }
-}
-
 /// What the stage did.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct MeshSummary {
@@ -336,55 +267,6 @@ impl SolveSteps {
     }
 }
 
-/// The region's world grid: cell and anchor shared by every tile, and the region's z range.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct WorldGrid {
-    /// Finest cell (m); the tile size is a whole number of cells.
-    pub cell: f64,
-    /// World position of grid index 0.
-    pub anchor: [f64; 3],
-    /// The stored points' z range rounded out to 16 m: the output frame's height and the
-    /// screening cube (each tile solves over its own points' range).
-    pub z: [f64; 2],
-}
-
-impl WorldGrid {
-    /// The same grid with cells `2^k` times larger (the LOD proxies' grid).
-    pub fn coarser(&self, k: u32) -> WorldGrid {
-        WorldGrid {
-            cell: self.cell * f64::from(1u32 << k),
-            ..*self
-        }
-    }
-
-    /// A tile's core on this grid, clipped to the region's bounds snapped outward to the grid
-    /// (tiles on the region's edge end there, not where their extrapolated surface would), and
-    /// at least 4 cells wide. The clip depends only on the tile's row or column, so neighbours
-    /// agree on the borders they share.
-    pub fn core(&self, plan: &Plan, key: TileKey) -> Core {
-        let b = plan.grid.core_bounds(key);
-        let r = plan.shape.bounds();
-        let idx = |v: f64, a: usize| ((v - self.anchor[a]) / self.cell).round() as i64;
-        let mut lo = [0i64; 2];
-        let mut hi = [0i64; 2];
-        for a in 0..2 {
-            let (t0, t1) = (idx(b.min[a], a), idx(b.max[a], a));
-            let r0 = ((r.min[a] - self.anchor[a]) / self.cell).floor() as i64;
-            let r1 = ((r.max[a] - self.anchor[a]) / self.cell).ceil() as i64;
-            let (mut l, mut h) = (t0.max(r0), t1.min(r1));
-            if h - l < 4 {
-                if l > t0 {
-                    l = (h - 4).max(t0);
-                }
-                h = (l + 4).min(t1);
-            }
-            lo[a] = l;
-            hi[a] = h;
-        }
-        Core { key, lo, hi }
-    }
-}
-
 /// Meshes every tile of the store: solves them, then stitches the seams. With `shard`, only
 /// solves that shard's tiles (`citytile build --shard`); `citytile assemble` then stitches.
 /// When tiles fail, the others are still solved and the summary's `error` is set (no stitch).
@@ -396,10 +278,10 @@ pub fn mesh_tiles(
 ) -> Result<MeshSummary> {
     let t = std::time::Instant::now();
     let store = plan.store_dir();
-    let manifest_path = store.join("manifest.json");
+    let manifest_path = plan.manifest_path();
     let manifest = Manifest::load(&manifest_path)
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
-    let dir = plan.out_dir.join("meshes");
+    let dir = crate::build_dir::meshes_dir(plan);
     let parts = dir.join("parts");
     std::fs::create_dir_all(&parts).map_err(|e| Error::io("create", &parts, e))?;
     // A killed run leaves temporaries behind. A shard shares `parts/` with the other shards,
@@ -419,11 +301,8 @@ pub fn mesh_tiles(
             .map_err(|e| Error::io("clean temporary files in", &parts, e))?;
         }
     }
-    let index_path = dir.join("index.json");
-    let old: Option<MeshIndex> = std::fs::read(&index_path)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .filter(|i: &MeshIndex| i.version == MESH_VERSION);
+    let index_path = crate::build_dir::mesh_index_path(plan);
+    let old = MeshIndex::read(plan).filter(|i| i.version == MESH_VERSION);
 
     let (world, settings, settings_text, proxy) = solve_settings(&manifest, plan, opts)?;
     let rule = crate::classes::SurfaceRule::new(
@@ -442,7 +321,7 @@ pub fn mesh_tiles(
     }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.threads.unwrap_or_else(rayon::current_num_threads))
-        .stack_size(crate::ingest::las::DECODER_STACK)
+        .stack_size(crate::cloud::las::DECODER_STACK)
         .build()
         .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
 
@@ -706,8 +585,8 @@ pub fn mesh_tiles(
     // Meshes of tiles no longer in the index, and plain `.ply` files of older versions.
     let keep: std::collections::HashSet<String> =
         index.tiles.iter().map(|e| e.file.clone()).collect();
-    crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
-    crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
+    crate::build_dir::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
+    crate::build_dir::remove_stale(&dir, "ply", &keep)?;
     let proxy_dir = dir.join(PROXY);
     if proxy_dir.exists() {
         let keep: std::collections::HashSet<String> = index
@@ -716,9 +595,9 @@ pub fn mesh_tiles(
             .filter_map(|e| e.proxy.as_ref())
             .filter_map(|(f, _)| f.strip_prefix(&format!("{PROXY}/")).map(str::to_string))
             .collect();
-        crate::tiles3d::remove_stale(&proxy_dir, INTERMEDIATE_EXT, &keep)?;
+        crate::build_dir::remove_stale(&proxy_dir, INTERMEDIATE_EXT, &keep)?;
     }
-    crate::tiles3d::remove_stale(&parts, "ply", &keep)?;
+    crate::build_dir::remove_stale(&parts, "ply", &keep)?;
     if summary.empty > 0 {
         tracing::warn!(
             tiles = summary.empty,

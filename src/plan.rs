@@ -1,10 +1,10 @@
 //! The plan of a build: the working CRS, the tile grid, the tiles of the region, the sources and
 //! how many points each tile should get (estimated from the headers, before reading a point).
 
+use crate::cloud::sources::{resolve, SourceInfo};
+use crate::cloud::{open_reader, Batch};
 use crate::config::{Region, RegionShape};
 use crate::error::{Error, Result};
-use crate::ingest::sources::{resolve, SourceInfo};
-use crate::ingest::{open_reader, Batch};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -198,6 +198,11 @@ impl Plan {
         self.out_dir.join("chunks")
     }
 
+    /// The chunk store's manifest (`<store>/manifest.json`, [`tiling::Manifest`]).
+    pub fn manifest_path(&self) -> PathBuf {
+        self.store_dir().join("manifest.json")
+    }
+
     /// Points announced by all headers.
     pub fn header_points(&self) -> u64 {
         self.sources.iter().filter_map(|s| s.count).sum()
@@ -338,7 +343,7 @@ pub struct Action {
 
 impl Plan {
     /// Each source file's content digest, in source order, cached in
-    /// `<store>/source-digests.json` ([`cached_digests`]).
+    /// `<store>/source-digests.json` ([`crate::file_digests::cached_digests`]).
     pub fn source_digests(&self) -> Result<Vec<String>> {
         // The colouring orthophotos, then the infrared ones, after the sources.
         let paths: Vec<&Path> = self
@@ -349,7 +354,7 @@ impl Plan {
             .chain(self.ndvi_from.iter().map(|o| o.path.as_path()))
             .collect();
         let cache = self.store_dir().join("source-digests.json");
-        cached_digests(&paths, &cache, self.store_dir().is_dir())
+        crate::file_digests::cached_digests(&paths, &cache, self.store_dir().is_dir())
     }
 
     /// Digest of everything an ingest's chunk store depends on: the store's formats, the
@@ -403,7 +408,7 @@ impl Plan {
 
     /// The stages a build would run now.
     pub fn actions(&self) -> Vec<Action> {
-        let manifest = Manifest::load(&self.store_dir().join("manifest.json")).ok();
+        let manifest = Manifest::load(&self.manifest_path()).ok();
         let ingest_detail = format!(
             "read {} source file(s), {} points by their headers, into {} tile chunk(s) in {}{}",
             self.sources.len(),
@@ -576,45 +581,4 @@ impl Plan {
         }
         s
     }
-}
-
-/// Each file's content digest, in order. Digests are cached in `cache` under the file's size
-/// and modification time, so unchanged files are not read again (the cache is written back
-/// when it changed and `write` is set). An entry is trusted only if the file was at least 2 s
-/// old when it was hashed: file systems keep times in coarse steps, and a file rewritten
-/// within the same step as its hashing would otherwise keep a stale digest (git's "racy"
-/// rule). A missing file is an input error naming it.
-pub fn cached_digests(paths: &[&Path], cache: &Path, write: bool) -> Result<Vec<String>> {
-    use std::collections::BTreeMap;
-    use tiling::manifest::{file_digest, Fingerprint};
-    // Path → (fingerprint, digest, when hashed in ns since the epoch).
-    type Cache = BTreeMap<String, (Fingerprint, String, u128)>;
-    let now = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    let old: Cache = std::fs::read(cache)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .unwrap_or_default();
-    let mut new = Cache::new();
-    let mut out = Vec::with_capacity(paths.len());
-    for path in paths {
-        let key = path.display().to_string();
-        let f = Fingerprint::of(path).map_err(|e| Error::io("read", path, e))?;
-        let (d, hashed) = match old.get(&key) {
-            Some((g, d, t)) if *g == f && f.modified_ns + 2_000_000_000 < *t => (d.clone(), *t),
-            _ => (
-                file_digest(path).map_err(|e| Error::io("read", path, e))?,
-                now,
-            ),
-        };
-        new.insert(key, (f, d.clone(), hashed));
-        out.push(d);
-    }
-    if new != old && write {
-        let bytes = serde_json::to_vec_pretty(&new).expect("json");
-        tiling::atomic::write_if_changed(cache, &bytes)
-            .map_err(|e| Error::io("write", cache, e))?;
-    }
-    Ok(out)
 }

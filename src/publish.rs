@@ -54,7 +54,7 @@ pub fn content_uris(tile: &Value, out: &mut Vec<String>) {
 pub fn publish(out: &Path, version: &str, tileset: &Value, keep: usize) -> Result<PublishSummary> {
     let versions_dir = out.join("versions");
     std::fs::create_dir_all(&versions_dir).map_err(|e| Error::io("create", &versions_dir, e))?;
-    crate::ingest::store::remove_stale_temporaries(&versions_dir)?;
+    crate::build_dir::remove_stale_temporaries(&versions_dir)?;
     let mut uris = Vec::new();
     content_uris(&tileset["root"], &mut uris);
     for u in &uris {

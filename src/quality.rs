@@ -8,10 +8,10 @@
 //! σ of 10,000 distances are within about 1% of all the points'). `citytile eval region.toml`
 //! measures every point, both ways.
 
+use crate::build_dir::MeshIndex;
 use crate::error::{Error, Result};
 use crate::eval::{self, Stats};
 use crate::mesh::distance::TriangleGrid;
-use crate::meshing::MeshIndex;
 use crate::plan::Plan;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
@@ -87,8 +87,7 @@ pub struct QualitySummary {
 pub fn assess(plan: &Plan, pb: &ProgressBar) -> Result<QualitySummary> {
     let t = std::time::Instant::now();
     let index = MeshIndex::load(plan, "run the build again")?;
-    let store = plan.store_dir();
-    let manifest = Manifest::load(&store.join("manifest.json"))
+    let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run the build again")))?;
     let entries: HashMap<String, &tiling::manifest::TileEntry> = manifest
         .tiles
@@ -169,19 +168,19 @@ pub fn assess(plan: &Plan, pb: &ProgressBar) -> Result<QualitySummary> {
 fn measure(
     plan: &Plan,
     meshed: &HashSet<TileKey>,
-    m: &crate::meshing::MeshEntry,
+    m: &crate::build_dir::MeshEntry,
     entry: &tiling::manifest::TileEntry,
     digest: String,
 ) -> Result<TileQuality> {
-    let mesh_path = plan.out_dir.join("meshes").join(&m.file);
-    let mesh = crate::mesh::read_mesh_file(&mesh_path)?;
+    let mesh_path = m.path(plan);
+    let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
     let chunk_path = plan.store_dir().join("tiles").join(&entry.file);
     let chunk = ChunkFile::open(&chunk_path).map_err(|e| Error::io("open", &chunk_path, e))?;
     let own: Vec<[f64; 3]> = chunk
         .records()
         .iter()
         .map(|r| chunk.world(r))
-        .filter(|p| crate::region_eval::owner(plan, meshed, p) == Some(entry.key))
+        .filter(|p| crate::eval::owner(plan, meshed, p) == Some(entry.key))
         .collect();
     let step = own.len().div_ceil(SAMPLE).max(1);
     let grid = TriangleGrid::new(&mesh);

@@ -14,10 +14,10 @@
 //! City-wide figures are accumulated tile by tile in bounded memory: mean, σ, RMSE and max are
 //! exact; median and p95 come from 1 mm bins ([`Accum`]).
 
+use crate::build_dir::MeshIndex;
 use crate::classes::Role;
 use crate::error::{Error, Result};
 use crate::eval::{self, Stats};
-use crate::meshing::MeshIndex;
 use crate::pieces;
 use crate::plan::Plan;
 use indicatif::ProgressBar;
@@ -207,14 +207,10 @@ fn published_leaves(
     plan: &Plan,
     index: &MeshIndex,
 ) -> std::collections::HashMap<String, (PathBuf, Option<PathBuf>)> {
-    let Some(lod) = std::fs::read(plan.out_dir.join("lod/index.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice::<crate::lod::LodIndex>(&b).ok())
-        .filter(|i| i.version == crate::lod::LOD_VERSION)
-    else {
+    let Some(lod) = crate::build_dir::LodIndex::read(plan) else {
         return Default::default();
     };
-    let leaves: std::collections::HashMap<(i32, i32), &crate::lod::LodNode> = lod
+    let leaves: std::collections::HashMap<(i32, i32), &crate::build_dir::LodNode> = lod
         .nodes
         .iter()
         .filter(|n| n.key.level == 0)
@@ -249,9 +245,9 @@ pub fn evaluate_region(
 ) -> Result<RegionEval> {
     let t = std::time::Instant::now();
     let store = plan.store_dir();
-    let manifest = Manifest::load(&store.join("manifest.json"))
+    let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile build` first")))?;
-    let index_path = plan.out_dir.join("meshes/index.json");
+    let index_path = crate::build_dir::mesh_index_path(plan);
     let index = MeshIndex::load(plan, "no meshes to evaluate; run `citytile build` first")?;
     let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
     let published = if stitched {
@@ -292,14 +288,14 @@ pub fn evaluate_region(
         let mesh_path = published
             .get(&e.key)
             .map(|p| p.0.clone())
-            .unwrap_or_else(|| plan.out_dir.join("meshes").join(&e.file));
-        let mesh = crate::mesh::read_mesh_file(&mesh_path)?;
+            .unwrap_or_else(|| e.path(plan));
+        let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
         let chunk_path = store.join("tiles").join(&entry.file);
         let chunk =
             ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
         let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
         let owned: Vec<usize> = (0..all.len())
-            .filter(|&i| owner(plan, &meshed, &all[i]) == Some(entry.key))
+            .filter(|&i| eval::owner(plan, &meshed, &all[i]) == Some(entry.key))
             .collect();
         let own: Vec<[f64; 3]> = owned.iter().map(|&i| all[i]).collect();
         let tags: Vec<PointTags> = owned
@@ -435,7 +431,7 @@ fn evaluate_pieces(plan: &Plan, meshes: &[(TileKey, PathBuf)]) -> Result<(usize,
     };
     let mut tiles = Vec::with_capacity(meshes.len());
     for (key, path) in meshes {
-        let mesh = crate::mesh::read_mesh_file(path)?;
+        let mesh = crate::mesh_file::read_mesh_file(path)?;
         let (labels, n) = pieces::label(&mesh);
         let near = vec![true; mesh.vertices.len()];
         tiles.push(pieces::summarize(
@@ -451,7 +447,7 @@ fn evaluate_pieces(plan: &Plan, meshes: &[(TileKey, PathBuf)]) -> Result<(usize,
     let main = j.main();
     let mut heights = Vec::with_capacity(meshes.len());
     for ((_, path), main) in meshes.iter().zip(&main) {
-        let mesh = crate::mesh::read_mesh_file(path)?;
+        let mesh = crate::mesh_file::read_mesh_file(path)?;
         let (labels, _) = pieces::label(&mesh);
         heights.push(pieces::heights_above(&mesh, &labels, main, 0.01));
     }
@@ -480,7 +476,7 @@ fn tree_layers(
                 j: key.j + dj,
             };
             if let Some((_, Some(p))) = published.get(&k.to_string()) {
-                out.append(&crate::mesh::read_mesh_file(p)?);
+                out.append(&crate::mesh_file::read_mesh_file(p)?);
             }
         }
     }
@@ -488,7 +484,7 @@ fn tree_layers(
 }
 
 /// Per record of `chunk` (tile `key`): whether the build's tree finder puts it in a tree
-/// ([`crate::lod::leaf_trees::tile_trees`]; AHN's trees are class 1, so its vegetation points
+/// ([`crate::trees::tile::tile_trees`]; AHN's trees are class 1, so its vegetation points
 /// are known only this way).
 fn tree_points(
     plan: &Plan,
@@ -498,7 +494,7 @@ fn tree_points(
 ) -> Vec<bool> {
     let mut out = vec![false; chunk.records().len()];
     let found =
-        crate::lod::leaf_trees::tile_trees(plan, chunk, key, rule, crate::trees::Params::default());
+        crate::trees::tile::tile_trees(plan, chunk, key, rule, crate::trees::Params::default());
     for t in found.iter() {
         for tree in &t.trees {
             for &i in &tree.points {
@@ -507,29 +503,6 @@ fn tree_points(
         }
     }
     out
-}
-
-/// The tile a stored point is scored in: the one whose core holds it, or, when that tile has
-/// no mesh (a point on the region's outer edge, or in a tile without a surface), the smallest
-/// key among the meshed tiles whose skirt holds it; `None` if there is none.
-pub(crate) fn owner(plan: &Plan, meshed: &HashSet<TileKey>, p: &[f64; 3]) -> Option<TileKey> {
-    let k = plan.grid.key_of(p[0], p[1]);
-    if meshed.contains(&k) {
-        return Some(k);
-    }
-    (-1..=1)
-        .flat_map(|di| {
-            (-1..=1).map(move |dj| TileKey {
-                i: k.i + di,
-                j: k.j + dj,
-            })
-        })
-        .filter(|n| meshed.contains(n))
-        .filter(|&n| {
-            let b = plan.grid.skirt_bounds(n);
-            (0..2).all(|a| p[a] >= b.min[a] && p[a] <= b.max[a])
-        })
-        .min()
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //! An extracted proxy meets its neighbours' proxies exactly (the seam mechanism on the coarse
 //! grid), but its border is the coarse solution's, not the leaf's: where a client draws a leaf
 //! beside a coarser node, the two borders differ. Both borders lie on the same vertical plane
-//! (tile edges are grid planes at every depth, [`crate::meshing::WorldGrid`]), so the opening
+//! (tile edges are grid planes at every depth, [`crate::build_dir::WorldGrid`]), so the opening
 //! between them is a thin region of that plane, bounded by the two border polylines. Each node
 //! therefore carries a *skirt* on its outer border: the border polyline extruded within the
 //! plane, towards the inside of the surface (away from the face normal: down under the

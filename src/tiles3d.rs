@@ -10,15 +10,15 @@
 //! children's. `geometricError` comes from the LOD stage (measured); the tileset's own is the
 //! root box's diagonal: the error of showing nothing, so clients always draw the root.
 
+use crate::build_dir::remove_stale_temporaries;
+use crate::build_dir::{stem, LodIndex, LodNode};
 use crate::error::{Error, Result};
 use crate::glb;
-use crate::ingest::store::remove_stale_temporaries;
-use crate::lod::{stem, LodIndex, LodNode};
 use crate::mesh::ply;
 use crate::plan::Plan;
-use crate::texture::cloud_colour::{cloud_colours, surface_points_in, tiles_in};
 use crate::texture::nodes::NodeTexturer;
 use crate::vertex_classes::{class_colour, vertex_classes};
+use crate::vertex_colours::{cloud_colours, surface_points_in, tiles_in};
 use indicatif::ProgressBar;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -167,14 +167,8 @@ pub fn write_tiles(
 ) -> Result<TilesSummary> {
     let quantize = opts.quantize;
     let t = std::time::Instant::now();
-    let li = plan.out_dir.join("lod/index.json");
-    let index: LodIndex = std::fs::read(&li)
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .ok_or_else(|| {
-            Error::Resumable(format!("{}: missing; run the build again", li.display()))
-        })?;
-    let meshes = crate::meshing::MeshIndex::load(plan, "run the build again")?;
+    let index = LodIndex::load(plan, "run the build again")?;
+    let meshes = crate::build_dir::MeshIndex::load(plan, "run the build again")?;
     // The frame and the height ramp come from the region and its world grid, not from the
     // content, so a changed tile does not move the frame and rewrite every GLB.
     let z_range = meshes.z_range;
@@ -227,13 +221,11 @@ pub fn write_tiles(
     let texture_digest = texture.as_ref().map(NodeTexturer::digest);
     // The chunk store's tiles: every vertex's class and colour, and the colours of faces no
     // view sees.
-    let manifest = Some(
-        tiling::Manifest::load(&plan.store_dir().join("manifest.json")).map_err(|e| {
-            Error::Resumable(format!(
-                "the chunk store's manifest: {e}; run the build again"
-            ))
-        })?,
-    );
+    let manifest = Some(tiling::Manifest::load(&plan.manifest_path()).map_err(|e| {
+        Error::Resumable(format!(
+            "the chunk store's manifest: {e}; run the build again"
+        ))
+    })?);
     let tiles_dir = plan.out_dir.join("tiles");
     std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
     remove_stale_temporaries(&tiles_dir)?;
@@ -301,7 +293,7 @@ pub fn write_tiles(
             let mut m = read_node(plan, n)?;
             // The skirt's faces go last (texturing keeps the face order).
             let skirt_faces = if n.skirt > 0.0 {
-                let planes = crate::lod::border_planes(plan, &world, n.key);
+                let planes = crate::build_dir::border_planes(plan, &world, n.key);
                 let sides = skirt_sides(&by_key, n.key);
                 let s = crate::skirts::skirt_sides(&m, planes, n.skirt, sides);
                 m.append(&s);
@@ -613,7 +605,7 @@ struct Written {
 const TREE_TRIANGLES_PER_NODE: usize = 16_384;
 
 /// The tree layers of the leaves under `n` (its own for a leaf), in index order.
-fn node_trees<'a>(index: &'a LodIndex, n: &LodNode) -> Vec<&'a crate::lod::TreeLayer> {
+fn node_trees<'a>(index: &'a LodIndex, n: &LodNode) -> Vec<&'a crate::build_dir::TreeLayer> {
     let l = n.key.level;
     index
         .nodes
@@ -715,11 +707,11 @@ const SHARED_NORMALS_VERSION: u32 = 1;
 /// them).
 fn border_contributions(
     plan: &Plan,
-    world: &crate::meshing::WorldGrid,
+    world: &crate::build_dir::WorldGrid,
     index: &LodIndex,
     origin: [f64; 3],
 ) -> Result<HashMap<QuadKey, Vec<BorderSum>>> {
-    let dir = plan.out_dir.join("lod").join("borders");
+    let dir = crate::build_dir::lod_dir(plan).join("borders");
     std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
     remove_stale_temporaries(&dir)?;
     let out: Vec<(QuadKey, Vec<BorderSum>)> = index
@@ -736,11 +728,11 @@ fn border_contributions(
                     }
                 }
                 // The border planes in the same local frame.
-                let world_planes = crate::lod::border_planes(plan, world, n.key);
+                let world_planes = crate::build_dir::border_planes(plan, world, n.key);
                 let planes: [[f64; 2]; 2] =
                     std::array::from_fn(|a| world_planes[a].map(|e| e - origin[a]));
                 Ok(glb::border_normal_sums(&m, |p| {
-                    crate::lod::on_planes(&planes, p)
+                    crate::build_dir::on_planes(&planes, p)
                 }))
             })?;
             Ok((n.key, sums))
@@ -751,7 +743,7 @@ fn border_contributions(
         .iter()
         .map(|n| format!("{}.json", stem(&n.key)))
         .collect();
-    remove_stale(&dir, "json", &keep)?;
+    crate::build_dir::remove_stale(&dir, "json", &keep)?;
     Ok(out.into_iter().collect())
 }
 
@@ -849,24 +841,6 @@ fn skirt_occluders(
         all.append(&m);
     }
     Ok(all)
-}
-
-/// Removes files with extension `ext` in `dir` whose names are not in `keep` (nodes of an
-/// earlier build that this one no longer has).
-pub fn remove_stale(
-    dir: &std::path::Path,
-    ext: &str,
-    keep: &std::collections::HashSet<String>,
-) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io("list", dir, e))?;
-    for e in entries.flatten() {
-        let name = e.file_name().to_string_lossy().to_string();
-        if name.ends_with(&format!(".{ext}")) && !keep.contains(&name) {
-            let p = e.path();
-            std::fs::remove_file(&p).map_err(|e| Error::io("remove", &p, e))?;
-        }
-    }
-    Ok(())
 }
 
 /// Longitude, latitude (degrees) and ellipsoidal height (m) of an ECEF point on WGS 84

@@ -3,7 +3,7 @@
 //! A node's GLB names the class of every vertex (ground, building, water, bridge, …) as glTF
 //! feature IDs ([`crate::glb::features`]), so a client can style or pick buildings apart from
 //! the ground, and colours it with the source's RGB where the nearest point has one (within
-//! [`crate::texture::cloud_colour::MAX_DISTANCE`]), else with a plain colour of its class
+//! [`crate::vertex_colours::MAX_DISTANCE`]), else with a plain colour of its class
 //! ([`class_colour`]): nothing of the lighting is baked in.
 //!
 //! The points are the surface points (a surface class, or a code in no list that its NDVI does
@@ -19,6 +19,9 @@ use crate::normals::PointTree;
 use crate::plan::Plan;
 use tiling::chunk::{ChunkFile, FLAG_HAS_RGB};
 use tiling::QuadKey;
+
+/// The trees' colour (sRGB).
+pub const TREE_COLOUR: [u8; 3] = [86, 125, 70];
 
 /// Bump when the classes or colours of the same node change, or how the GLB names them
 /// (2: feature ID label "surfaceClass"): GLB names digest it.
@@ -92,7 +95,7 @@ pub fn vertex_classes(
     let local = |p: &[f64; 3]| -> [f32; 3] { std::array::from_fn(|a| (p[a] - o[a]) as f32) };
     let pos: Vec<[f32; 3]> = points.iter().map(local).collect();
     let tree = PointTree::new(&pos);
-    let reach = crate::texture::cloud_colour::MAX_DISTANCE;
+    let reach = crate::vertex_colours::MAX_DISTANCE;
     use rayon::prelude::*;
     Ok(vertices
         .par_iter()
@@ -114,7 +117,7 @@ pub fn vertex_classes(
 pub fn class_colour(class: u8) -> [u8; 3] {
     match class {
         2 | 20 => [168, 158, 136],
-        3..=5 => crate::glb::TREE_COLOUR,
+        3..=5 => TREE_COLOUR,
         6 => [214, 206, 194],
         9 => [96, 132, 166],
         10 => [128, 118, 108],
@@ -169,6 +172,6 @@ mod tests {
         assert_eq!(colours.len(), meshed.len());
         assert_eq!(class_name(6), "building");
         assert_eq!(class_name(66), "class 66");
-        assert_eq!(class_colour(5), crate::glb::TREE_COLOUR);
+        assert_eq!(class_colour(5), TREE_COLOUR);
     }
 }

@@ -151,7 +151,7 @@ fn reconstruct_algorithms() {
         ))
         .unwrap();
         assert_eq!(v["algorithm"], alg);
-        let m = citytile::mesh::read_mesh_file(&dir.path().join(&out)).unwrap();
+        let m = citytile::mesh_file::read_mesh_file(&dir.path().join(&out)).unwrap();
         assert!(m.faces.len() > 50_000, "{alg}: {}", m.faces.len());
         assert_eq!(m.topology().non_manifold_edges, 0);
         assert_eq!(v["report"]["faces"].as_u64(), Some(m.faces.len() as u64));

@@ -21,7 +21,7 @@ fn replay(target: &str, run: fn(&[u8])) {
             let data = std::fs::read(&f).unwrap();
             // On a thread with citytile's decoder stack, as the build runs it.
             let r = std::thread::Builder::new()
-                .stack_size(citytile::ingest::las::DECODER_STACK)
+                .stack_size(citytile::cloud::las::DECODER_STACK)
                 .spawn(move || {
                     run(&data);
                     harness::remove_scratch();
@@ -81,12 +81,12 @@ fn seeds_are_valid_inputs() {
     for format in 0..=10 {
         for ext in ["las", "laz"] {
             let p = root.join(format!("las/fmt{format}.{ext}"));
-            let cloud = citytile::ingest::read_cloud(&p).unwrap();
+            let cloud = citytile::cloud::read_cloud(&p).unwrap();
             assert_eq!(cloud.points.len(), 6, "{}", p.display());
         }
     }
     for name in ["ascii_normals.ply", "binary_faces.ply", "binary_be.ply"] {
-        let cloud = citytile::ingest::read_cloud(&root.join("ply").join(name)).unwrap();
+        let cloud = citytile::cloud::read_cloud(&root.join("ply").join(name)).unwrap();
         assert!(cloud.points.len() >= 2, "{name}");
     }
     for name in ["json_matrix", "json_opk", "csv_opk", "csv_matrix"] {

@@ -128,7 +128,7 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
         assert!(t
             .vertices
             .iter()
-            .all(|v| v.1 == 5 && v.2 == citytile::glb::TREE_COLOUR));
+            .all(|v| v.1 == 5 && v.2 == citytile::vertex_classes::TREE_COLOUR));
     }
     let median = |v: &mut Vec<f64>| {
         v.sort_by(f64::total_cmp);
@@ -149,7 +149,7 @@ fn montpellier_leaves_are_light_close_and_crack_free() {
     let tiles: Vec<(String, Mesh)> = glbs
         .iter()
         .map(|p| {
-            let m = citytile::mesh::read_mesh_file(p).unwrap();
+            let m = citytile::mesh_file::read_mesh_file(p).unwrap();
             (p.display().to_string(), m)
         })
         .collect();

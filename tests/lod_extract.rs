@@ -200,7 +200,7 @@ fn near(m: &Mesh, c: [f64; 3], r: f64) -> Mesh {
 
 /// What each pixel of `view` sees through `parts` (mesh, whether it is a skirt): `true` where
 /// it sees nothing or the back of a surface (a skirt is two-sided) — a hole.
-fn holes(parts: &[(&Mesh, bool)], view: &citytile::texture::views::View) -> Vec<bool> {
+fn holes(parts: &[(&Mesh, bool)], view: &citytile::texture::camera::View) -> Vec<bool> {
     use citytile::texture::render::{hit_position, visible_faces};
     let mut all = Mesh::default();
     let mut skirt = Vec::new();
@@ -229,8 +229,9 @@ fn holes(parts: &[(&Mesh, bool)], view: &citytile::texture::views::View) -> Vec<
 /// nor the two proxies (which meet exactly). Without skirts there are some; with the skirts
 /// of `lod/index.json`, none.
 fn assert_skirts_close_the_transitions(build: &Path, lod: &Value) {
+    use citytile::texture::camera::View;
     use citytile::texture::camera::{Camera, Model};
-    use citytile::texture::views::{look_at, View};
+    use citytile::texture::views::look_at;
     let depth_of = |v: &Value| v["skirt"].as_f64().unwrap();
     // Per tile: key, leaf, proxy, skirt depth (the leaf's and the proxy's nodes').
     type Tile = ((i64, i64), Mesh, Mesh, f64);

@@ -6,7 +6,8 @@
 mod common;
 
 use citytile::classes::{surface_mask, ClassPolicy, Tagged};
-use citytile::ingest::{colour::ndvi_points, Batch};
+use citytile::cloud::Batch;
+use citytile::ingest::colour::ndvi_points;
 use citytile::texture::orthophoto::Orthophoto;
 use std::path::PathBuf;
 use tiling::chunk::{ndvi_value, PointRecord};

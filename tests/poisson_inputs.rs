@@ -30,7 +30,7 @@ fn montpellier_tile_meshes_close_to_the_cloud() {
     assert!(mesh.faces.len() > 10_000 && mesh.all_finite());
     let t = mesh.topology();
     assert_eq!(t.non_manifold_edges, 0);
-    let cloud = citytile::ingest::read_cloud(&input).unwrap();
+    let cloud = citytile::cloud::read_cloud(&input).unwrap();
     // --crop: nothing beyond the cloud's horizontal extent (faces are kept by centroid, so a
     // vertex may stick out by less than a cell).
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);

@@ -10,11 +10,12 @@
 use citytile::mesh::Mesh;
 use citytile::reconstruct::{reconstruct, Resolution, Settings};
 use citytile::texture::atlas::{bake, bake_levelled, sample, AtlasOptions, Textured};
+use citytile::texture::camera::View;
 use citytile::texture::levelling::{estimate_levels, Level, LevelOptions};
 use citytile::texture::render::{psnr, render, Hit};
 use citytile::texture::similarity::Similarity;
 use citytile::texture::views::{
-    candidates, seam_edges, select_views, smooth_choice, SelectOptions, View,
+    candidates, seam_edges, select_views, smooth_choice, SelectOptions,
 };
 use std::path::Path;
 

@@ -688,7 +688,7 @@ fn points_take_the_orthophoto_colour_under_them() {
 /// Measured 2026-12-21: see the closing figures printed.
 #[test]
 fn baked_point_colours_survive_simplified_leaves() {
-    use citytile::texture::cloud_colour::nearest_colours;
+    use citytile::vertex_colours::nearest_colours;
     let o = Orthophoto::open(&ortho_path(), [0, 1, 2]).unwrap();
     let photo = image::open(ortho_path()).unwrap().to_rgb8();
     let mut r =

@@ -4,8 +4,9 @@
 //! test (the paper's Algorithm 1) it does.
 
 use citytile::mesh::Mesh;
+use citytile::texture::camera::View;
 use citytile::texture::camera::{Camera, Model};
-use citytile::texture::views::{look_at, select_views, SelectOptions, View};
+use citytile::texture::views::{look_at, select_views, SelectOptions};
 
 #[path = "../tools/src/city.rs"]
 #[allow(dead_code)]

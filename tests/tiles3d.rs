@@ -515,7 +515,7 @@ fn eval_reads_the_tileset_back_as_the_published_leaves() {
         .map(|e| e.path())
         .find(|p| p.file_name().unwrap().to_string_lossy().starts_with("0_"))
         .unwrap();
-    let m = citytile::mesh::read_mesh_file(&leaf).unwrap();
+    let m = citytile::mesh_file::read_mesh_file(&leaf).unwrap();
     assert!(m.faces.len() > 10_000 && m.topology().non_manifold_edges == 0);
 }
 

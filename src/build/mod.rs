@@ -80,7 +80,7 @@ pub fn run(
     };
     let r = stages(region, plan, mode, ingest_opts, pb, &mut report);
     report.seconds = t.elapsed().as_secs_f64();
-    report.peak_rss_bytes = crate::ingest::run::peak_rss_bytes();
+    report.peak_rss_bytes = crate::memory::peak_rss_bytes();
     if let Err(e) = &r {
         report.status = "failed";
         report.error = Some(e.to_string());
@@ -286,7 +286,7 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
             .map(|k| (*k, ("solve", why.to_string())))
             .collect()
     };
-    let manifest = Manifest::load(&plan.store_dir().join("manifest.json")).ok();
+    let manifest = Manifest::load(&plan.manifest_path()).ok();
     // Digests only against an existing store: a first `plan` reads headers only.
     let prints = match &manifest {
         Some(_) => plan.source_digests()?,
@@ -362,7 +362,7 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
         }
     };
     // Settings: the solve digest recorded by the last build.
-    let index = crate::meshing::MeshIndex::read(plan);
+    let index = crate::build_dir::MeshIndex::read(plan);
     match (&manifest, &index) {
         (Some(m), Some(i)) => {
             let opts = MeshOptions::from_region(region)?;

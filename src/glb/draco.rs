@@ -692,8 +692,8 @@ mod tests {
         let (a, b) = (dir.path().join("a.glb"), dir.path().join("b.glb"));
         std::fs::write(&a, &plain).unwrap();
         std::fs::write(&b, &back).unwrap();
-        let ma = crate::mesh::glb_read::read_glb(&a).unwrap();
-        let mb = crate::mesh::glb_read::read_glb(&b).unwrap();
+        let ma = crate::glb::read::read_glb(&a).unwrap();
+        let mb = crate::glb::read::read_glb(&b).unwrap();
         assert_eq!(ma.faces.len(), m.faces.len());
         assert_eq!(triangles(&ma), triangles(&mb));
         // Normals within the octahedral step of the 8-bit ones, vertex by vertex.

@@ -5,7 +5,7 @@
 //! the NDVI of the infrared pixel under it, (NIR − red) / (NIR + red). One window per
 //! orthophoto and batch: the pixels under the batch's points that need one.
 
-use super::Batch;
+use crate::cloud::Batch;
 use crate::error::Result;
 use crate::texture::orthophoto::Orthophoto;
 use tiling::chunk::{ndvi_code, FLAG_HAS_RGB};

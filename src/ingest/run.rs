@@ -2,9 +2,10 @@
 //! the chunk store and publish its manifest.
 
 use super::bins::{seq, Bins, SpillDir};
-use super::store::{collect_garbage, publish_chunks, remove_stale_temporaries, Budget};
+use super::store::{collect_garbage, publish_chunks, Budget};
 use super::tracker::{Tracker, Unit};
-use super::{open_reader, Batch, SourceInfo};
+use crate::build_dir::remove_stale_temporaries;
+use crate::cloud::{open_reader, Batch, SourceInfo};
 use crate::config::Format;
 use crate::error::{Error, Result};
 use crate::plan::Plan;
@@ -220,7 +221,7 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     // Sources, settings and region unchanged since the store was made: nothing to read.
     let digests = plan.source_digests()?;
     let inputs = plan.inputs_digest(&digests);
-    let manifest_path = store.join("manifest.json");
+    let manifest_path = plan.manifest_path();
     if let Ok(old) = Manifest::load(&manifest_path) {
         if old.inputs == inputs
             && old
@@ -329,7 +330,7 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
         seconds_read,
         seconds_write: seconds - seconds_read,
         points_per_second: total.read as f64 / seconds.max(1e-9),
-        peak_rss_bytes: peak_rss_bytes(),
+        peak_rss_bytes: crate::memory::peak_rss_bytes(),
         threads,
         up_to_date: false,
     })
@@ -432,7 +433,7 @@ fn up_to_date(plan: &Plan, m: &Manifest, started: Instant) -> IngestSummary {
         seconds_read: 0.0,
         seconds_write: 0.0,
         points_per_second: 0.0,
-        peak_rss_bytes: peak_rss_bytes(),
+        peak_rss_bytes: crate::memory::peak_rss_bytes(),
         threads: rayon::current_num_threads(),
         up_to_date: true,
     }
@@ -592,12 +593,4 @@ fn read_unit(job: &Job, u: &Unit, bins: &mut Bins) -> Result<Counts> {
     }
     bins.flush()?;
     Ok(c)
-}
-
-/// Peak resident set size of this process (VmHWM), where the OS reports it.
-pub fn peak_rss_bytes() -> Option<u64> {
-    let s = fs::read_to_string("/proc/self/status").ok()?;
-    let line = s.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
 }

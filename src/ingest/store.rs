@@ -273,13 +273,6 @@ fn write_tile(
     ))
 }
 
-/// Removes temporary files a killed run left in `dir` (`.name.tmp-…`, see `AtomicFile`).
-pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
-    tiling::atomic::remove_temporaries(dir)
-        .map(|_| ())
-        .map_err(|e| Error::io("clean temporary files in", dir, e))
-}
-
 /// Removes chunk files the manifest does not name, and stray temporary files.
 pub fn collect_garbage(tiles_dir: &Path, keep: &[TileEntry]) -> Result<usize> {
     // A chunk may be cold: `name.pts.zst` in place of `name.pts`.

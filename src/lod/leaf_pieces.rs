@@ -7,11 +7,12 @@
 //! pieces. A piece cut by a tile border is judged whole, so both sides drop or keep it
 //! together.
 
-use super::{read_mesh, stem, write_mesh, LodNode, QuadKey};
+use super::{read_mesh, write_mesh, QuadKey};
+use crate::build_dir::WorldGrid;
+use crate::build_dir::{border_planes, on_planes, stem, LodNode};
 use crate::classes::SurfaceRule;
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
-use crate::meshing::WorldGrid;
 use crate::pieces::{self, Judgement, Piece, Rule};
 use crate::plan::Plan;
 use rayon::prelude::*;
@@ -121,9 +122,9 @@ fn summarize(
     crate::json_cache::reuse_or_make(&path, &digest, || {
         let mesh = read_mesh(&plan.out_dir.join(&node.file))?;
         let (near, near_class) = near_surface_points(plan, chunks, &node.key, &mesh, rule, reach)?;
-        let planes = super::border_planes(plan, world, node.key);
+        let planes = border_planes(plan, world, node.key);
         let (labels, count) = pieces::label(&mesh);
-        let on_border = |p: &[f64; 3]| super::on_planes(&planes, p);
+        let on_border = |p: &[f64; 3]| on_planes(&planes, p);
         Ok(pieces::summarize(
             &mesh,
             &labels,

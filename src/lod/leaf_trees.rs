@@ -4,24 +4,18 @@
 //! ground: AHN's trees are class 1), each a closed low-poly crown on a trunk
 //! ([`crate::trees`]). Reused while the tile's points and the policy are unchanged.
 
-use super::{write_mesh, QuadKey, TreeLayer};
-use crate::classes::{Role, SurfaceRule};
+use super::{write_mesh, QuadKey};
+use crate::build_dir::TreeLayer;
+use crate::classes::SurfaceRule;
 use crate::error::{Error, Result};
 use crate::mesh::distance::TriangleGrid;
 use crate::mesh::Mesh;
 use crate::plan::Plan;
-use crate::trees;
-use std::collections::HashMap;
+use crate::trees::{self, tile::tile_trees};
 use std::path::Path;
 
 /// Version of the layer's making (part of its digest).
 const TREES_VERSION: u32 = 1;
-
-/// Points lower than this above the ground (m) are not crowns (shrubs, cars, kerbs).
-const ABOVE_GROUND: f64 = 1.0;
-
-/// Side (m) of the cells the ground height is taken from.
-const GROUND_CELL: f64 = 2.0;
 
 /// The tree layer of the leaf `key` from its chunk (`chunk`, the store's file), reused from
 /// `old` when its digest matches.
@@ -44,7 +38,7 @@ pub(super) fn make_trees(
     let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
     let name = format!(
         "trees_{}.{}",
-        super::stem(&key),
+        crate::build_dir::stem(&key),
         crate::mesh::INTERMEDIATE_EXT
     );
     let path = dir.join(&name);
@@ -85,7 +79,7 @@ pub(super) fn make_trees(
     write_mesh(
         &path,
         &mesh,
-        &format!("citytile trees {}", super::stem(&key)),
+        &format!("citytile trees {}", crate::build_dir::stem(&key)),
     )?;
     Ok(Some(TreeLayer {
         file: format!("lod/{name}"),
@@ -95,98 +89,4 @@ pub(super) fn make_trees(
         points: distance.1,
         crown_distance: distance.0 / distance.1.max(1) as f64,
     }))
-}
-
-/// The trees of one tile's chunk, whatever tile's core their tops lie in.
-pub(crate) struct TileTrees {
-    /// The crown candidates: points withheld from the surface that stand [`ABOVE_GROUND`] or
-    /// more above it (world coordinates).
-    pub crown: Vec<[f64; 3]>,
-    /// Per candidate, its record's index in the chunk.
-    pub records: Vec<u32>,
-    /// The trees found among them (their points index `crown`).
-    pub trees: Vec<trees::Tree>,
-    /// Per tree, the ground height under its top.
-    pub bases: Vec<f64>,
-}
-
-/// Finds the trees among the points of chunk `c` (tile `tile`) that `rule` withholds from the
-/// surface: the vegetation classes, and clutter of classified sources (or green by its NDVI)
-/// standing [`ABOVE_GROUND`] or more above the lowest surface point within two ground cells.
-/// `None` when the chunk has no surface point to take the ground from.
-pub(crate) fn tile_trees(
-    plan: &Plan,
-    c: &tiling::ChunkFile,
-    tile: tiling::TileKey,
-    rule: &SurfaceRule,
-    p: trees::Params,
-) -> Option<TileTrees> {
-    let mask = rule.mask(c);
-    let o = plan.grid.tile_origin(tile);
-    let world = |r: &tiling::PointRecord| {
-        [
-            r.pos[0] as f64 + o[0],
-            r.pos[1] as f64 + o[1],
-            r.pos[2] as f64,
-        ]
-    };
-    // The ground: per cell the lowest surface point.
-    let mut ground_cells: HashMap<(i64, i64), f64> = HashMap::new();
-    let cell = |x: f64, y: f64| {
-        (
-            (x / GROUND_CELL).floor() as i64,
-            (y / GROUND_CELL).floor() as i64,
-        )
-    };
-    let mut lowest = f64::INFINITY;
-    for (r, &m) in c.records().iter().zip(&mask) {
-        if m {
-            let w = world(r);
-            let e = ground_cells
-                .entry(cell(w[0], w[1]))
-                .or_insert(f64::INFINITY);
-            *e = e.min(w[2]);
-            lowest = lowest.min(w[2]);
-        }
-    }
-    if !lowest.is_finite() {
-        return None;
-    }
-    // The lowest surface within two cells, else the tile's lowest surface point.
-    let ground = |x: f64, y: f64| -> f64 {
-        let (cx, cy) = cell(x, y);
-        let g = (-2..=2)
-            .flat_map(|dy| (-2..=2).map(move |dx| (cx + dx, cy + dy)))
-            .filter_map(|k| ground_cells.get(&k).copied())
-            .fold(f64::INFINITY, f64::min);
-        if g.is_finite() {
-            g
-        } else {
-            lowest
-        }
-    };
-    let (crown, records): (Vec<[f64; 3]>, Vec<u32>) = c
-        .records()
-        .iter()
-        .zip(&mask)
-        .enumerate()
-        .filter(|(_, (r, &m))| {
-            !m && match plan.classes.role(r.class) {
-                Role::Vegetation => true,
-                // Clutter of a classified source, or green by its NDVI in any source.
-                Role::Other => rule.classifies(r.source) || plan.classes.vegetated(r.class, r.ndvi),
-                Role::Surface | Role::Noise => false,
-            }
-        })
-        .map(|(i, (r, _))| (world(r), i as u32))
-        .filter(|(w, _)| w[2] - ground(w[0], w[1]) >= ABOVE_GROUND)
-        .unzip();
-    let trees = trees::find(&crown, ground, p);
-    let bases = trees.iter().map(|t| ground(t.top[0], t.top[1])).collect();
-    Some(TileTrees {
-        crown,
-        records,
-        trees,
-        bases,
-    })
 }

@@ -29,26 +29,25 @@
 //! error — an upper bound on the deviation from the published leaves by the triangle
 //! inequality, and never less than a child's.
 
+use crate::build_dir::remove_stale_temporaries;
 use crate::config::Region;
 use crate::error::{Error, Result};
-use crate::ingest::store::remove_stale_temporaries;
 
 mod leaf_pieces;
-pub(crate) mod leaf_trees;
+mod leaf_trees;
+use crate::build_dir::{
+    border_planes, stem, LodIndex, LodNode, MeshIndex, Part, WorldGrid, LOD_VERSION,
+};
 use crate::mesh::distance::TriangleGrid;
 use crate::mesh::{ply, Mesh, INTERMEDIATE_EXT};
-use crate::meshing::{MeshIndex, WorldGrid};
 use crate::plan::Plan;
 use crate::simplify::to_budget;
 use indicatif::ProgressBar;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
-use tiling::{QuadKey, TileKey};
-
-/// Bumped when LOD output changes for the same input and settings.
-pub const LOD_VERSION: u32 = 7;
+use tiling::QuadKey;
 
 /// A leaf gets a proxy only above this many times the budget; below, it enters its parent
 /// itself. Simplifying costs about its input size, so with a proxy a clean build pays for the
@@ -188,115 +187,6 @@ impl LodOptions {
     }
 }
 
-/// One node of `lod/index.json`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct LodNode {
-    /// Level (0 = full-resolution tile), column, row.
-    pub key: QuadKey,
-    /// Mesh file, relative to the build folder.
-    pub file: String,
-    /// Digest of what it was made from.
-    pub digest: String,
-    /// Geometric error (m): deviation from the published leaves (0 for leaves; see `simplification`).
-    pub error: f64,
-    /// Faces.
-    pub faces: usize,
-    /// Bounds of the mesh (world coordinates).
-    pub min: [f64; 3],
-    /// See `min`.
-    pub max: [f64; 3],
-    /// Children present, in key order.
-    pub children: Vec<QuadKey>,
-    /// Depth (m) of the skirt on its outer border ([`crate::skirts`]); 0 (none) unless
-    /// `[lod] method = "extract"`.
-    #[serde(default)]
-    pub skirt: f64,
-    /// Leaves: the measured deviation (m, under `[lod] error_metric`) of the published leaf
-    /// from the stitched tile it was simplified from. Not in `error`, which 3D Tiles defines
-    /// against a tile's children (a leaf has none, so 0); 0 above the leaves.
-    #[serde(default)]
-    pub simplification: f64,
-    /// Leaves: faces of the stitched tile before simplification; 0 above the leaves.
-    #[serde(default)]
-    pub stitched_faces: usize,
-    /// Leaves: digest of the stitched tile (`meshes/index.json`); empty above the leaves.
-    #[serde(default)]
-    pub stitched_digest: String,
-    /// Leaves: faces removed beyond the data's footprint ([`crate::coverage`]); 0 above.
-    #[serde(default)]
-    pub cropped_faces: usize,
-    /// Leaves: the vegetation layer (see [`leaf_trees`]); `None` above the leaves and where a
-    /// tile has no surface points.
-    #[serde(default)]
-    pub trees: Option<TreeLayer>,
-}
-
-/// A leaf's trees (`lod/trees_0_<i>_<j>.ply.zst`).
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct TreeLayer {
-    /// Mesh file, relative to the build folder.
-    pub file: String,
-    /// Digest of what it was made from.
-    pub digest: String,
-    /// Trees.
-    pub trees: usize,
-    /// Faces.
-    pub faces: usize,
-    /// Points of the trees.
-    pub points: usize,
-    /// Mean distance (m) of the trees' points to their tree's mesh.
-    pub crown_distance: f64,
-}
-
-/// `lod/index.json`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct LodIndex {
-    /// [`LOD_VERSION`].
-    pub version: u32,
-    /// Every node, level by level from the leaves up, in key order within a level.
-    pub nodes: Vec<LodNode>,
-    /// The top level's nodes (one unless `[lod] levels` stops earlier).
-    pub roots: Vec<QuadKey>,
-    /// Each leaf's proxy (what its parent is made from), in leaf order.
-    pub proxies: Vec<Part>,
-    /// The simplified leaves before their floating pieces were removed (`lod/simplified_*`),
-    /// in key order.
-    #[serde(default)]
-    pub simplified: Vec<LodNode>,
-}
-
-/// A mesh a node is made from: a child node, or a leaf's proxy (the leaf simplified alone to
-/// the budget with its tile border locked; the leaf itself when it is within the budget).
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct Part {
-    /// The child's key.
-    pub key: QuadKey,
-    /// Mesh file, relative to the build folder.
-    pub file: String,
-    /// Digest of what it was made from.
-    pub digest: String,
-    /// Deviation from the published leaves (m).
-    pub error: f64,
-    /// Faces.
-    pub faces: usize,
-    /// Skirt depth (m) its node needs: see [`LodNode::skirt`].
-    #[serde(default)]
-    pub skirt: f64,
-}
-
-impl Part {
-    fn of(n: &LodNode) -> Part {
-        Part {
-            key: n.key,
-            file: n.file.clone(),
-            digest: n.digest.clone(),
-            error: n.error,
-            faces: n.faces,
-            skirt: n.skirt,
-        }
-    }
-}
-
 /// What the stage did.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct LodSummary {
@@ -338,25 +228,17 @@ pub struct LodSummary {
     pub seconds: f64,
 }
 
-/// `QuadKey` as a file stem: `L_i_j`.
-pub fn stem(k: &QuadKey) -> String {
-    format!("{}_{}_{}", k.level, k.i, k.j)
-}
-
 /// Builds the pyramid over the stitched tiles of `meshes/index.json`: their published leaves
 /// first, then the levels above.
 pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<LodSummary> {
     let t = std::time::Instant::now();
     let meshes = MeshIndex::load(plan, "run the build again")?;
     let world = &meshes.world();
-    let dir = plan.out_dir.join("lod");
+    let dir = crate::build_dir::lod_dir(plan);
     std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
     remove_stale_temporaries(&dir)?;
-    let index_path = dir.join("index.json");
-    let old_index = std::fs::read(&index_path)
-        .ok()
-        .and_then(|b| serde_json::from_slice::<LodIndex>(&b).ok())
-        .filter(|i| i.version == LOD_VERSION);
+    let index_path = crate::build_dir::lod_index_path(plan);
+    let old_index = LodIndex::read(plan);
     let (old, old_proxies, old_simplified): (
         HashMap<QuadKey, LodNode>,
         HashMap<QuadKey, Part>,
@@ -376,7 +258,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     pb.set_length(meshes.tiles.len() as u64);
     pb.set_position(0);
     pb.set_message("simplifying leaves");
-    let manifest = tiling::manifest::Manifest::load(&plan.store_dir().join("manifest.json"))
+    let manifest = tiling::manifest::Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run the build again")))?;
     let rule = crate::classes::SurfaceRule::new(
         &manifest,
@@ -401,7 +283,11 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         .collect::<Result<_>>()?;
     nodes.sort_by_key(|n| (n.key.j, n.key.i));
     let phase = |name: &str, since: &mut std::time::Instant| {
-        tracing::info!(phase = name, seconds = since.elapsed().as_secs_f64(), "LOD phase");
+        tracing::info!(
+            phase = name,
+            seconds = since.elapsed().as_secs_f64(),
+            "LOD phase"
+        );
         *since = std::time::Instant::now();
     };
     let mut since = t;
@@ -658,15 +544,15 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         )
         .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
         .collect();
-    crate::tiles3d::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
-    crate::tiles3d::remove_stale(&dir, "ply", &keep)?;
+    crate::build_dir::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
+    crate::build_dir::remove_stale(&dir, "ply", &keep)?;
     let mut summaries: std::collections::HashSet<String> = index
         .simplified
         .iter()
         .map(|n| format!("pieces_{}.json", stem(&n.key)))
         .collect();
     summaries.insert("index.json".to_string());
-    crate::tiles3d::remove_stale(&dir, "json", &summaries)?;
+    crate::build_dir::remove_stale(&dir, "json", &summaries)?;
     summary.seconds = t.elapsed().as_secs_f64();
     Ok(summary)
 }
@@ -696,41 +582,6 @@ pub fn merge(meshes: &[Mesh]) -> Mesh {
             .extend(m.faces.iter().map(|f| f.map(|v| map[v as usize])));
     }
     out
-}
-
-/// The world x and y of a node's outer border planes, computed exactly as the tiles computed
-/// their border vertices: `index · cell + anchor`.
-pub fn border_planes(plan: &Plan, world: &WorldGrid, key: QuadKey) -> [[f64; 2]; 2] {
-    let n = 1i32 << key.level;
-    let lo = world.core(
-        plan,
-        TileKey {
-            i: key.i * n,
-            j: key.j * n,
-        },
-    );
-    let hi = world.core(
-        plan,
-        TileKey {
-            i: key.i * n + n - 1,
-            j: key.j * n + n - 1,
-        },
-    );
-    let w = |idx: i64, a: usize| idx as f64 * world.cell + world.anchor[a];
-    [
-        [w(lo.lo[0], 0), w(hi.hi[0], 0)],
-        [w(lo.lo[1], 1), w(hi.hi[1], 1)],
-    ]
-}
-
-/// Whether `p` lies on one of the border planes `planes` (x planes, then y planes), within
-/// rounding of their coordinates.
-pub fn on_planes(planes: &[[f64; 2]; 2], p: &[f64; 3]) -> bool {
-    (0..2).any(|a| {
-        planes[a]
-            .iter()
-            .any(|&e| (p[a] - e).abs() <= 1e-9 * (1.0 + e.abs()))
-    })
 }
 
 /// The distance between `node` and `children` both ways under `metric`: from every child
@@ -801,7 +652,7 @@ fn make_leaf(
     plan: &Plan,
     world: &WorldGrid,
     dir: &Path,
-    e: &crate::meshing::MeshEntry,
+    e: &crate::build_dir::MeshEntry,
     chunk: Option<&str>,
     opts: &LodOptions,
     rule: &crate::classes::SurfaceRule,
@@ -826,7 +677,7 @@ fn make_leaf(
             return Ok(prev.clone());
         }
     }
-    let mut full = read_mesh(&plan.out_dir.join("meshes").join(&e.file))?;
+    let mut full = read_mesh(&e.path(plan))?;
     let stitched_faces = full.faces.len();
     let t0 = std::time::Instant::now();
     // Cropped at full resolution, where faces are about a cell each: judged after the
@@ -971,7 +822,7 @@ fn make_proxy(
             format!("lod/{name}"),
         ),
         Some((f, _)) => {
-            let mut coarse = read_mesh(&plan.out_dir.join("meshes").join(f))?;
+            let mut coarse = read_mesh(&crate::build_dir::meshes_dir(plan).join(f))?;
             let cropped = match crop {
                 (chunk, Some(reach)) => {
                     crate::coverage::crop_to_footprint(&mut coarse, &footprint(plan, chunk)?, reach)

@@ -1,8 +1,7 @@
-//! Triangle meshes: the data type the meshing stages produce, topology checks, PLY I/O, and
-//! GLB/tileset read-back for evaluation.
+//! Triangle meshes: the data type the meshing stages produce, topology checks and PLY I/O
+//! (GLB and tileset read-back for evaluation: [`crate::glb::read`], [`crate::mesh_file`]).
 
 pub mod distance;
-pub mod glb_read;
 pub mod ply;
 
 /// An indexed triangle mesh in world coordinates (or tile-local ones, as the caller says).
@@ -39,35 +38,6 @@ pub const INTERMEDIATE_EXT: &str = "ply.zst";
 pub fn write_intermediate(path: &std::path::Path, mesh: &Mesh, comment: &str) -> crate::Result<()> {
     let bytes = ply::write_zst(mesh, comment).map_err(|e| crate::Error::io("compress", path, e))?;
     tiling::atomic::write_atomic(path, &bytes).map_err(|e| crate::Error::io("write", path, e))
-}
-
-/// Reads the mesh `citytile eval` compares: a triangle-mesh PLY, a GLB, or a 3D Tiles
-/// `tileset.json` (by extension; see [`glb_read`]). Errors name the file and what to give.
-pub fn read_mesh_file(path: &std::path::Path) -> crate::Result<Mesh> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
-    let (m, what) = match ext.as_str() {
-        "glb" => (
-            glb_read::read_glb(path),
-            "give a binary glTF (GLB) with triangles",
-        ),
-        "json" => (
-            glb_read::read_tileset(path),
-            "give a 3D Tiles tileset.json whose leaves are GLB files",
-        ),
-        _ => (
-            ply::read_any(path),
-            "give a triangle mesh PLY, a .glb or a tileset.json",
-        ),
-    };
-    let m = m.map_err(|e| crate::Error::input(path, format!("{e}; {what}")))?;
-    if m.faces.is_empty() {
-        return Err(crate::Error::input(path, "the mesh has no faces"));
-    }
-    Ok(m)
 }
 
 impl Mesh {

@@ -110,7 +110,7 @@ impl Solution {
         let t = std::time::Instant::now();
         let out = extract::extract(&self.dom, &self.levels, self.iso, keep);
         tracing::debug!(
-            peak_rss_mb = crate::ingest::run::peak_rss_bytes().unwrap_or(0) >> 20,
+            peak_rss_mb = crate::memory::peak_rss_bytes().unwrap_or(0) >> 20,
             "extracted"
         );
         self.stats.cells = out.cells;
@@ -285,7 +285,7 @@ pub fn solve(dom: &Domain, input: &Oriented, params: &Params) -> Solution {
         stats.nodes.push(level.nodes.len());
         tracing::debug!(
             level = d,
-            peak_rss_mb = crate::ingest::run::peak_rss_bytes().unwrap_or(0) >> 20,
+            peak_rss_mb = crate::memory::peak_rss_bytes().unwrap_or(0) >> 20,
             "level solved"
         );
         levels.push(level);

@@ -324,6 +324,30 @@ impl Pose {
     }
 }
 
+/// A posed camera.
+#[derive(Clone, Debug)]
+pub struct View {
+    /// Intrinsics.
+    pub camera: Camera,
+    /// World-to-camera pose.
+    pub pose: Pose,
+}
+
+impl View {
+    /// The unit direction from world point `g` towards the camera: to its centre for a
+    /// central projection, against the viewing axis (the camera's z) for a parallel one.
+    pub fn towards_camera(&self, g: [f64; 3]) -> [f64; 3] {
+        let d: [f64; 3] = if self.camera.model.is_orthographic() {
+            std::array::from_fn(|k| -self.pose.r[2][k])
+        } else {
+            let c = self.pose.centre();
+            std::array::from_fn(|k| c[k] - g[k])
+        };
+        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-300);
+        d.map(|c| c / l)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

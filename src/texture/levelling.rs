@@ -12,8 +12,8 @@
 //! edge of the texture landing on the centroid in one view only) are down-weighted by a few
 //! rounds of Huber reweighting.
 
-use super::atlas::bilinear;
-use super::views::View;
+use super::camera::View;
+use super::pixels::bilinear;
 use crate::mesh::Mesh;
 
 /// One view's correction, per channel (red, green, blue).

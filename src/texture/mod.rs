@@ -6,7 +6,6 @@
 
 pub mod atlas;
 pub mod camera;
-pub mod cloud_colour;
 pub mod colmap;
 pub mod levelling;
 pub mod nodes;
@@ -14,8 +13,8 @@ pub mod orientations;
 pub mod ortho_warp;
 pub mod orthophoto;
 pub mod pipeline;
+pub mod pixels;
 pub mod point_raster;
 pub mod render;
-pub mod run;
 pub mod similarity;
 pub mod views;

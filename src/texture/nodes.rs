@@ -15,13 +15,14 @@
 
 use super::atlas::{AtlasOptions, Textured};
 use super::camera::Camera;
+use super::camera::View;
 use super::levelling::{estimate_levels, Level, LevelOptions};
 use super::orthophoto::Orthophoto;
 use super::pipeline::{
     evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
 };
 use super::similarity::Similarity;
-use super::views::{candidates, Coverage, SelectOptions, View};
+use super::views::{candidates, Coverage, SelectOptions};
 use crate::config::Region;
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
@@ -171,7 +172,7 @@ impl NodeTexturer {
             ),
             (None, Some(f)) => {
                 let path = region.resolve(f.get_ref());
-                let (m, w) = super::run::read_control_points(&path)?;
+                let (m, w) = super::similarity::read_control_points(&path)?;
                 Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(&path, e))?)
             }
             (None, None) => None,
@@ -300,9 +301,9 @@ impl NodeTexturer {
         let digests = match &cache {
             Some(dir) => {
                 std::fs::create_dir_all(dir).map_err(|e| Error::io("create", dir, e))?;
-                crate::plan::cached_digests(&paths, &dir.join("image-digests.json"), true)?
+                crate::file_digests::cached_digests(&paths, &dir.join("image-digests.json"), true)?
             }
-            None => crate::plan::cached_digests(&paths, std::path::Path::new(""), false)?,
+            None => crate::file_digests::cached_digests(&paths, std::path::Path::new(""), false)?,
         };
         // What the textures are made from: the method, settings, cameras and every used
         // image's bytes.

@@ -12,8 +12,8 @@
 //! image) and z back (the camera looks along −z): ω = φ = κ = 0 is a nadir image with its top to
 //! the north. Optional `k1, k2, p1, p2` are OpenCV's distortion terms (as COLMAP's OPENCV model).
 
+use super::camera::View;
 use super::camera::{Camera, Model, Pose};
-use super::views::View;
 use crate::error::{Error, Result};
 use std::path::Path;
 

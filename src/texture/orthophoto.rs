@@ -12,8 +12,8 @@
 //! overlaps, so a node of a city-wide tiled orthophoto costs its own pixels, not the image's.
 //! JPEG and PNG images are decoded whole (give a tiled GeoTIFF for large mosaics).
 
+use super::camera::View;
 use super::ortho_warp::{Grid, Warp};
-use super::views::View;
 use crate::error::{Error, Result};
 use image::RgbImage;
 use std::fs::File;
@@ -21,10 +21,6 @@ use std::io::BufReader;
 use std::path::{Path, PathBuf};
 use tiff::decoder::{ChunkType, Decoder, DecodingResult};
 use tiff::tags::Tag;
-
-/// Height (m) of the orthophotos' camera plane: above any city, close enough that the depth
-/// buffers' f32 depths keep millimetres.
-pub const PLANE_HEIGHT: f64 = 10_000.0;
 
 /// GeoTIFF tags and keys (GeoTIFF 1.1, OGC 19-008r4, §7.1 and Annex B).
 const GEO_KEY_DIRECTORY: u16 = 34735;
@@ -241,7 +237,7 @@ impl Orthophoto {
         ]
     }
 
-    /// The image as a camera looking straight down from [`PLANE_HEIGHT`]: camera x east,
+    /// The image as a camera looking straight down from [`super::point_raster::PLANE_HEIGHT`]: camera x east,
     /// y south, z down, pixel (col, row) = ((x − x₀)/sx, (y₀ − y)/sy).
     pub fn view(&self) -> View {
         super::point_raster::straight_down(self.origin, self.pixel, self.width, self.height)
@@ -830,6 +826,7 @@ mod geotiff;
 mod tests {
     use super::geotiff;
     use super::*;
+    use crate::texture::point_raster::PLANE_HEIGHT;
 
     fn colour(x: u32, y: u32) -> [u8; 3] {
         [

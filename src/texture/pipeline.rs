@@ -3,8 +3,9 @@
 //! choice (optionally smoothed), colour levels, the atlas and its encoding.
 
 use super::atlas::{bake_scaled, AtlasOptions, Textured};
+use super::camera::View;
 use super::levelling::{estimate_levels, Level, LevelOptions};
-use super::views::{best_view, candidates_covered, smooth_choice, Coverage, SelectOptions, View};
+use super::views::{best_view, candidates_covered, smooth_choice, Coverage, SelectOptions};
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
 use std::path::{Path, PathBuf};

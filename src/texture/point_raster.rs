@@ -9,10 +9,13 @@
 //! point falls in are filled from their neighbours across at most [`FILL`] texels, and beyond
 //! that hold no data (no face over them takes the view).
 
+use super::camera::View;
 use super::camera::{Camera, Model, Pose};
-use super::orthophoto::PLANE_HEIGHT;
-use super::views::View;
 use image::RgbImage;
+
+/// Height (m) of the orthophotos' camera plane: above any city, close enough that the depth
+/// buffers' f32 depths keep millimetres.
+pub const PLANE_HEIGHT: f64 = 10_000.0;
 
 /// Version of the rasters' making (part of the textures' digest).
 pub const VERSION: u32 = 1;

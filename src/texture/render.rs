@@ -3,7 +3,7 @@
 //! The synthetic texturing tests render with it both the ground truth (a procedural colour of
 //! the exact surface) and the textured reconstruction (its atlas), from the same view.
 
-use super::views::View;
+use super::camera::View;
 use crate::mesh::Mesh;
 use rayon::prelude::*;
 

@@ -5,6 +5,8 @@
 //! symmetric matrix built from the cross-covariance; the scale is the ratio of spreads).
 
 use super::camera::Pose;
+use crate::error::Error;
+use std::path::Path;
 
 /// `X_world = scale · rotation · X_model + translation`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -202,6 +204,38 @@ fn jacobi_eigen<const N: usize>(mut a: [[f64; N]; N]) -> ([f64; N], [[f64; N]; N
         }
     }
     (std::array::from_fn(|i| a[i][i]), v)
+}
+
+/// Control points: model positions and the world positions they map to, pair by pair.
+pub type ControlPoints = (Vec<[f64; 3]>, Vec<[f64; 3]>);
+
+/// Reads control points: one pair a line, `model_x model_y model_z world_x world_y world_z`
+/// (spaces or commas), `#` comments; errors name the file and line.
+pub fn read_control_points(path: &Path) -> crate::Result<ControlPoints> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    let (mut m, mut w) = (Vec::new(), Vec::new());
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|t| !t.is_empty())
+            .map(|t| t.parse::<f64>().ok().filter(|x| x.is_finite()))
+            .collect::<Option<Vec<f64>>>()
+            .filter(|v| v.len() == 6)
+            .ok_or_else(|| {
+                Error::input_at(
+                    path,
+                    i + 1,
+                    "give six numbers: model x y z, then world x y z",
+                )
+            })?;
+        m.push([v[0], v[1], v[2]]);
+        w.push([v[3], v[4], v[5]]);
+    }
+    Ok((m, w))
 }
 
 #[cfg(test)]

@@ -9,36 +9,12 @@
 //! which it projects to the largest area — the most texels, which already weighs the angle and
 //! the distance.
 
-use super::camera::{Camera, Pose};
+use super::camera::{Pose, View};
 use crate::mesh::Mesh;
 use rayon::prelude::*;
 
 /// Default [`SelectOptions::max_angle_parallel`] (degrees).
 pub const MAX_ANGLE_PARALLEL: f64 = 70.0;
-
-/// A posed camera.
-#[derive(Clone, Debug)]
-pub struct View {
-    /// Intrinsics.
-    pub camera: Camera,
-    /// World-to-camera pose.
-    pub pose: Pose,
-}
-
-impl View {
-    /// The unit direction from world point `g` towards the camera: to its centre for a
-    /// central projection, against the viewing axis (the camera's z) for a parallel one.
-    pub fn towards_camera(&self, g: [f64; 3]) -> [f64; 3] {
-        let d: [f64; 3] = if self.camera.model.is_orthographic() {
-            std::array::from_fn(|k| -self.pose.r[2][k])
-        } else {
-            let c = self.pose.centre();
-            std::array::from_fn(|k| c[k] - g[k])
-        };
-        let l = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(1e-300);
-        d.map(|c| c / l)
-    }
-}
 
 /// Selection settings.
 #[derive(Clone, Copy, Debug)]

@@ -819,7 +819,7 @@ pub fn write_geotiff(
 /// (bilinear) times `COLOR_0`, as glTF defines it; also which pixels show them.
 pub fn render_textured(
     parts: &[&TexturedGlb],
-    view: &citytile::texture::views::View,
+    view: &citytile::texture::camera::View,
 ) -> (image::RgbImage, Vec<bool>) {
     let mut mesh = citytile::mesh::Mesh::default();
     // Per face of the merged mesh: (part, face in part).
@@ -841,7 +841,7 @@ pub fn render_textured(
                 *cc += w * f64::from(p.colour[vi][a]);
             }
         }
-        let t = citytile::texture::atlas::bilinear(
+        let t = citytile::texture::pixels::bilinear(
             &p.atlas,
             u * f64::from(p.atlas.width()),
             v * f64::from(p.atlas.height()),

@@ -6,10 +6,11 @@
 
 use crate::city;
 use citytile::mesh::Mesh;
+use citytile::texture::camera::View;
 use citytile::texture::camera::{Camera, Model};
 use citytile::texture::render::{hit_position, render};
 use citytile::texture::similarity::Similarity;
-use citytile::texture::views::{look_at, View};
+use citytile::texture::views::look_at;
 use std::path::Path;
 
 /// Buildings: (x0, y0, width, depth, height).

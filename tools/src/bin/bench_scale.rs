@@ -72,7 +72,7 @@ fn accuracy(build: &Path, city: &City) -> Result<Accuracy> {
     let (mut m2t, mut t2m) = (Vec::new(), Vec::new());
     let picks: Vec<&Value> = (1..=4).map(|k| &tiles[k * tiles.len() / 5]).collect();
     for t in &picks {
-        let mut mesh = citytile::mesh::read_mesh_file(
+        let mut mesh = citytile::mesh_file::read_mesh_file(
             &build.join("meshes").join(t["file"].as_str().unwrap_or("")),
         )?;
         for v in &mut mesh.vertices {

@@ -13,10 +13,11 @@
 
 use citytile::mesh::Mesh;
 use citytile::texture::atlas::{bake_levelled, AtlasOptions};
+use citytile::texture::camera::View;
 use citytile::texture::camera::{Camera, Model};
 use citytile::texture::levelling::{estimate_levels, LevelOptions};
 use citytile::texture::render::{hit_position, render};
-use citytile::texture::views::{best_view, candidates, look_at, SelectOptions, View};
+use citytile::texture::views::{best_view, candidates, look_at, SelectOptions};
 use std::time::Instant;
 
 fn quads(m: &mut Mesh, o: [f64; 3], u: [f64; 3], v: [f64; 3], nu: usize, nv: usize) {
@@ -95,7 +96,7 @@ fn run(n: usize) {
     // Rendering the test images is not texturing: reset the high-water mark (Linux
     // `clear_refs` 5) so peak RSS counts the images held and what texturing adds.
     let _ = std::fs::write("/proc/self/clear_refs", "5");
-    let rss_images = citytile::ingest::run::peak_rss_bytes().unwrap_or(0);
+    let rss_images = citytile::memory::peak_rss_bytes().unwrap_or(0);
     let t = Instant::now();
     let cands = candidates(&mesh, &vs, &SelectOptions::default());
     let t_cand = t.elapsed().as_secs_f64();
@@ -126,7 +127,7 @@ fn run(n: usize) {
             "atlas": [tex.atlas.width(), tex.atlas.height()],
             "atlas_scale": tex.scale,
             "rss_images": rss_images,
-            "peak_rss": citytile::ingest::run::peak_rss_bytes().unwrap_or(0),
+            "peak_rss": citytile::memory::peak_rss_bytes().unwrap_or(0),
         })
     );
 }
@@ -152,7 +153,7 @@ fn run_files(n: usize, dir: &std::path::Path, quarter: bool) -> anyhow::Result<(
         .map(|i| (dir.join(format!("view{i:02}.jpg")), all[i].clone()))
         .collect();
     let _ = std::fs::write("/proc/self/clear_refs", "5");
-    let rss_start = citytile::ingest::run::peak_rss_bytes().unwrap_or(0);
+    let rss_start = citytile::memory::peak_rss_bytes().unwrap_or(0);
     let t = Instant::now();
     let mut tx = NodeTexturer::new(
         posed
@@ -188,7 +189,7 @@ fn run_files(n: usize, dir: &std::path::Path, quarter: bool) -> anyhow::Result<(
             "atlas": [out.textured.atlas.width(), out.textured.atlas.height()],
             "atlas_bytes": out.image.len(),
             "rss_start": rss_start,
-            "peak_rss": citytile::ingest::run::peak_rss_bytes().unwrap_or(0),
+            "peak_rss": citytile::memory::peak_rss_bytes().unwrap_or(0),
         })
     );
     Ok(())

@@ -42,7 +42,7 @@ fn main() -> Result<()> {
     if a.len() != 3 {
         bail!("usage: orient_cloud INPUT OUT_DIR");
     }
-    let cloud = citytile::ingest::read_cloud(Path::new(&a[1]))?;
+    let cloud = citytile::cloud::read_cloud(Path::new(&a[1]))?;
     let out = Path::new(&a[2]);
     std::fs::create_dir_all(out)?;
     // Shift to the cloud's minimum corner: float PLY keeps sub-millimetre detail.

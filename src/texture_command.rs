@@ -3,14 +3,14 @@
 //! texturing steps in order: views (all, or n evenly spaced around the mesh), candidates with
 //! depth test, choice (optionally smoothed), colour levelling, atlas, GLB.
 
-use super::atlas::AtlasOptions;
-use super::pipeline::{
-    evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
-};
-use super::similarity::Similarity;
-use super::views::View;
 use crate::error::{Error, Result};
 use crate::mesh::Mesh;
+use crate::texture::atlas::AtlasOptions;
+use crate::texture::camera::View;
+use crate::texture::pipeline::{
+    evenly_spaced, load_image, texture_faces, AtlasFormat, CameraSource, Levels, Method,
+};
+use crate::texture::similarity::Similarity;
 use std::path::{Path, PathBuf};
 
 /// What to texture and how.
@@ -23,7 +23,7 @@ pub struct TextureJob {
     /// Folder the model's image names are relative to.
     pub images: PathBuf,
     /// Orthophotos in the mesh's frame, each a camera looking straight down (after the
-    /// cameras, never levelled; see [`super::orthophoto`]).
+    /// cameras, never levelled; see [`crate::texture::orthophoto`]).
     pub orthophotos: Vec<PathBuf>,
     /// Output GLB.
     pub out: PathBuf,
@@ -66,7 +66,7 @@ pub struct TextureSummary {
 /// Runs the job.
 pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
     let t = std::time::Instant::now();
-    let mesh = crate::mesh::read_mesh_file(&job.mesh)?;
+    let mesh = crate::mesh_file::read_mesh_file(&job.mesh)?;
     if mesh.faces.is_empty() {
         return Err(Error::input(&job.mesh, "the mesh has no faces to texture"));
     }
@@ -99,7 +99,7 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
     let photos = views.len();
     let mut coverage = vec![None; photos];
     for path in &job.orthophotos {
-        let o = super::orthophoto::Orthophoto::open(path, [0, 1, 2])?;
+        let o = crate::texture::orthophoto::Orthophoto::open(path, [0, 1, 2])?;
         let Some([x0, y0, w, h]) = o.pixel_window([lo[0], lo[1], hi[0], hi[1]]) else {
             return Err(Error::input(
                 path,
@@ -186,8 +186,11 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
 }
 
 /// Colours for the untextured vertices of `tex` from the coloured points of the cloud at `path`.
-fn untextured_colours(path: &Path, tex: &super::atlas::Textured) -> Result<Vec<Option<[u8; 3]>>> {
-    let cloud = crate::ingest::read_cloud(path)?;
+fn untextured_colours(
+    path: &Path,
+    tex: &crate::texture::atlas::Textured,
+) -> Result<Vec<Option<[u8; 3]>>> {
+    let cloud = crate::cloud::read_cloud(path)?;
     let Some(colours) = cloud.colours else {
         return Err(Error::input(
             path,
@@ -205,38 +208,13 @@ fn untextured_colours(path: &Path, tex: &super::atlas::Textured) -> Result<Vec<O
         .filter(|&i| !tex.textured[i])
         .collect();
     let mut out = vec![None; tex.mesh.vertices.len()];
-    super::cloud_colour::nearest_colours(&points, &rgb, &tex.mesh.vertices, &which, None, &mut out);
+    crate::vertex_colours::nearest_colours(
+        &points,
+        &rgb,
+        &tex.mesh.vertices,
+        &which,
+        None,
+        &mut out,
+    );
     Ok(out)
-}
-
-/// Control points: model positions and the world positions they map to, pair by pair.
-pub type ControlPoints = (Vec<[f64; 3]>, Vec<[f64; 3]>);
-
-/// Reads control points: one pair a line, `model_x model_y model_z world_x world_y world_z`
-/// (spaces or commas), `#` comments; errors name the file and line.
-pub fn read_control_points(path: &Path) -> Result<ControlPoints> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
-    let (mut m, mut w) = (Vec::new(), Vec::new());
-    for (i, line) in text.lines().enumerate() {
-        let line = line.split('#').next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        let v: Vec<f64> = line
-            .split(|c: char| c == ',' || c.is_whitespace())
-            .filter(|t| !t.is_empty())
-            .map(|t| t.parse::<f64>().ok().filter(|x| x.is_finite()))
-            .collect::<Option<Vec<f64>>>()
-            .filter(|v| v.len() == 6)
-            .ok_or_else(|| {
-                Error::input_at(
-                    path,
-                    i + 1,
-                    "give six numbers: model x y z, then world x y z",
-                )
-            })?;
-        m.push([v[0], v[1], v[2]]);
-        w.push([v[3], v[4], v[5]]);
-    }
-    Ok((m, w))
 }

@@ -10,7 +10,7 @@
 //! equal up to f32 rounding, so vertices on a GLB's open border are welded to those of the
 //! others within [`WELD`] m; vertices inside a GLB are kept as they are.
 
-use super::Mesh;
+use crate::mesh::Mesh;
 use std::collections::HashMap;
 use std::io;
 use std::path::Path;

@@ -7,6 +7,8 @@
 //! points around its axis, [`RING`] vertices each) closed by an apex and a base point, on a
 //! hexagonal trunk down to the ground: [`TRIANGLES_PER_TREE`] triangles whatever its points.
 
+pub mod tile;
+
 use crate::mesh::Mesh;
 use std::collections::BTreeMap;
 
