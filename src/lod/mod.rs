@@ -233,31 +233,9 @@ pub struct LodSummary {
 pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<LodSummary> {
     let t = std::time::Instant::now();
     let meshes = MeshIndex::load(plan, "run the build again")?;
-    let world = &meshes.world();
     let dir = crate::build_dir::lod_dir(plan);
     std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
     remove_stale_temporaries(&dir)?;
-    let index_path = crate::build_dir::lod_index_path(plan);
-    let old_index = LodIndex::read(plan);
-    let (old, old_proxies, old_simplified): (
-        HashMap<QuadKey, LodNode>,
-        HashMap<QuadKey, Part>,
-        HashMap<QuadKey, LodNode>,
-    ) = old_index
-        .map(|i| {
-            (
-                i.nodes.into_iter().map(|n| (n.key, n)).collect(),
-                i.proxies.into_iter().map(|p| (p.key, p)).collect(),
-                i.simplified.into_iter().map(|n| (n.key, n)).collect(),
-            )
-        })
-        .unwrap_or_default();
-
-    // Leaves: the stitched tiles simplified to `[mesh] simplify_error`, reused while the
-    // tile and the bound are unchanged.
-    pb.set_length(meshes.tiles.len() as u64);
-    pb.set_position(0);
-    pb.set_message("simplifying leaves");
     let manifest = tiling::manifest::Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run the build again")))?;
     let rule = crate::classes::SurfaceRule::new(
@@ -271,290 +249,436 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
         .iter()
         .map(|t| (t.key.to_string(), t.file.clone()))
         .collect();
-    let mut nodes: Vec<LodNode> = meshes
-        .tiles
-        .par_iter()
-        .map(|e| {
-            let chunk = chunks.get(&e.key).map(String::as_str);
-            let r = make_leaf(plan, world, &dir, e, chunk, opts, &rule, &old_simplified);
-            pb.inc(1);
-            r
-        })
-        .collect::<Result<_>>()?;
-    nodes.sort_by_key(|n| (n.key.j, n.key.i));
-    let phase = |name: &str, since: &mut std::time::Instant| {
-        tracing::info!(
-            phase = name,
-            seconds = since.elapsed().as_secs_f64(),
-            "LOD phase"
-        );
-        *since = std::time::Instant::now();
+    let stage = Stage {
+        plan,
+        opts,
+        world: meshes.world(),
+        dir,
+        rule,
+        chunks,
+        old: Previous::read(plan),
     };
-    let mut since = t;
-    phase("leaves simplified", &mut since);
     let mut summary = LodSummary {
         triangles: [usize::MAX, 0],
         ..LodSummary::default()
     };
-    for n in &nodes {
-        summary.leaf_faces[0] += n.stitched_faces;
-        summary.leaf_error = summary.leaf_error.max(n.simplification);
-        if old_simplified
-            .get(&n.key)
-            .is_none_or(|p| p.digest != n.digest)
-        {
-            summary.leaves_built += 1;
-        }
-    }
+    let mut phases = Phases(t);
+
+    let simplified = stage.simplify_leaves(&meshes, &mut summary, pb)?;
+    phases.done("leaves simplified");
     pb.set_message("removing floating pieces");
-    let simplified = nodes;
     let (mut nodes, pieces) = leaf_pieces::publish_leaves(
         plan,
-        world,
-        &dir,
+        &stage.world,
+        &stage.dir,
         &simplified,
-        &chunks,
-        &rule,
+        &stage.chunks,
+        &stage.rule,
         opts.min_piece_area,
-        &old,
+        &stage.old.nodes,
     )?;
     // A tile whose every piece went has no leaf.
     nodes.retain(|n| n.faces > 0);
-    phase("floating pieces", &mut since);
-    pb.set_message("finding trees");
-    let tile_chunks: HashMap<String, (String, String)> = manifest
-        .tiles
-        .iter()
-        .map(|t| {
-            let points = if t.points.is_empty() {
-                &t.digest
-            } else {
-                &t.points
-            };
-            (t.key.to_string(), (t.file.clone(), points.clone()))
-        })
-        .collect();
-    nodes
-        .par_iter_mut()
-        .map(|n| {
-            let tile = tiling::TileKey {
-                i: n.key.i,
-                j: n.key.j,
-            }
-            .to_string();
-            let chunk = tile_chunks
-                .get(&tile)
-                .map(|(f, d)| (f.as_str(), d.as_str()));
-            let before = old.get(&n.key).and_then(|o| o.trees.as_ref());
-            n.trees = leaf_trees::make_trees(plan, &dir, n.key, chunk, &rule, before)?;
-            if let Some(t) = &n.trees {
-                if t.faces > 0 {
-                    let m = read_mesh(&plan.out_dir.join(&t.file))?;
-                    let (lo, hi) = m.bounds();
-                    for a in 0..3 {
-                        n.min[a] = n.min[a].min(lo[a]);
-                        n.max[a] = n.max[a].max(hi[a]);
-                    }
-                }
-            }
-            Ok(())
-        })
-        .collect::<Result<Vec<()>>>()?;
-    let tree_points: usize = nodes
-        .iter()
-        .filter_map(|n| n.trees.as_ref())
-        .map(|t| t.points)
-        .sum();
-    for t in nodes.iter().filter_map(|n| n.trees.as_ref()) {
-        summary.trees += t.trees;
-        summary.tree_faces += t.faces;
-        summary.crown_distance += t.crown_distance * t.points as f64 / tree_points.max(1) as f64;
-    }
-    phase("trees", &mut since);
-    summary.leaf_faces[1] = nodes.iter().map(|n| n.faces).sum();
     summary.pieces = pieces.pieces;
     summary.pieces_removed = pieces.removed;
     summary.pieces_removed_faces = pieces.removed_faces;
+    phases.done("floating pieces");
+    stage.add_trees(&manifest, &mut nodes, &mut summary, pb)?;
+    phases.done("trees");
+    summary.leaf_faces[1] = nodes.iter().map(|n| n.faces).sum();
     summary.cropped_faces = nodes.iter().map(|n| n.cropped_faces).sum();
-    let mut settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
-    let extracted: HashMap<QuadKey, (String, usize)> = match opts.method {
-        ProxyMethod::Simplify => HashMap::new(),
-        ProxyMethod::Extract => {
-            settings.push_str(" extract");
-            meshes
-                .tiles
-                .iter()
-                .map(|e| {
-                    let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
-                    let p = e.proxy.clone().ok_or_else(|| {
-                        Error::Resumable(format!(
-                            "tile {} has no LOD proxy in meshes/index.json ([lod] method = \
-                             \"extract\" was off when it was meshed); run the build again",
-                            e.key
-                        ))
-                    })?;
-                    Ok((key, p))
-                })
-                .collect::<Result<_>>()?
-        }
-    };
-    let reach = crate::coverage::reach(opts.max_gap, world.cell, plan.grid.skirt);
-    pb.set_length(nodes.len() as u64);
-    pb.set_position(0);
-    pb.set_message("LOD proxies");
-    let made: Vec<Result<(Part, bool)>> = nodes
-        .par_iter()
-        .map(|leaf| {
-            let tile = tiling::TileKey {
-                i: leaf.key.i,
-                j: leaf.key.j,
-            };
-            let chunk = chunks.get(&tile.to_string()).map(String::as_str);
-            let r = make_proxy(
-                plan,
-                world,
-                &dir,
-                leaf,
-                extracted.get(&leaf.key),
-                (chunk, reach),
-                opts,
-                &settings,
-                &old_proxies,
-            );
-            pb.inc(1);
-            r
-        })
-        .collect();
-    let mut proxies: HashMap<QuadKey, Part> = HashMap::new();
-    let mut proxy_list = Vec::with_capacity(made.len());
-    for r in made {
-        let (p, reused) = r?;
-        if reused {
-            summary.proxies_reused += 1;
-        } else if p.file.starts_with("lod/") || p.file.starts_with("meshes/proxy/") {
-            summary.proxies_built += 1;
-        }
-        proxies.insert(p.key, p.clone());
-        proxy_list.push(p);
+    let (settings, extracted) = stage.proxy_sources(&meshes)?;
+    let proxies = stage.make_proxies(&mut nodes, &extracted, &settings, &mut summary, pb)?;
+    phases.done("proxies");
+    let roots = stage.build_levels(
+        &mut nodes,
+        &proxies,
+        &extracted,
+        &settings,
+        &mut summary,
+        pb,
+    )?;
+    phases.done("levels");
+    if summary.triangles[0] == usize::MAX {
+        summary.triangles[0] = 0;
     }
-    phase("proxies", &mut since);
-    // A leaf needs the skirt its proxy's border calls for: either may be drawn beside the other
-    // one's neighbour.
-    for leaf in &mut nodes {
-        leaf.skirt = proxies.get(&leaf.key).map_or(0.0, |p| p.skirt);
+    summary.root_error = roots.iter().map(|n| n.error).fold(0.0, f64::max);
+    stage.write_index(LodIndex {
+        version: LOD_VERSION,
+        roots: roots.iter().map(|n| n.key).collect(),
+        nodes,
+        proxies,
+        simplified,
+    })?;
+    summary.seconds = t.elapsed().as_secs_f64();
+    Ok(summary)
+}
+
+/// Each leaf's proxy extracted by the mesh stage (`[lod] method = "extract"`): its file
+/// (relative to `meshes/`) and faces.
+type Extracted = HashMap<QuadKey, (String, usize)>;
+
+/// What an earlier build left in `lod/index.json`, by key (empty when there is none).
+#[derive(Default)]
+struct Previous {
+    nodes: HashMap<QuadKey, LodNode>,
+    proxies: HashMap<QuadKey, Part>,
+    simplified: HashMap<QuadKey, LodNode>,
+}
+
+impl Previous {
+    fn read(plan: &Plan) -> Previous {
+        LodIndex::read(plan)
+            .map(|i| Previous {
+                nodes: i.nodes.into_iter().map(|n| (n.key, n)).collect(),
+                proxies: i.proxies.into_iter().map(|p| (p.key, p)).collect(),
+                simplified: i.simplified.into_iter().map(|n| (n.key, n)).collect(),
+            })
+            .unwrap_or_default()
     }
-    let mut level: Vec<LodNode> = nodes.clone();
-    let mut depth = 0u32;
-    while level.len() > 1 && opts.levels.is_none_or(|l| depth < l) {
-        depth += 1;
-        let mut groups: BTreeMap<(i32, i32), Vec<&LodNode>> = BTreeMap::new();
-        for n in &level {
-            let up = depth - u32::from(n.key.level);
-            groups
-                .entry((n.key.j >> up, n.key.i >> up))
-                .or_default()
-                .push(n);
-        }
-        pb.set_length(groups.len() as u64);
+}
+
+/// Logs each pass's wall time at info level.
+struct Phases(std::time::Instant);
+
+impl Phases {
+    fn done(&mut self, phase: &str) {
+        let seconds = self.0.elapsed().as_secs_f64();
+        tracing::info!(phase, seconds, "LOD phase");
+        self.0 = std::time::Instant::now();
+    }
+}
+
+/// What the LOD stage's passes share.
+struct Stage<'a> {
+    plan: &'a Plan,
+    opts: &'a LodOptions,
+    world: WorldGrid,
+    /// `lod/`.
+    dir: PathBuf,
+    rule: crate::classes::SurfaceRule,
+    /// Tile key → its chunk file in the store.
+    chunks: HashMap<String, String>,
+    old: Previous,
+}
+
+impl Stage<'_> {
+    /// The stitched tiles simplified to `[mesh] simplify_error`, reused while the tile and the
+    /// bound are unchanged; in key order.
+    fn simplify_leaves(
+        &self,
+        meshes: &MeshIndex,
+        summary: &mut LodSummary,
+        pb: &ProgressBar,
+    ) -> Result<Vec<LodNode>> {
+        pb.set_length(meshes.tiles.len() as u64);
         pb.set_position(0);
-        pb.set_message(format!("LOD level {depth}"));
-        let groups: Vec<(QuadKey, Vec<&LodNode>)> = groups
-            .into_iter()
-            .map(|((j, i), c)| {
-                (
-                    QuadKey {
-                        level: depth as u8,
-                        i,
-                        j,
-                    },
-                    c,
-                )
+        pb.set_message("simplifying leaves");
+        let mut nodes: Vec<LodNode> = meshes
+            .tiles
+            .par_iter()
+            .map(|e| {
+                let chunk = self.chunks.get(&e.key).map(String::as_str);
+                let r = make_leaf(
+                    self.plan,
+                    &self.world,
+                    &self.dir,
+                    e,
+                    chunk,
+                    self.opts,
+                    &self.rule,
+                    &self.old.simplified,
+                );
+                pb.inc(1);
+                r
+            })
+            .collect::<Result<_>>()?;
+        nodes.sort_by_key(|n| (n.key.j, n.key.i));
+        for n in &nodes {
+            summary.leaf_faces[0] += n.stitched_faces;
+            summary.leaf_error = summary.leaf_error.max(n.simplification);
+            if self
+                .old
+                .simplified
+                .get(&n.key)
+                .is_none_or(|p| p.digest != n.digest)
+            {
+                summary.leaves_built += 1;
+            }
+        }
+        Ok(nodes)
+    }
+
+    /// Each leaf's tree layer ([`leaf_trees`]), its bounds grown to hold it.
+    fn add_trees(
+        &self,
+        manifest: &tiling::manifest::Manifest,
+        nodes: &mut [LodNode],
+        summary: &mut LodSummary,
+        pb: &ProgressBar,
+    ) -> Result<()> {
+        pb.set_message("finding trees");
+        let tile_chunks: HashMap<String, (String, String)> = manifest
+            .tiles
+            .iter()
+            .map(|t| {
+                let points = if t.points.is_empty() {
+                    &t.digest
+                } else {
+                    &t.points
+                };
+                (t.key.to_string(), (t.file.clone(), points.clone()))
             })
             .collect();
-        // A lone child within the budget goes up as it is (no copy of the same mesh), unless
-        // it is a leaf with an extracted proxy: the level's border is the proxies'.
-        let made: Vec<Result<(LodNode, Option<bool>)>> = groups
+        nodes
+            .par_iter_mut()
+            .map(|n| {
+                let tile = tiling::TileKey {
+                    i: n.key.i,
+                    j: n.key.j,
+                }
+                .to_string();
+                let chunk = tile_chunks
+                    .get(&tile)
+                    .map(|(f, d)| (f.as_str(), d.as_str()));
+                let before = self.old.nodes.get(&n.key).and_then(|o| o.trees.as_ref());
+                n.trees =
+                    leaf_trees::make_trees(self.plan, &self.dir, n.key, chunk, &self.rule, before)?;
+                if let Some(t) = &n.trees {
+                    if t.faces > 0 {
+                        let m = read_mesh(&self.plan.out_dir.join(&t.file))?;
+                        let (lo, hi) = m.bounds();
+                        for a in 0..3 {
+                            n.min[a] = n.min[a].min(lo[a]);
+                            n.max[a] = n.max[a].max(hi[a]);
+                        }
+                    }
+                }
+                Ok(())
+            })
+            .collect::<Result<Vec<()>>>()?;
+        let tree_points: usize = nodes
+            .iter()
+            .filter_map(|n| n.trees.as_ref())
+            .map(|t| t.points)
+            .sum();
+        for t in nodes.iter().filter_map(|n| n.trees.as_ref()) {
+            summary.trees += t.trees;
+            summary.tree_faces += t.faces;
+            summary.crown_distance +=
+                t.crown_distance * t.points as f64 / tree_points.max(1) as f64;
+        }
+        Ok(())
+    }
+
+    /// The settings text every node's digest includes, and with `[lod] method = "extract"`
+    /// each leaf's extracted proxy (`meshes/proxy/`, its faces).
+    fn proxy_sources(&self, meshes: &MeshIndex) -> Result<(String, Extracted)> {
+        let opts = self.opts;
+        let mut settings = format!("{LOD_VERSION} {} {:?}", opts.triangles, opts.metric);
+        let extracted = match opts.method {
+            ProxyMethod::Simplify => HashMap::new(),
+            ProxyMethod::Extract => {
+                settings.push_str(" extract");
+                meshes
+                    .tiles
+                    .iter()
+                    .map(|e| {
+                        let key = QuadKey::leaf(e.key.parse().map_err(Error::Internal)?);
+                        let p = e.proxy.clone().ok_or_else(|| {
+                            Error::Resumable(format!(
+                                "tile {} has no LOD proxy in meshes/index.json ([lod] method = \
+                                 \"extract\" was off when it was meshed); run the build again",
+                                e.key
+                            ))
+                        })?;
+                        Ok((key, p))
+                    })
+                    .collect::<Result<_>>()?
+            }
+        };
+        Ok((settings, extracted))
+    }
+
+    /// Each leaf's proxy ([`make_proxy`]), in leaf order; each leaf takes the skirt its
+    /// proxy's border calls for (either may be drawn beside the other one's neighbour).
+    fn make_proxies(
+        &self,
+        nodes: &mut [LodNode],
+        extracted: &Extracted,
+        settings: &str,
+        summary: &mut LodSummary,
+        pb: &ProgressBar,
+    ) -> Result<Vec<Part>> {
+        let reach =
+            crate::coverage::reach(self.opts.max_gap, self.world.cell, self.plan.grid.skirt);
+        pb.set_length(nodes.len() as u64);
+        pb.set_position(0);
+        pb.set_message("LOD proxies");
+        let made: Vec<Result<(Part, bool)>> = nodes
             .par_iter()
-            .map(|(key, children)| {
-                let r = if children.len() == 1
-                    && children[0].faces <= opts.triangles
-                    && !extracted.contains_key(&children[0].key)
-                {
-                    Ok(((*children[0]).clone(), None))
-                } else {
-                    let parts: Vec<Part> = children
-                        .iter()
-                        .map(|c| proxies.get(&c.key).cloned().unwrap_or_else(|| Part::of(c)))
-                        .collect();
-                    make_node(plan, world, &dir, *key, &parts, opts, &settings, &old)
-                        .map(|(n, r)| (n, Some(r)))
+            .map(|leaf| {
+                let tile = tiling::TileKey {
+                    i: leaf.key.i,
+                    j: leaf.key.j,
                 };
+                let chunk = self.chunks.get(&tile.to_string()).map(String::as_str);
+                let r = make_proxy(
+                    self.plan,
+                    &self.world,
+                    &self.dir,
+                    leaf,
+                    extracted.get(&leaf.key),
+                    (chunk, reach),
+                    self.opts,
+                    settings,
+                    &self.old.proxies,
+                );
                 pb.inc(1);
                 r
             })
             .collect();
-        let mut next = Vec::with_capacity(made.len());
+        let mut proxies = Vec::with_capacity(made.len());
         for r in made {
-            let (n, reused) = r?;
-            let Some(reused) = reused else {
-                next.push(n);
-                continue;
-            };
+            let (p, reused) = r?;
             if reused {
-                summary.reused += 1;
-            } else {
-                summary.built += 1;
+                summary.proxies_reused += 1;
+            } else if p.file.starts_with("lod/") || p.file.starts_with("meshes/proxy/") {
+                summary.proxies_built += 1;
             }
-            summary.triangles[0] = summary.triangles[0].min(n.faces);
-            summary.triangles[1] = summary.triangles[1].max(n.faces);
-            next.push(n);
+            proxies.push(p);
         }
-        nodes.extend(next.iter().filter(|n| n.key.level as u32 == depth).cloned());
-        level = next;
+        let skirts: HashMap<QuadKey, f64> = proxies.iter().map(|p| (p.key, p.skirt)).collect();
+        for leaf in nodes.iter_mut() {
+            leaf.skirt = skirts.get(&leaf.key).copied().unwrap_or(0.0);
+        }
+        Ok(proxies)
     }
-    phase("levels", &mut since);
-    if summary.triangles[0] == usize::MAX {
-        summary.triangles[0] = 0;
+
+    /// The levels above the leaves, each node its children merged and simplified
+    /// ([`make_node`]) until one node is left (or `[lod] levels`); the new nodes are appended
+    /// to `nodes`, and the top level is returned.
+    fn build_levels(
+        &self,
+        nodes: &mut Vec<LodNode>,
+        proxies: &[Part],
+        extracted: &Extracted,
+        settings: &str,
+        summary: &mut LodSummary,
+        pb: &ProgressBar,
+    ) -> Result<Vec<LodNode>> {
+        let opts = self.opts;
+        let proxies: HashMap<QuadKey, &Part> = proxies.iter().map(|p| (p.key, p)).collect();
+        let mut level: Vec<LodNode> = nodes.clone();
+        let mut depth = 0u32;
+        while level.len() > 1 && opts.levels.is_none_or(|l| depth < l) {
+            depth += 1;
+            let mut groups: BTreeMap<(i32, i32), Vec<&LodNode>> = BTreeMap::new();
+            for n in &level {
+                let up = depth - u32::from(n.key.level);
+                groups
+                    .entry((n.key.j >> up, n.key.i >> up))
+                    .or_default()
+                    .push(n);
+            }
+            pb.set_length(groups.len() as u64);
+            pb.set_position(0);
+            pb.set_message(format!("LOD level {depth}"));
+            let groups: Vec<(QuadKey, Vec<&LodNode>)> = groups
+                .into_iter()
+                .map(|((j, i), c)| {
+                    let level = depth as u8;
+                    (QuadKey { level, i, j }, c)
+                })
+                .collect();
+            // A lone child within the budget goes up as it is (no copy of the same mesh),
+            // unless it is a leaf with an extracted proxy: the level's border is the proxies'.
+            let made: Vec<Result<(LodNode, Option<bool>)>> = groups
+                .par_iter()
+                .map(|(key, children)| {
+                    let r = if children.len() == 1
+                        && children[0].faces <= opts.triangles
+                        && !extracted.contains_key(&children[0].key)
+                    {
+                        Ok(((*children[0]).clone(), None))
+                    } else {
+                        let parts: Vec<Part> = children
+                            .iter()
+                            .map(|c| {
+                                proxies
+                                    .get(&c.key)
+                                    .map_or_else(|| Part::of(c), |p| (*p).clone())
+                            })
+                            .collect();
+                        make_node(
+                            self.plan,
+                            &self.world,
+                            &self.dir,
+                            *key,
+                            &parts,
+                            opts,
+                            settings,
+                            &self.old.nodes,
+                        )
+                        .map(|(n, r)| (n, Some(r)))
+                    };
+                    pb.inc(1);
+                    r
+                })
+                .collect();
+            let mut next = Vec::with_capacity(made.len());
+            for r in made {
+                let (n, reused) = r?;
+                if let Some(reused) = reused {
+                    if reused {
+                        summary.reused += 1;
+                    } else {
+                        summary.built += 1;
+                    }
+                    summary.triangles[0] = summary.triangles[0].min(n.faces);
+                    summary.triangles[1] = summary.triangles[1].max(n.faces);
+                }
+                next.push(n);
+            }
+            nodes.extend(next.iter().filter(|n| n.key.level as u32 == depth).cloned());
+            level = next;
+        }
+        summary.levels = depth;
+        Ok(level)
     }
-    summary.levels = depth;
-    summary.root_error = level.iter().map(|n| n.error).fold(0.0, f64::max);
-    let index = LodIndex {
-        version: LOD_VERSION,
-        roots: level.iter().map(|n| n.key).collect(),
-        nodes,
-        proxies: proxy_list,
-        simplified,
-    };
-    let bytes = serde_json::to_vec_pretty(&index).expect("json");
-    tiling::atomic::write_if_changed(&index_path, &bytes)
-        .map_err(|e| Error::io("write", &index_path, e))
-        .map(|_| ())?;
-    let keep: std::collections::HashSet<String> = index
-        .nodes
-        .iter()
-        .map(|n| &n.file)
-        .chain(index.proxies.iter().map(|p| &p.file))
-        .chain(index.simplified.iter().map(|p| &p.file))
-        .chain(
-            index
-                .nodes
-                .iter()
-                .filter_map(|n| n.trees.as_ref())
-                .map(|t| &t.file),
-        )
-        .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
-        .collect();
-    crate::build_dir::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
-    crate::build_dir::remove_stale(&dir, "ply", &keep)?;
-    let mut summaries: std::collections::HashSet<String> = index
-        .simplified
-        .iter()
-        .map(|n| format!("pieces_{}.json", stem(&n.key)))
-        .collect();
-    summaries.insert("index.json".to_string());
-    crate::build_dir::remove_stale(&dir, "json", &summaries)?;
-    summary.seconds = t.elapsed().as_secs_f64();
-    Ok(summary)
+
+    /// Writes `lod/index.json` (when it changed) and removes the files of `lod/` it no longer
+    /// names.
+    fn write_index(&self, index: LodIndex) -> Result<()> {
+        let index_path = crate::build_dir::lod_index_path(self.plan);
+        let bytes = serde_json::to_vec_pretty(&index).expect("json");
+        tiling::atomic::write_if_changed(&index_path, &bytes)
+            .map_err(|e| Error::io("write", &index_path, e))?;
+        let keep: std::collections::HashSet<String> = index
+            .nodes
+            .iter()
+            .map(|n| &n.file)
+            .chain(index.proxies.iter().map(|p| &p.file))
+            .chain(index.simplified.iter().map(|p| &p.file))
+            .chain(
+                index
+                    .nodes
+                    .iter()
+                    .filter_map(|n| n.trees.as_ref())
+                    .map(|t| &t.file),
+            )
+            .filter_map(|f| f.strip_prefix("lod/").map(str::to_string))
+            .collect();
+        crate::build_dir::remove_stale(&self.dir, INTERMEDIATE_EXT, &keep)?;
+        crate::build_dir::remove_stale(&self.dir, "ply", &keep)?;
+        let mut summaries: std::collections::HashSet<String> = index
+            .simplified
+            .iter()
+            .map(|n| format!("pieces_{}.json", stem(&n.key)))
+            .collect();
+        summaries.insert("index.json".to_string());
+        crate::build_dir::remove_stale(&self.dir, "json", &summaries)
+    }
 }
 
 fn read_mesh(path: &Path) -> Result<Mesh> {
