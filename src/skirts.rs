@@ -155,6 +155,33 @@ pub fn border_gap(a: &Mesh, b: &Mesh, planes: Planes) -> f64 {
 /// The skirt of `mesh` on its outer border `planes`, `depth` metres deep, as a mesh of its own
 /// (its vertices are not shared with `mesh`; its top edge lies on `mesh`'s border edges, bit
 /// for bit). Empty when `depth` is 0.
+///
+/// ```
+/// use citytile::mesh::Mesh;
+/// // A flat 10 m square at z = 5, two triangles; its border lies on x = 0, 10 and y = 0, 10.
+/// let square = Mesh {
+///     vertices: vec![[0.0, 0.0, 5.0], [10.0, 0.0, 5.0], [10.0, 10.0, 5.0], [0.0, 10.0, 5.0]],
+///     faces: vec![[0, 1, 2], [0, 2, 3]],
+///     density: None,
+/// };
+/// let s = citytile::skirts::skirt(&square, [[0.0, 10.0], [0.0, 10.0]], 2.0);
+/// // Each of the four border edges hangs a strip 2 m down (away from the upward normal),
+/// // within its border plane, faced both ways.
+/// assert!(!s.faces.is_empty());
+/// let (lo, hi) = s.bounds();
+/// assert_eq!((lo[2], hi[2]), (3.0, 5.0));
+/// assert!(s.vertices.iter().all(|v| v[0] == 0.0 || v[0] == 10.0 || v[1] == 0.0 || v[1] == 10.0));
+/// // 40 m of border, 2 m deep, two-sided.
+/// let area: f64 = s
+///     .faces
+///     .iter()
+///     .map(|f| {
+///         let c = s.face_cross(f);
+///         0.5 * (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt()
+///     })
+///     .sum();
+/// assert!((area - 2.0 * 80.0).abs() < 1e-9, "{area}");
+/// ```
 pub fn skirt(mesh: &Mesh, planes: Planes, depth: f64) -> Mesh {
     skirt_sides(mesh, planes, depth, [[true; 2]; 2])
 }

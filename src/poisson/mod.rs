@@ -170,6 +170,37 @@ impl Solution {
 }
 
 /// Reconstructs the surface of `input` inside `dom`.
+///
+/// ```
+/// use citytile::poisson::{reconstruct, Domain, Oriented, Params};
+/// // 4,000 points on a sphere of radius 1 m (a Fibonacci lattice), normals outward, each
+/// // point's share of the area.
+/// let n = 4000;
+/// let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+/// let points: Vec<[f64; 3]> = (0..n)
+///     .map(|i| {
+///         let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+///         let r = (1.0 - z * z).sqrt();
+///         let t = golden * i as f64;
+///         [r * t.cos(), r * t.sin(), z]
+///     })
+///     .collect();
+/// let normals: Vec<[f32; 3]> = points.iter().map(|p| p.map(|c| c as f32)).collect();
+/// let area = vec![(4.0 * std::f64::consts::PI / n as f64) as f32; n];
+/// let input = Oriented { points: &points, normals: &normals, area: &area };
+/// let dom = Domain::around([-1.0; 3], [1.0; 3], 0.05, [0.25; 3], 2.5).unwrap();
+/// let (mesh, stats) = reconstruct(&dom, &input, &Params::default());
+/// assert_eq!(stats.points, n);
+/// // A closed surface within a few millimetres of the sphere.
+/// let t = mesh.topology();
+/// assert_eq!((t.boundary_edges, t.non_manifold_edges, t.components), (0, 0, 1));
+/// let worst = mesh
+///     .vertices
+///     .iter()
+///     .map(|v| ((v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() - 1.0).abs())
+///     .fold(0.0, f64::max);
+/// assert!(worst < 0.02, "{worst} m");
+/// ```
 pub fn reconstruct(dom: &Domain, input: &Oriented, params: &Params) -> (Mesh, Stats) {
     let mut s = solve(dom, input, params);
     let mesh = s.extract(None).mesh;

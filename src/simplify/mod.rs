@@ -54,6 +54,32 @@ pub fn to_budget(mesh: &Mesh, planes: Planes, target: usize) -> (Mesh, f64) {
 /// collapse to few triangles; walls, eaves and kerbs keep theirs), with the topological border
 /// and, when given, the vertices on `planes` locked. Manifold stays manifold, no face flips or
 /// becomes a sliver ([`collapse`]).
+///
+/// ```
+/// use citytile::mesh::Mesh;
+/// // A flat 10 m square of 20 × 20 cells, 800 faces, its border on x = 0, 10 and y = 0, 10.
+/// let n = 20u32;
+/// let mut m = Mesh::default();
+/// for j in 0..=n {
+///     for i in 0..=n {
+///         m.vertices.push([f64::from(i) * 0.5, f64::from(j) * 0.5, 2.0]);
+///     }
+/// }
+/// for j in 0..n {
+///     for i in 0..n {
+///         let v = j * (n + 1) + i;
+///         m.faces.push([v, v + 1, v + n + 2]);
+///         m.faces.push([v, v + n + 2, v + n + 1]);
+///     }
+/// }
+/// let planes = [[0.0, 10.0], [0.0, 10.0]];
+/// let s = citytile::simplify::to_error(&m, Some(planes), 0.035);
+/// // The flat inside collapses; all 80 border vertices stay, so a neighbour meets it exactly.
+/// assert!(s.mesh.faces.len() * 4 < m.faces.len(), "{} faces", s.mesh.faces.len());
+/// let on_border = |v: &&[f64; 3]| v[0] == 0.0 || v[0] == 10.0 || v[1] == 0.0 || v[1] == 10.0;
+/// assert_eq!(s.mesh.vertices.iter().filter(on_border).count(), 80);
+/// assert_eq!(s.mesh.topology().non_manifold_edges, 0);
+/// ```
 pub fn to_error(mesh: &Mesh, planes: Option<Planes>, max_error: f64) -> Simplified {
     to_bounds(mesh, planes, &vec![max_error; mesh.vertices.len()])
 }
