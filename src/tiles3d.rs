@@ -24,6 +24,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use serde_json::{json, Value};
 use std::collections::HashMap;
+use std::path::Path;
 use tiling::{Crs, CrsTransform, QuadKey};
 
 /// What the stage did.
@@ -165,50 +166,11 @@ pub fn write_tiles(
     mut texture: Option<NodeTexturer>,
     pb: &ProgressBar,
 ) -> Result<TilesSummary> {
-    let quantize = opts.quantize;
     let t = std::time::Instant::now();
     let index = LodIndex::load(plan, "run the build again")?;
     let meshes = crate::build_dir::MeshIndex::load(plan, "run the build again")?;
-    // The frame and the height ramp come from the region and its world grid, not from the
-    // content, so a changed tile does not move the frame and rewrite every GLB.
-    let z_range = meshes.z_range;
-    let origin = frame_origin(plan, z_range);
-    let transform = enu_to_ecef(&plan.crs, origin)?;
+    let frame = Frame::new(plan, &index, &meshes, opts.quantize)?;
     let by_key: HashMap<QuadKey, &LodNode> = index.nodes.iter().map(|n| (n.key, n)).collect();
-    let world = meshes.world();
-    // A node's skirt stays within its mesh's extent in x and y, and within its depth of the
-    // mesh in height (up too: under a canopy, inside the surface is above its border).
-    // Quantization step per level: the power of two of metres at which half a level-L node's
-    // footprint (tile size × 2^L) and half the world grid's height fit 16 bits around the
-    // node's centre (content stays inside its footprint). One step per level, so neighbours on
-    // a level dequantize shared border vertices identically, and it depends on the grid
-    // only, so unchanged nodes keep their bytes.
-    let mut quanta: HashMap<u8, f64> = HashMap::new();
-    if quantize {
-        for n in &index.nodes {
-            let width = plan.grid.tile_size * f64::from(1u32 << n.key.level.min(30));
-            let half = (0.5 * width).max(0.5 * (z_range[1] - z_range[0]));
-            let q = 2f64.powf(((half + 1.0) / 32000.0).log2().ceil());
-            quanta.insert(n.key.level, q);
-        }
-    }
-    let skirt = |n: &LodNode, a: usize| if a == 2 { n.skirt } else { 0.0 };
-    // Quantized positions are rounded to the level's step: the box holds them a step wider.
-    let pad = |n: &LodNode| quanta.get(&n.key.level).copied().unwrap_or(0.0);
-    let local = |n: &LodNode| Box3 {
-        lo: std::array::from_fn(|a| n.min[a] - origin[a] - skirt(n, a) - pad(n)),
-        hi: std::array::from_fn(|a| n.max[a] - origin[a] + skirt(n, a) + pad(n)),
-    };
-    // Boxes bottom-up: own content and every child's box.
-    let mut boxes: HashMap<QuadKey, Box3> = HashMap::new();
-    for n in &index.nodes {
-        let mut b = local(n);
-        for c in &n.children {
-            b = b.union(boxes[c]);
-        }
-        boxes.insert(n.key, b);
-    }
-
     if let Some(t) = &mut texture {
         pb.set_message("levelling the images' colours");
         let roots: Vec<&str> = index
@@ -218,7 +180,6 @@ pub fn write_tiles(
             .collect();
         t.estimate_levels(&read_roots(plan, &index)?, &roots.join(" "))?;
     }
-    let texture_digest = texture.as_ref().map(NodeTexturer::digest);
     // The chunk store's tiles: every vertex's class and colour, and the colours of faces no
     // view sees.
     let manifest = Some(tiling::Manifest::load(&plan.manifest_path()).map_err(|e| {
@@ -237,215 +198,31 @@ pub fn write_tiles(
     } else {
         "writing GLB tiles"
     });
-    // A GLB's name carries the digest of its node and frame: an existing file is this
-    // content, complete (written atomically), and published files are never overwritten.
     let _ = std::fs::remove_file(tiles_dir.join("digests.json")); // before names had digests
-    let contributions = border_contributions(plan, &world, &index, origin)?;
+    let contributions = border_contributions(plan, &frame.world, &index, frame.origin)?;
     let shared = level_sums(&index, &contributions);
-    let file_of: HashMap<QuadKey, String> = index
-        .nodes
-        .iter()
-        .map(|n| {
-            let c = boxes[&n.key].centre();
-            let q = quanta.get(&n.key.level);
-            let mut text = format!(
-                "{} {origin:?} {c:?} {z_range:?} {q:?} {}",
-                n.digest,
-                env!("CARGO_PKG_VERSION")
-            );
-            if n.skirt > 0.0 {
-                text += &format!(" skirt {} {:?}", n.skirt, skirt_sides(&by_key, n.key));
-            }
-            if let Some(d) = &texture_digest {
-                text += &format!(" texture {d}");
-            }
-            if opts.draco {
-                text += &format!(" draco {} {}", glb::draco::VERSION, glb::draco::SPEED);
-            }
-            for t in node_trees(&index, n) {
-                text += &format!(" trees {}", t.digest);
-            }
-            // Textured, its neighbours occlude it; untextured, they only share its border
-            // normals.
-            if texture_digest.is_some() {
-                for k in same_level_neighbours(&by_key, n.key) {
-                    text += &format!(" {}", by_key[&k].digest);
-                }
-            }
-            text += &format!(" classes {}", crate::vertex_classes::VERSION);
-            text += &format!(
-                " shared normals {SHARED_NORMALS_VERSION} {}",
-                border_digest(&contributions[&n.key], &shared[&n.key.level])
-            );
-            let h = blake3::hash(text.as_bytes()).to_hex()[..16].to_string();
-            (n.key, format!("{}-{h}.glb", stem(&n.key)))
-        })
-        .collect();
+    let nodes = Nodes {
+        plan,
+        opts,
+        index: &index,
+        by_key: &by_key,
+        frame: &frame,
+        texture: texture.as_ref(),
+        manifest: manifest.as_ref(),
+        shared: &shared,
+    };
+    let file_of = nodes.file_names(&contributions);
     let written: Vec<Result<(u64, Option<Written>)>> = index
         .nodes
         .par_iter()
         .map(|n| {
             let out = tiles_dir.join(&file_of[&n.key]);
-            if let Ok(m) = std::fs::metadata(&out) {
-                pb.inc(1);
-                return Ok((m.len(), None));
-            }
-            let mut m = read_node(plan, n)?;
-            // The skirt's faces go last (texturing keeps the face order).
-            let skirt_faces = if n.skirt > 0.0 {
-                let planes = crate::build_dir::border_planes(plan, &world, n.key);
-                let sides = skirt_sides(&by_key, n.key);
-                let s = crate::skirts::skirt_sides(&m, planes, n.skirt, sides);
-                m.append(&s);
-                s.faces.len()
-            } else {
-                0
+            let r = match std::fs::metadata(&out) {
+                Ok(m) => Ok((m.len(), None)),
+                Err(_) => nodes.write(n, &out).map(|(b, w)| (b, Some(w))),
             };
-            let trees = tallest_trees(plan, &index, n)?;
-            let tex = match &texture {
-                Some(t) => {
-                    // The neighbours' surface near the node hides what it hides. (Not the
-                    // trees: their hulls are coarser than the crowns, and as occluders they
-                    // hid a third of the ground the LiDAR sees from above in the orthophoto
-                    // test, ground PSNR 16.8 dB against 26 dB.)
-                    let occluders = skirt_occluders(plan, &by_key, n)?;
-                    // A parent's footprint holds several tiles: fewer texels per pixel, as its
-                    // geometric error grows with its side. A parent with no geometric error
-                    // (its children's surface, unsimplified) is never refined by a client:
-                    // it keeps its leaves' texels.
-                    let area = (n.max[0] - n.min[0]) * (n.max[1] - n.min[1]);
-                    let scale = if n.key.level == 0 || n.error == 0.0 {
-                        1.0
-                    } else {
-                        (plan.grid.tile_size.powi(2) / area.max(1.0))
-                            .sqrt()
-                            .min(1.0)
-                    };
-                    let raster = match (&manifest, t.bakes_points()) {
-                        (Some(mf), true) => {
-                            let b = [n.min[0], n.min[1], n.max[0], n.max[1]];
-                            let tiles = tiles_in(plan, mf, b);
-                            let stored: u64 = tiles.iter().map(|t| t.count).sum();
-                            let area: f64 = tiles
-                                .iter()
-                                .map(|t| {
-                                    let s = plan.grid.skirt_bounds(t.key);
-                                    (s.max[0] - s.min[0]) * (s.max[1] - s.min[1])
-                                })
-                                .sum();
-                            match t.raster(b, stored, area, scale) {
-                                Some(mut r) => {
-                                    surface_points_in(plan, &tiles, b, |p, c| r.add(p, c))?;
-                                    r.finish()
-                                }
-                                None => None,
-                            }
-                        }
-                        _ => None,
-                    };
-                    t.texture(&m, &occluders, scale, raster)?
-                }
-                None => None,
-            };
-            if tex
-                .as_ref()
-                .is_some_and(|t| t.textured.mesh.faces.len() != m.faces.len())
-            {
-                return Err(Error::Internal(format!(
-                    "node {}: texturing changed the faces (the skirt must stay last)",
-                    stem(&n.key)
-                )));
-            }
-            // Faces no view sees keep the point cloud's colour.
-            let colours = match (&tex, &manifest) {
-                (Some(t), Some(mf)) if t.textured.textured.iter().any(|x| !x) => {
-                    let want: Vec<bool> = t.textured.textured.iter().map(|x| !x).collect();
-                    Some(cloud_colours(plan, mf, &t.textured.mesh.vertices, &want)?)
-                }
-                _ => None,
-            };
-            // Each written vertex's class and colour ([`crate::vertex_classes`]).
-            let written = tex
-                .as_ref()
-                .map_or(&m.vertices, |t| &t.textured.mesh.vertices);
-            let bounds = [n.min[0], n.min[1], n.max[0], n.max[1]];
-            let found = match &manifest {
-                Some(mf) => vertex_classes(plan, mf, n.key, bounds, written)?,
-                None => vec![None; written.len()],
-            };
-            let codes: Vec<u8> = found.iter().map(|c| c.map_or(1, |c| c.class)).collect();
-            let vertex_colours: Vec<[u8; 3]> = found
-                .iter()
-                .zip(&codes)
-                .map(|(f, &c)| f.and_then(|f| f.rgb).unwrap_or_else(|| class_colour(c)))
-                .collect();
-            let has_trees = !trees.faces.is_empty();
-            let features = glb::features::Features::new(&codes, has_trees);
-            let info = glb::VertexInfo {
-                colours: &vertex_colours,
-                features: &features,
-            };
-            let local = |mut m: crate::mesh::Mesh| {
-                for v in &mut m.vertices {
-                    for a in 0..3 {
-                        v[a] -= origin[a];
-                    }
-                }
-                m
-            };
-            let c = boxes[&n.key].centre();
-            let zr = z_range.map(|z| z - origin[2]);
-            let q = quanta.get(&n.key.level).copied();
-            let w = Written {
-                faces: m.faces.len(),
-                faces_textured: tex.as_ref().map_or(0, |t| t.textured_faces),
-                textured: tex.is_some(),
-            };
-            let sh = shared.get(&n.key.level);
-            let trees = Some(local(trees));
-            let tr = trees.as_ref();
-            let bytes = match tex {
-                None => glb::write_glb_shared(
-                    &local(m),
-                    skirt_faces,
-                    c,
-                    zr,
-                    q,
-                    None,
-                    sh,
-                    tr,
-                    Some(&info),
-                ),
-                Some(t) => glb::write_glb_shared(
-                    &local(t.textured.mesh),
-                    skirt_faces,
-                    c,
-                    zr,
-                    q,
-                    Some(&glb::GlbTexture {
-                        uv: &t.textured.uv,
-                        textured: &t.textured.textured,
-                        image: &t.image,
-                        mime: t.mime,
-                        colours: colours.as_deref(),
-                    }),
-                    sh,
-                    tr,
-                    Some(&info),
-                ),
-            }
-            .ok_or_else(|| {
-                Error::Internal(format!("node {}: does not fit 16 bits", stem(&n.key)))
-            })?;
-            let bytes = if opts.draco {
-                glb::draco::compress(&bytes, glb::draco::SPEED)
-                    .map_err(|e| Error::Internal(format!("node {}: Draco: {e}", stem(&n.key))))?
-            } else {
-                bytes
-            };
-            tiling::atomic::write_atomic(&out, &bytes).map_err(|e| Error::io("write", &out, e))?;
             pb.inc(1);
-            Ok((bytes.len() as u64, Some(w)))
+            r
         })
         .collect();
     let mut glb_bytes = 0;
@@ -478,41 +255,360 @@ pub fn write_tiles(
             t.nodes_untextured + t.nodes_textured
         );
     }
-
     let version = {
         let mut h = blake3::Hasher::new();
         // The content names carry every node's digest and the frame.
-        h.update(format!("{} {} {transform:?}", plan.name, plan.crs).as_bytes());
+        h.update(format!("{} {} {:?}", plan.name, plan.crs, frame.transform).as_bytes());
         for n in &index.nodes {
             h.update(file_of[&n.key].as_bytes());
         }
         h.finalize().to_hex()[..16].to_string()
     };
-    let tile = |n: &LodNode| -> Value {
-        fn go(
-            n: &LodNode,
-            by_key: &HashMap<QuadKey, &LodNode>,
-            boxes: &HashMap<QuadKey, Box3>,
-            file_of: &HashMap<QuadKey, String>,
-        ) -> Value {
-            let mut v = json!({
-                "boundingVolume": { "box": boxes[&n.key].to_json() },
-                "geometricError": n.error,
-                "refine": "REPLACE",
-                "content": { "uri": format!("tiles/{}", file_of[&n.key]) },
-            });
-            if !n.children.is_empty() {
-                v["children"] = Value::Array(
-                    n.children
-                        .iter()
-                        .map(|c| go(by_key[c], by_key, boxes, file_of))
-                        .collect(),
-                );
+    let tileset = tileset_json(plan, &frame, &index, &by_key, &file_of, &version)?;
+    write_gltf_index(plan, &frame, &index, &file_of)?;
+    // Last: the switch to the new version, then retention.
+    let publish = crate::publish::publish(&plan.out_dir, &version, &tileset, opts.keep_versions)?;
+    Ok(TilesSummary {
+        tileset: plan.out_dir.join("tileset.json").display().to_string(),
+        glb_files: index.nodes.len(),
+        glb_written,
+        glb_bytes,
+        texture: tex_summary,
+        publish,
+        tileset_version: version,
+        seconds: t.elapsed().as_secs_f64(),
+    })
+}
+
+/// Where the content sits: the output frame, each level's quantization step and each node's
+/// bounding box in the frame.
+struct Frame {
+    /// The frame's origin (working CRS).
+    origin: [f64; 3],
+    /// The frame (east, north, up at the origin) to ECEF, column-major.
+    transform: [f64; 16],
+    /// The world grid's height range (working CRS).
+    z_range: [f64; 2],
+    world: crate::build_dir::WorldGrid,
+    /// Quantization step per level (m); empty unless `[output] quantize`.
+    quanta: HashMap<u8, f64>,
+    /// Each node's box in the frame, holding its children's.
+    boxes: HashMap<QuadKey, Box3>,
+}
+
+impl Frame {
+    fn new(
+        plan: &Plan,
+        index: &LodIndex,
+        meshes: &crate::build_dir::MeshIndex,
+        quantize: bool,
+    ) -> Result<Frame> {
+        // The frame and the height ramp come from the region and its world grid, not from the
+        // content, so a changed tile does not move the frame and rewrite every GLB.
+        let z_range = meshes.z_range;
+        let origin = frame_origin(plan, z_range);
+        let transform = enu_to_ecef(&plan.crs, origin)?;
+        // Quantization step per level: the power of two of metres at which half a level-L
+        // node's footprint (tile size × 2^L) and half the world grid's height fit 16 bits
+        // around the node's centre (content stays inside its footprint). One step per level,
+        // so neighbours on a level dequantize shared border vertices identically, and it
+        // depends on the grid only, so unchanged nodes keep their bytes.
+        let mut quanta: HashMap<u8, f64> = HashMap::new();
+        if quantize {
+            for n in &index.nodes {
+                let width = plan.grid.tile_size * f64::from(1u32 << n.key.level.min(30));
+                let half = (0.5 * width).max(0.5 * (z_range[1] - z_range[0]));
+                let q = 2f64.powf(((half + 1.0) / 32000.0).log2().ceil());
+                quanta.insert(n.key.level, q);
             }
-            v
         }
-        go(n, &by_key, &boxes, &file_of)
-    };
+        // A node's skirt stays within its mesh's extent in x and y, and within its depth of
+        // the mesh in height (up too: under a canopy, inside the surface is above its border).
+        let skirt = |n: &LodNode, a: usize| if a == 2 { n.skirt } else { 0.0 };
+        // Quantized positions are rounded to the level's step: the box holds them a step wider.
+        let pad = |n: &LodNode| quanta.get(&n.key.level).copied().unwrap_or(0.0);
+        let local = |n: &LodNode| Box3 {
+            lo: std::array::from_fn(|a| n.min[a] - origin[a] - skirt(n, a) - pad(n)),
+            hi: std::array::from_fn(|a| n.max[a] - origin[a] + skirt(n, a) + pad(n)),
+        };
+        // Boxes bottom-up: own content and every child's box.
+        let mut boxes: HashMap<QuadKey, Box3> = HashMap::new();
+        for n in &index.nodes {
+            let mut b = local(n);
+            for c in &n.children {
+                b = b.union(boxes[c]);
+            }
+            boxes.insert(n.key, b);
+        }
+        Ok(Frame {
+            origin,
+            transform,
+            z_range,
+            world: meshes.world(),
+            quanta,
+            boxes,
+        })
+    }
+}
+
+/// What writing a node's GLB reads.
+struct Nodes<'a> {
+    plan: &'a Plan,
+    opts: &'a TilesOptions,
+    index: &'a LodIndex,
+    by_key: &'a HashMap<QuadKey, &'a LodNode>,
+    frame: &'a Frame,
+    texture: Option<&'a NodeTexturer>,
+    manifest: Option<&'a tiling::Manifest>,
+    /// Per level, the summed normals of the border vertices its nodes share.
+    shared: &'a HashMap<u8, glb::SharedNormals>,
+}
+
+impl Nodes<'_> {
+    /// Each node's GLB name: its stem and the digest of everything its bytes depend on. An
+    /// existing file is this content, complete (written atomically), and published files are
+    /// never overwritten.
+    fn file_names(
+        &self,
+        contributions: &HashMap<QuadKey, Vec<BorderSum>>,
+    ) -> HashMap<QuadKey, String> {
+        let (origin, z_range) = (self.frame.origin, self.frame.z_range);
+        let texture_digest = self.texture.map(NodeTexturer::digest);
+        self.index
+            .nodes
+            .iter()
+            .map(|n| {
+                let c = self.frame.boxes[&n.key].centre();
+                let q = self.frame.quanta.get(&n.key.level);
+                let mut text = format!(
+                    "{} {origin:?} {c:?} {z_range:?} {q:?} {}",
+                    n.digest,
+                    env!("CARGO_PKG_VERSION")
+                );
+                if n.skirt > 0.0 {
+                    text += &format!(" skirt {} {:?}", n.skirt, skirt_sides(self.by_key, n.key));
+                }
+                if let Some(d) = &texture_digest {
+                    text += &format!(" texture {d}");
+                }
+                if self.opts.draco {
+                    text += &format!(" draco {} {}", glb::draco::VERSION, glb::draco::SPEED);
+                }
+                for t in node_trees(self.index, n) {
+                    text += &format!(" trees {}", t.digest);
+                }
+                // Textured, its neighbours occlude it; untextured, they only share its border
+                // normals.
+                if texture_digest.is_some() {
+                    for k in same_level_neighbours(self.by_key, n.key) {
+                        text += &format!(" {}", self.by_key[&k].digest);
+                    }
+                }
+                text += &format!(" classes {}", crate::vertex_classes::VERSION);
+                text += &format!(
+                    " shared normals {SHARED_NORMALS_VERSION} {}",
+                    border_digest(&contributions[&n.key], &self.shared[&n.key.level])
+                );
+                let h = blake3::hash(text.as_bytes()).to_hex()[..16].to_string();
+                (n.key, format!("{}-{h}.glb", stem(&n.key)))
+            })
+            .collect()
+    }
+
+    /// Writes node `n`'s GLB to `out` (atomically): its mesh, skirt and trees, textured when
+    /// `[texture]` is set, with each vertex's class and colour. Returns its bytes and what it
+    /// holds.
+    fn write(&self, n: &LodNode, out: &Path) -> Result<(u64, Written)> {
+        let (plan, origin) = (self.plan, self.frame.origin);
+        let mut m = read_node(plan, n)?;
+        // The skirt's faces go last (texturing keeps the face order).
+        let skirt_faces = if n.skirt > 0.0 {
+            let planes = crate::build_dir::border_planes(plan, &self.frame.world, n.key);
+            let sides = skirt_sides(self.by_key, n.key);
+            let s = crate::skirts::skirt_sides(&m, planes, n.skirt, sides);
+            m.append(&s);
+            s.faces.len()
+        } else {
+            0
+        };
+        let trees = tallest_trees(plan, self.index, n)?;
+        let tex = match self.texture {
+            Some(t) => self.texture_node(t, n, &m)?,
+            None => None,
+        };
+        if tex
+            .as_ref()
+            .is_some_and(|t| t.textured.mesh.faces.len() != m.faces.len())
+        {
+            return Err(Error::Internal(format!(
+                "node {}: texturing changed the faces (the skirt must stay last)",
+                stem(&n.key)
+            )));
+        }
+        // Faces no view sees keep the point cloud's colour.
+        let colours = match (&tex, self.manifest) {
+            (Some(t), Some(mf)) if t.textured.textured.iter().any(|x| !x) => {
+                let want: Vec<bool> = t.textured.textured.iter().map(|x| !x).collect();
+                Some(cloud_colours(plan, mf, &t.textured.mesh.vertices, &want)?)
+            }
+            _ => None,
+        };
+        // Each written vertex's class and colour ([`crate::vertex_classes`]).
+        let written = tex
+            .as_ref()
+            .map_or(&m.vertices, |t| &t.textured.mesh.vertices);
+        let bounds = [n.min[0], n.min[1], n.max[0], n.max[1]];
+        let found = match self.manifest {
+            Some(mf) => vertex_classes(plan, mf, n.key, bounds, written)?,
+            None => vec![None; written.len()],
+        };
+        let codes: Vec<u8> = found.iter().map(|c| c.map_or(1, |c| c.class)).collect();
+        let vertex_colours: Vec<[u8; 3]> = found
+            .iter()
+            .zip(&codes)
+            .map(|(f, &c)| f.and_then(|f| f.rgb).unwrap_or_else(|| class_colour(c)))
+            .collect();
+        let has_trees = !trees.faces.is_empty();
+        let features = glb::features::Features::new(&codes, has_trees);
+        let info = glb::VertexInfo {
+            colours: &vertex_colours,
+            features: &features,
+        };
+        let local = |mut m: crate::mesh::Mesh| {
+            for v in &mut m.vertices {
+                for a in 0..3 {
+                    v[a] -= origin[a];
+                }
+            }
+            m
+        };
+        let c = self.frame.boxes[&n.key].centre();
+        let zr = self.frame.z_range.map(|z| z - origin[2]);
+        let q = self.frame.quanta.get(&n.key.level).copied();
+        let w = Written {
+            faces: m.faces.len(),
+            faces_textured: tex.as_ref().map_or(0, |t| t.textured_faces),
+            textured: tex.is_some(),
+        };
+        let sh = self.shared.get(&n.key.level);
+        let trees = Some(local(trees));
+        let tr = trees.as_ref();
+        let bytes = match tex {
+            None => {
+                glb::write_glb_shared(&local(m), skirt_faces, c, zr, q, None, sh, tr, Some(&info))
+            }
+            Some(t) => glb::write_glb_shared(
+                &local(t.textured.mesh),
+                skirt_faces,
+                c,
+                zr,
+                q,
+                Some(&glb::GlbTexture {
+                    uv: &t.textured.uv,
+                    textured: &t.textured.textured,
+                    image: &t.image,
+                    mime: t.mime,
+                    colours: colours.as_deref(),
+                }),
+                sh,
+                tr,
+                Some(&info),
+            ),
+        }
+        .ok_or_else(|| Error::Internal(format!("node {}: does not fit 16 bits", stem(&n.key))))?;
+        let bytes = if self.opts.draco {
+            glb::draco::compress(&bytes, glb::draco::SPEED)
+                .map_err(|e| Error::Internal(format!("node {}: Draco: {e}", stem(&n.key))))?
+        } else {
+            bytes
+        };
+        tiling::atomic::write_atomic(out, &bytes).map_err(|e| Error::io("write", out, e))?;
+        Ok((bytes.len() as u64, w))
+    }
+
+    /// Node `n`'s mesh `m` textured by `t` (`None` where no image sees it).
+    fn texture_node(
+        &self,
+        t: &NodeTexturer,
+        n: &LodNode,
+        m: &crate::mesh::Mesh,
+    ) -> Result<Option<crate::texture::nodes::NodeTexture>> {
+        let plan = self.plan;
+        // The neighbours' surface near the node hides what it hides. (Not the trees: their
+        // hulls are coarser than the crowns, and as occluders they hid a third of the ground
+        // the LiDAR sees from above in the orthophoto test, ground PSNR 16.8 dB against 26 dB.)
+        let occluders = skirt_occluders(plan, self.by_key, n)?;
+        // A parent's footprint holds several tiles: fewer texels per pixel, as its geometric
+        // error grows with its side. A parent with no geometric error (its children's
+        // surface, unsimplified) is never refined by a client: it keeps its leaves' texels.
+        let area = (n.max[0] - n.min[0]) * (n.max[1] - n.min[1]);
+        let scale = if n.key.level == 0 || n.error == 0.0 {
+            1.0
+        } else {
+            (plan.grid.tile_size.powi(2) / area.max(1.0))
+                .sqrt()
+                .min(1.0)
+        };
+        let raster = match (self.manifest, t.bakes_points()) {
+            (Some(mf), true) => {
+                let b = [n.min[0], n.min[1], n.max[0], n.max[1]];
+                let tiles = tiles_in(plan, mf, b);
+                let stored: u64 = tiles.iter().map(|t| t.count).sum();
+                let area: f64 = tiles
+                    .iter()
+                    .map(|t| {
+                        let s = plan.grid.skirt_bounds(t.key);
+                        (s.max[0] - s.min[0]) * (s.max[1] - s.min[1])
+                    })
+                    .sum();
+                match t.raster(b, stored, area, scale) {
+                    Some(mut r) => {
+                        surface_points_in(plan, &tiles, b, |p, c| r.add(p, c))?;
+                        r.finish()
+                    }
+                    None => None,
+                }
+            }
+            _ => None,
+        };
+        t.texture(m, &occluders, scale, raster)
+    }
+}
+
+/// `tileset.json`: the LOD tree with each node's box, geometric error and GLB, placed by the
+/// frame's transform.
+fn tileset_json(
+    plan: &Plan,
+    frame: &Frame,
+    index: &LodIndex,
+    by_key: &HashMap<QuadKey, &LodNode>,
+    file_of: &HashMap<QuadKey, String>,
+    version: &str,
+) -> Result<Value> {
+    let boxes = &frame.boxes;
+    fn go(
+        n: &LodNode,
+        by_key: &HashMap<QuadKey, &LodNode>,
+        boxes: &HashMap<QuadKey, Box3>,
+        file_of: &HashMap<QuadKey, String>,
+    ) -> Value {
+        let mut v = json!({
+            "boundingVolume": { "box": boxes[&n.key].to_json() },
+            "geometricError": n.error,
+            "refine": "REPLACE",
+            "content": { "uri": format!("tiles/{}", file_of[&n.key]) },
+        });
+        if !n.children.is_empty() {
+            v["children"] = Value::Array(
+                n.children
+                    .iter()
+                    .map(|c| go(by_key[c], by_key, boxes, file_of))
+                    .collect(),
+            );
+        }
+        v
+    }
+    let tile = |n: &LodNode| go(n, by_key, boxes, file_of);
     let roots: Vec<&LodNode> = index.roots.iter().map(|k| by_key[k]).collect();
     let all = roots
         .iter()
@@ -530,8 +626,9 @@ pub fn write_tiles(
             "children": roots.iter().map(|n| tile(n)).collect::<Vec<_>>(),
         })
     };
+    let transform = frame.transform;
     root["transform"] = json!(transform);
-    let tileset = json!({
+    Ok(json!({
         "asset": {
             "version": "1.1",
             "tilesetVersion": version,
@@ -539,14 +636,23 @@ pub fn write_tiles(
         },
         "extras": {
             "crs": plan.crs,
-            "frame_origin": origin,
+            "frame_origin": frame.origin,
             "origin_lon_lat_height": geodetic([transform[12], transform[13], transform[14]]),
             "region": plan.name,
         },
         "geometricError": all.diagonal().max(top_error * 2.0),
         "root": root,
-    });
-    // Plain glTF index: every GLB with its placement.
+    }))
+}
+
+/// The plain glTF index, `gltf/index.json`: every GLB with its placement.
+fn write_gltf_index(
+    plan: &Plan,
+    frame: &Frame,
+    index: &LodIndex,
+    file_of: &HashMap<QuadKey, String>,
+) -> Result<()> {
+    let origin = frame.origin;
     let gltf_dir = plan.out_dir.join("gltf");
     std::fs::create_dir_all(&gltf_dir).map_err(|e| Error::io("create", &gltf_dir, e))?;
     remove_stale_temporaries(&gltf_dir)?;
@@ -554,7 +660,7 @@ pub fn write_tiles(
         .nodes
         .iter()
         .map(|n| {
-            let c = boxes[&n.key].centre();
+            let c = frame.boxes[&n.key].centre();
             json!({
                 "level": n.key.level,
                 "i": n.key.i,
@@ -573,23 +679,12 @@ pub fn write_tiles(
         "axes": "GLB is Y-up: glTF x = east (CRS x), y = up, z = −north (−CRS y); each GLB's node translation is its centre_local, so loading every GLB of one level at the scene origin rebuilds the city around frame_origin_crs",
         "levels": index.nodes.iter().map(|n| n.key.level).max().unwrap_or(0) + 1,
         "nodes": entries,
-        "tiles": per_tile(&index, &file_of),
+        "tiles": per_tile(index, file_of),
     });
     let p = gltf_dir.join("index.json");
     tiling::atomic::write_if_changed(&p, &serde_json::to_vec_pretty(&gi).expect("json"))
         .map_err(|e| Error::io("write", &p, e))?;
-    // Last: the switch to the new version, then retention.
-    let publish = crate::publish::publish(&plan.out_dir, &version, &tileset, opts.keep_versions)?;
-    Ok(TilesSummary {
-        tileset: plan.out_dir.join("tileset.json").display().to_string(),
-        glb_files: index.nodes.len(),
-        glb_written,
-        glb_bytes,
-        texture: tex_summary,
-        publish,
-        tileset_version: version,
-        seconds: t.elapsed().as_secs_f64(),
-    })
+    Ok(())
 }
 
 /// What writing one GLB did.
