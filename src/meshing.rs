@@ -277,40 +277,14 @@ pub fn mesh_tiles(
     pb: &ProgressBar,
 ) -> Result<MeshSummary> {
     let t = std::time::Instant::now();
-    let store = plan.store_dir();
-    let manifest_path = plan.manifest_path();
-    let manifest = Manifest::load(&manifest_path)
+    let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
     let dir = crate::build_dir::meshes_dir(plan);
     let parts = dir.join("parts");
     std::fs::create_dir_all(&parts).map_err(|e| Error::io("create", &parts, e))?;
-    // A killed run leaves temporaries behind. A shard shares `parts/` with the other shards,
-    // so it sweeps only its own tiles' files.
-    match shard {
-        None => {
-            remove_stale_temporaries(&dir)?;
-            remove_stale_temporaries(&parts)?;
-        }
-        Some(sh) => {
-            tiling::atomic::remove_temporaries_of(&parts, |name| {
-                name.split('.')
-                    .next()
-                    .and_then(|k| k.parse::<TileKey>().ok())
-                    .is_some_and(|k| sh.owns(k))
-            })
-            .map_err(|e| Error::io("clean temporary files in", &parts, e))?;
-        }
-    }
-    let index_path = crate::build_dir::mesh_index_path(plan);
+    clean_temporaries(&dir, &parts, shard)?;
     let old = MeshIndex::read(plan).filter(|i| i.version == MESH_VERSION);
-
     let (world, settings, settings_text, proxy) = solve_settings(&manifest, plan, opts)?;
-    let rule = crate::classes::SurfaceRule::new(
-        &manifest,
-        &plan.classes,
-        opts.settings.k,
-        opts.settings.plane_tolerance,
-    );
     if plan.grid.skirt < 16.0 * world.cell {
         tracing::warn!(
             skirt = plan.grid.skirt,
@@ -324,6 +298,26 @@ pub fn mesh_tiles(
         .stack_size(crate::cloud::las::DECODER_STACK)
         .build()
         .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
+    let pass = Pass {
+        plan,
+        rule: crate::classes::SurfaceRule::new(
+            &manifest,
+            &plan.classes,
+            opts.settings.k,
+            opts.settings.plane_tolerance,
+        ),
+        settings,
+        settings_text,
+        world,
+        proxy,
+        dir,
+        parts,
+    };
+    let mut summary = MeshSummary {
+        dir: pass.dir.display().to_string(),
+        cell_size: world.cell,
+        ..MeshSummary::default()
+    };
 
     // Pass 1: solve.
     let t1 = std::time::Instant::now();
@@ -335,99 +329,24 @@ pub fn mesh_tiles(
     pb.set_length(mine.len() as u64);
     pb.set_position(0);
     pb.set_message("solving tiles");
-    type Solved = Option<(String, bool, SolveSteps)>;
-    let solve_entry = |entry: &&TileEntry| -> Result<Solved> {
-        // The points, not the chunk file: source indices shift when unrelated files come or go.
-        let points = if entry.points.is_empty() {
-            &entry.digest
-        } else {
-            &entry.points
-        };
-        let digest =
-            blake3::hash(format!("{points} {settings_text}").as_bytes()).to_hex()[..32].to_string();
-        let border_path = parts.join(format!("{}.border", entry.key));
-        // A tile without a surface leaves `<key>.empty` holding its digest.
-        let empty_path = parts.join(format!("{}.empty", entry.key));
-        if std::fs::read(&empty_path).is_ok_and(|d| d == digest.as_bytes()) {
-            pb.inc(1);
-            return Ok(None);
-        }
-        let reused = read_border(&border_path)
-            .ok()
-            .filter(|b| b.digest == digest)
-            .is_some()
-            && parts
-                .join(format!("{}.{INTERMEDIATE_EXT}", entry.key))
-                .exists()
-            && proxy.is_none_or(|k| {
-                read_border(&parts.join(format!("{}.{PROXY}.border", entry.key)))
-                    .is_ok_and(|b| b.digest == proxy_digest(&digest, k))
-                    && parts
-                        .join(format!("{}.{PROXY}.{INTERMEDIATE_EXT}", entry.key))
-                        .exists()
-            });
-        let r = if reused {
-            Some((digest, true, SolveSteps::default()))
-        } else {
-            let solved = solve_one(
-                plan,
-                &store.join("tiles").join(&entry.file),
-                &settings,
-                &rule,
-                &world,
-                proxy,
-                &parts,
-                &digest,
-            )?;
-            if solved.is_none() {
-                tiling::atomic::write_atomic(&empty_path, digest.as_bytes())
-                    .map_err(|e| Error::io("write", &empty_path, e))?;
-            } else if empty_path.exists() {
-                std::fs::remove_file(&empty_path)
-                    .map_err(|e| Error::io("remove", &empty_path, e))?;
-            }
-            solved.map(|steps| (digest, false, steps))
-        };
-        pb.inc(1);
-        Ok(r)
-    };
     // `parallel_tiles` tiles at a time, each using the whole pool inside.
     let solved: Vec<Result<Solved>> = pool.install(|| {
         mine.chunks(opts.parallel_tiles)
-            .flat_map(|group| group.par_iter().map(solve_entry).collect::<Vec<_>>())
+            .flat_map(|group| {
+                group
+                    .par_iter()
+                    .map(|e| {
+                        let r = pass.solve(e);
+                        pb.inc(1);
+                        r
+                    })
+                    .collect::<Vec<_>>()
+            })
             .collect()
     });
-    let mut summary = MeshSummary {
-        dir: dir.display().to_string(),
-        cell_size: world.cell,
-        ..MeshSummary::default()
-    };
-    let mut solves: Vec<(&TileEntry, String)> = Vec::new();
-    let mut failed: Vec<(TileKey, Error)> = Vec::new();
-    for (entry, r) in mine.iter().zip(solved) {
-        match r {
-            Ok(Some((digest, reused, steps))) => {
-                if reused {
-                    summary.reused += 1;
-                } else {
-                    summary.meshed += 1;
-                    summary
-                        .tile_seconds
-                        .insert(entry.key.to_string(), steps.total());
-                }
-                summary.steps.add(&steps);
-                solves.push((entry, digest));
-            }
-            Ok(None) => {
-                summary.empty += 1;
-                summary.empty_tiles.push(entry.key.to_string());
-            }
-            // The other tiles are finished first, so a re-run has only the failed ones to do.
-            Err(e) => failed.push((entry.key, e)),
-        }
-    }
+    let (solves, failed) = tally_solves(&mine, solved, &mut summary);
     // Solved tiles' chunks are cold until their points or the settings change.
-    let tiles_dir = store.join("tiles");
+    let tiles_dir = plan.store_dir().join("tiles");
     let saved: Vec<u64> = pool.install(|| {
         solves
             .par_iter()
@@ -442,25 +361,9 @@ pub fn mesh_tiles(
     summary.solve_seconds = t1.elapsed().as_secs_f64();
     summary.failed = failed.iter().map(|(k, _)| k.to_string()).collect();
     if let Some((key, e)) = failed.into_iter().next() {
-        let n = summary.failed.len();
-        let others = match n {
-            1 => String::new(),
-            _ => format!(
-                " and {} other tile(s): {}",
-                n - 1,
-                summary.failed[1..].join(", ")
-            ),
-        };
-        let msg = format!("tile {key} failed{others}; the rest are solved: {e}");
-        summary.error = Some(match e {
-            Error::Input(_) => Error::Input(msg),
-            Error::Resumable(_) => Error::Resumable(msg),
-            Error::Internal(_) => Error::Internal(msg),
-        });
-        summary.seconds = t.elapsed().as_secs_f64();
-        return Ok(summary);
+        summary.error = Some(failure(key, e, &summary.failed));
     }
-    if shard.is_some() {
+    if summary.error.is_some() || shard.is_some() {
         summary.seconds = t.elapsed().as_secs_f64();
         return Ok(summary);
     }
@@ -470,92 +373,27 @@ pub fn mesh_tiles(
     pb.set_length(solves.len() as u64);
     pb.set_position(0);
     pb.set_message("stitching seams");
-    let by_key: std::collections::BTreeMap<TileKey, &String> =
-        solves.iter().map(|(e, d)| (e.key, d)).collect();
-    let min_piece = settings.min_island.max(9);
     if proxy.is_some() {
-        let d = dir.join(PROXY);
+        let d = pass.dir.join(PROXY);
         std::fs::create_dir_all(&d).map_err(|e| Error::io("create", &d, e))?;
         remove_stale_temporaries(&d)?;
     }
-    let proxy_stitch = std::sync::Mutex::new(0.0f64);
-    let stitch_entry = |(entry, solve_digest): &(&TileEntry, String)| -> Result<(MeshEntry, bool)> {
-        let neighbours: Vec<TileKey> = neighbour_keys(entry.key)
-            .filter(|k| by_key.contains_key(k))
-            .collect();
-        let mut text = format!("{MESH_VERSION} {solve_digest}");
-        for k in &neighbours {
-            text.push_str(&format!(" {k}:{}", by_key[k]));
-        }
-        if let Some(k) = proxy {
-            text.push_str(&format!(" proxy {k}"));
-        }
-        let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
-        let file = format!("{}.{INTERMEDIATE_EXT}", entry.key);
-        let path = dir.join(&file);
-        if let Some(prev) = old
-            .as_ref()
-            .and_then(|o| o.tiles.iter().find(|e| e.key == entry.key.to_string()))
-        {
-            let proxy_there = prev
-                .proxy
-                .as_ref()
-                .is_none_or(|(f, _)| dir.join(f).exists());
-            if prev.digest == digest
-                && prev.solve_digest == *solve_digest
-                && path.exists()
-                && proxy_there
-            {
-                pb.inc(1);
-                return Ok((prev.clone(), true));
-            }
-        }
-        let (faces, vertices) = stitch_one(
-            plan,
-            &world,
-            &parts,
-            "",
-            entry.key,
-            &neighbours,
-            min_piece,
-            &path,
-        )?;
-        let proxy = match proxy {
-            None => None,
-            Some(_) => {
-                let t = std::time::Instant::now();
-                let file = format!("{PROXY}/{}.{INTERMEDIATE_EXT}", entry.key);
-                let (faces, _) = stitch_one(
-                    plan,
-                    &world,
-                    &parts,
-                    &format!(".{PROXY}"),
-                    entry.key,
-                    &neighbours,
-                    min_piece,
-                    &dir.join(&file),
-                )?;
-                *proxy_stitch.lock().expect("not poisoned") += t.elapsed().as_secs_f64();
-                Some((file, faces))
-            }
-        };
-        pb.inc(1);
-        Ok((
-            MeshEntry {
-                key: entry.key.to_string(),
-                file,
-                digest,
-                solve_digest: solve_digest.clone(),
-                faces,
-                vertices,
-                points: entry.count as usize,
-                proxy,
-            },
-            false,
-        ))
+    let stitch = Stitch {
+        by_key: solves.iter().map(|(e, d)| (e.key, d)).collect(),
+        old,
+        min_piece: pass.settings.min_island.max(9),
+        proxy_seconds: std::sync::Mutex::new(0.0f64),
     };
-    let stitched: Vec<Result<(MeshEntry, bool)>> =
-        pool.install(|| solves.par_iter().map(stitch_entry).collect());
+    let stitched: Vec<Result<(MeshEntry, bool)>> = pool.install(|| {
+        solves
+            .par_iter()
+            .map(|(entry, digest)| {
+                let r = pass.stitch(&stitch, entry, digest);
+                pb.inc(1);
+                r
+            })
+            .collect()
+    });
     let mut tiles = Vec::with_capacity(stitched.len());
     for r in stitched {
         let (e, reused) = r?;
@@ -568,36 +406,9 @@ pub fn mesh_tiles(
     summary.stitch_seconds = t2.elapsed().as_secs_f64();
     summary.proxy_seconds = [
         summary.steps.proxy,
-        proxy_stitch.into_inner().expect("not poisoned"),
+        stitch.proxy_seconds.into_inner().expect("not poisoned"),
     ];
-    let index = MeshIndex {
-        version: MESH_VERSION,
-        cell_size: world.cell,
-        anchor: world.anchor,
-        z_range: world.z,
-        settings: blake3::hash(settings_text.as_bytes()).to_hex()[..32].to_string(),
-        tiles,
-    };
-    let bytes = serde_json::to_vec_pretty(&index).expect("json");
-    tiling::atomic::write_if_changed(&index_path, &bytes)
-        .map_err(|e| Error::io("write", &index_path, e))
-        .map(|_| ())?;
-    // Meshes of tiles no longer in the index, and plain `.ply` files of older versions.
-    let keep: std::collections::HashSet<String> =
-        index.tiles.iter().map(|e| e.file.clone()).collect();
-    crate::build_dir::remove_stale(&dir, INTERMEDIATE_EXT, &keep)?;
-    crate::build_dir::remove_stale(&dir, "ply", &keep)?;
-    let proxy_dir = dir.join(PROXY);
-    if proxy_dir.exists() {
-        let keep: std::collections::HashSet<String> = index
-            .tiles
-            .iter()
-            .filter_map(|e| e.proxy.as_ref())
-            .filter_map(|(f, _)| f.strip_prefix(&format!("{PROXY}/")).map(str::to_string))
-            .collect();
-        crate::build_dir::remove_stale(&proxy_dir, INTERMEDIATE_EXT, &keep)?;
-    }
-    crate::build_dir::remove_stale(&parts, "ply", &keep)?;
+    pass.write_index(tiles)?;
     if summary.empty > 0 {
         tracing::warn!(
             tiles = summary.empty,
@@ -606,6 +417,272 @@ pub fn mesh_tiles(
     }
     summary.seconds = t.elapsed().as_secs_f64();
     Ok(summary)
+}
+
+/// A solve's outcome: `None` for a tile without a surface, else its digest, whether it was
+/// reused, and the time of its steps.
+type Solved = Option<(String, bool, SolveSteps)>;
+
+/// Removes the temporaries a killed run left. A shard shares `parts/` with the other shards,
+/// so it sweeps only its own tiles' files.
+fn clean_temporaries(dir: &Path, parts: &Path, shard: Option<Shard>) -> Result<()> {
+    match shard {
+        None => {
+            remove_stale_temporaries(dir)?;
+            remove_stale_temporaries(parts)
+        }
+        Some(sh) => tiling::atomic::remove_temporaries_of(parts, |name| {
+            name.split('.')
+                .next()
+                .and_then(|k| k.parse::<TileKey>().ok())
+                .is_some_and(|k| sh.owns(k))
+        })
+        .map(|_| ())
+        .map_err(|e| Error::io("clean temporary files in", parts, e)),
+    }
+}
+
+/// Tiles whose solve failed, with the error.
+type Failed = Vec<(TileKey, Error)>;
+
+/// The solves counted into `summary`: the tiles with a surface and their digests, and the
+/// tiles that failed (the others are finished first, so a re-run has only those to do).
+fn tally_solves<'a>(
+    mine: &[&'a TileEntry],
+    solved: Vec<Result<Solved>>,
+    summary: &mut MeshSummary,
+) -> (Vec<(&'a TileEntry, String)>, Failed) {
+    let mut solves = Vec::new();
+    let mut failed = Vec::new();
+    for (entry, r) in mine.iter().zip(solved) {
+        match r {
+            Ok(Some((digest, reused, steps))) => {
+                if reused {
+                    summary.reused += 1;
+                } else {
+                    summary.meshed += 1;
+                    summary
+                        .tile_seconds
+                        .insert(entry.key.to_string(), steps.total());
+                }
+                summary.steps.add(&steps);
+                solves.push((*entry, digest));
+            }
+            Ok(None) => {
+                summary.empty += 1;
+                summary.empty_tiles.push(entry.key.to_string());
+            }
+            Err(e) => failed.push((entry.key, e)),
+        }
+    }
+    (solves, failed)
+}
+
+/// The error of a solve pass in which tile `key` failed with `e` (and `all` failed in all),
+/// of `e`'s kind.
+fn failure(key: TileKey, e: Error, all: &[String]) -> Error {
+    let others = match all.len() {
+        0 | 1 => String::new(),
+        n => format!(" and {} other tile(s): {}", n - 1, all[1..].join(", ")),
+    };
+    let msg = format!("tile {key} failed{others}; the rest are solved: {e}");
+    match e {
+        Error::Input(_) => Error::Input(msg),
+        Error::Resumable(_) => Error::Resumable(msg),
+        Error::Internal(_) => Error::Internal(msg),
+    }
+}
+
+/// What both passes read.
+struct Pass<'a> {
+    plan: &'a Plan,
+    rule: crate::classes::SurfaceRule,
+    settings: Settings,
+    /// The settings as text (part of every solve's digest).
+    settings_text: String,
+    world: WorldGrid,
+    /// With `[lod] method = "extract"`: the proxies' grid, `2^k` times coarser.
+    proxy: Option<u32>,
+    /// `meshes/`.
+    dir: std::path::PathBuf,
+    /// `meshes/parts/`.
+    parts: std::path::PathBuf,
+}
+
+/// What the stitch pass shares between tiles.
+struct Stitch<'a> {
+    /// Each solved tile's solve digest.
+    by_key: std::collections::BTreeMap<TileKey, &'a String>,
+    /// The last build's index, for reuse.
+    old: Option<MeshIndex>,
+    /// Pieces with fewer faces are dropped.
+    min_piece: usize,
+    /// Time spent stitching proxies (s, summed over threads).
+    proxy_seconds: std::sync::Mutex<f64>,
+}
+
+impl Pass<'_> {
+    /// Solves one tile, or reuses its parts when its points and the settings are unchanged.
+    fn solve(&self, entry: &TileEntry) -> Result<Solved> {
+        let parts = &self.parts;
+        // The points, not the chunk file: source indices shift when unrelated files come or go.
+        let points = if entry.points.is_empty() {
+            &entry.digest
+        } else {
+            &entry.points
+        };
+        let digest = blake3::hash(format!("{points} {}", self.settings_text).as_bytes()).to_hex()
+            [..32]
+            .to_string();
+        let border_path = parts.join(format!("{}.border", entry.key));
+        // A tile without a surface leaves `<key>.empty` holding its digest.
+        let empty_path = parts.join(format!("{}.empty", entry.key));
+        if std::fs::read(&empty_path).is_ok_and(|d| d == digest.as_bytes()) {
+            return Ok(None);
+        }
+        let reused = read_border(&border_path)
+            .ok()
+            .filter(|b| b.digest == digest)
+            .is_some()
+            && parts
+                .join(format!("{}.{INTERMEDIATE_EXT}", entry.key))
+                .exists()
+            && self.proxy.is_none_or(|k| {
+                read_border(&parts.join(format!("{}.{PROXY}.border", entry.key)))
+                    .is_ok_and(|b| b.digest == proxy_digest(&digest, k))
+                    && parts
+                        .join(format!("{}.{PROXY}.{INTERMEDIATE_EXT}", entry.key))
+                        .exists()
+            });
+        if reused {
+            return Ok(Some((digest, true, SolveSteps::default())));
+        }
+        let solved = solve_one(
+            self.plan,
+            &self.plan.store_dir().join("tiles").join(&entry.file),
+            &self.settings,
+            &self.rule,
+            &self.world,
+            self.proxy,
+            parts,
+            &digest,
+        )?;
+        if solved.is_none() {
+            tiling::atomic::write_atomic(&empty_path, digest.as_bytes())
+                .map_err(|e| Error::io("write", &empty_path, e))?;
+        } else if empty_path.exists() {
+            std::fs::remove_file(&empty_path).map_err(|e| Error::io("remove", &empty_path, e))?;
+        }
+        Ok(solved.map(|steps| (digest, false, steps)))
+    }
+
+    /// Stitches one solved tile with its neighbours (and its proxy), or reuses the last
+    /// build's mesh when the solves it reads are unchanged; whether it was reused.
+    fn stitch(
+        &self,
+        s: &Stitch,
+        entry: &TileEntry,
+        solve_digest: &String,
+    ) -> Result<(MeshEntry, bool)> {
+        let dir = &self.dir;
+        let neighbours: Vec<TileKey> = neighbour_keys(entry.key)
+            .filter(|k| s.by_key.contains_key(k))
+            .collect();
+        let mut text = format!("{MESH_VERSION} {solve_digest}");
+        for k in &neighbours {
+            text.push_str(&format!(" {k}:{}", s.by_key[k]));
+        }
+        if let Some(k) = self.proxy {
+            text.push_str(&format!(" proxy {k}"));
+        }
+        let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+        let file = format!("{}.{INTERMEDIATE_EXT}", entry.key);
+        let path = dir.join(&file);
+        if let Some(prev) = s
+            .old
+            .as_ref()
+            .and_then(|o| o.tiles.iter().find(|e| e.key == entry.key.to_string()))
+        {
+            let proxy_there = prev
+                .proxy
+                .as_ref()
+                .is_none_or(|(f, _)| dir.join(f).exists());
+            if prev.digest == digest
+                && prev.solve_digest == *solve_digest
+                && path.exists()
+                && proxy_there
+            {
+                return Ok((prev.clone(), true));
+            }
+        }
+        let stitch = |part: &str, out: &Path| {
+            stitch_one(
+                self.plan,
+                &self.world,
+                &self.parts,
+                part,
+                entry.key,
+                &neighbours,
+                s.min_piece,
+                out,
+            )
+        };
+        let (faces, vertices) = stitch("", &path)?;
+        let proxy = match self.proxy {
+            None => None,
+            Some(_) => {
+                let t = std::time::Instant::now();
+                let file = format!("{PROXY}/{}.{INTERMEDIATE_EXT}", entry.key);
+                let (faces, _) = stitch(&format!(".{PROXY}"), &dir.join(&file))?;
+                *s.proxy_seconds.lock().expect("not poisoned") += t.elapsed().as_secs_f64();
+                Some((file, faces))
+            }
+        };
+        let mesh = MeshEntry {
+            key: entry.key.to_string(),
+            file,
+            digest,
+            solve_digest: solve_digest.clone(),
+            faces,
+            vertices,
+            points: entry.count as usize,
+            proxy,
+        };
+        Ok((mesh, false))
+    }
+
+    /// Writes `meshes/index.json` (when it changed) and removes the meshes of tiles no longer
+    /// in it, and plain `.ply` files of older versions.
+    fn write_index(&self, tiles: Vec<MeshEntry>) -> Result<()> {
+        let dir = &self.dir;
+        let index = MeshIndex {
+            version: MESH_VERSION,
+            cell_size: self.world.cell,
+            anchor: self.world.anchor,
+            z_range: self.world.z,
+            settings: blake3::hash(self.settings_text.as_bytes()).to_hex()[..32].to_string(),
+            tiles,
+        };
+        let index_path = crate::build_dir::mesh_index_path(self.plan);
+        let bytes = serde_json::to_vec_pretty(&index).expect("json");
+        tiling::atomic::write_if_changed(&index_path, &bytes)
+            .map_err(|e| Error::io("write", &index_path, e))?;
+        let keep: std::collections::HashSet<String> =
+            index.tiles.iter().map(|e| e.file.clone()).collect();
+        crate::build_dir::remove_stale(dir, INTERMEDIATE_EXT, &keep)?;
+        crate::build_dir::remove_stale(dir, "ply", &keep)?;
+        let proxy_dir = dir.join(PROXY);
+        if proxy_dir.exists() {
+            let keep: std::collections::HashSet<String> = index
+                .tiles
+                .iter()
+                .filter_map(|e| e.proxy.as_ref())
+                .filter_map(|(f, _)| f.strip_prefix(&format!("{PROXY}/")).map(str::to_string))
+                .collect();
+            crate::build_dir::remove_stale(&proxy_dir, INTERMEDIATE_EXT, &keep)?;
+        }
+        crate::build_dir::remove_stale(&self.parts, "ply", &keep)
+    }
 }
 
 /// The world grid and the settings every tile is solved with, and their text (part of each
