@@ -289,6 +289,23 @@ pub fn owner(
         .min()
 }
 
+impl Report {
+    /// The report as `citytile eval --mesh --cloud` prints it.
+    pub fn render_text(&self) -> String {
+        let r = self;
+        format!(
+            "{} points, {} faces, {} vertices\n\
+             cloud→mesh: mean {:.4} σ {:.4} median {:.4} p95 {:.4} max {:.4} RMSE {:.4} m\n\
+             mesh→cloud ({} samples): mean {:.4} σ {:.4} median {:.4} p95 {:.4} max {:.4} RMSE {:.4} m\n\
+             {} boundary edges, {} holes, {} non-manifold edges, {} components ({:.2} s)\n",
+            r.points, r.faces, r.vertices,
+            r.c2m.mean, r.c2m.std, r.c2m.median, r.c2m.p95, r.c2m.max, r.c2m.rmse,
+            r.samples, r.m2c.mean, r.m2c.std, r.m2c.median, r.m2c.p95, r.m2c.max, r.m2c.rmse,
+            r.boundary_edges, r.holes, r.non_manifold_edges, r.components, r.seconds
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -394,110 +394,9 @@ fn run(cli: &Cli) -> Result<(), Error> {
         .build_global()
         .map_err(|e| Error::Internal(format!("thread pool: {e}")))?;
     match &cli.command {
-        Command::Plan { region } => {
-            let region = citytile::config::load(region)?;
-            let plan = Plan::prepare(&region)?;
-            let forecast = citytile::build::forecast(&region, &plan)?;
-            if g.json {
-                let mut v = serde_json::to_value(plan.report()).expect("json");
-                v["rebuild"] = serde_json::to_value(&forecast).expect("json");
-                println!("{}", serde_json::to_string_pretty(&v).expect("json"));
-            } else {
-                print!("{}", plan.render_text());
-                println!(
-                    "rebuild  ingest {}; {} tile(s) to solve, {} to stitch only, {} reused",
-                    forecast.ingest, forecast.solve, forecast.stitch, forecast.reuse
-                );
-                for s in &forecast.changed_sources {
-                    println!("         changed: {s}");
-                }
-                let redo: Vec<_> = forecast.tiles.iter().filter(|t| t.redo != "none").collect();
-                for t in redo.iter().take(20) {
-                    println!("         {} {}: {}", t.redo, t.key, t.why);
-                }
-                if redo.len() > 20 {
-                    println!(
-                        "         … and {} more (--json lists every tile)",
-                        redo.len() - 20
-                    );
-                }
-            }
-        }
+        Command::Plan { region } => plan(g, region)?,
         Command::Reconstruct(a) => reconstruct(g, a)?,
-        Command::Texture(a) => {
-            if !(a.smooth >= 0.0 && a.smooth.is_finite()) {
-                return Err(Error::Input(format!(
-                    "--smooth {}: give a weight ≥ 0",
-                    a.smooth
-                )));
-            }
-            if !(64..=16384).contains(&a.max_atlas) {
-                return Err(Error::Input(format!(
-                    "--max-atlas {}: give a side from 64 to 16384 texels",
-                    a.max_atlas
-                )));
-            }
-            use citytile::texture::similarity::Similarity;
-            let similarity = match (&a.similarity[..], &a.control_points) {
-                ([], None) => None,
-                (v, None) if v.len() == 8 => Some(
-                    Similarity::from_values(v)
-                        .map_err(|e| Error::Input(format!("--similarity: {e}")))?,
-                ),
-                ([], Some(f)) => {
-                    let (m, w) = citytile::texture::similarity::read_control_points(f)?;
-                    Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(f, e))?)
-                }
-                _ => {
-                    return Err(Error::Input(
-                        "--similarity takes eight numbers: S,QW,QX,QY,QZ,TX,TY,TZ".into(),
-                    ))
-                }
-            };
-            use citytile::texture::pipeline::CameraSource;
-            let cameras = match (&a.model, &a.cameras) {
-                (Some(m), _) => Some(CameraSource::Colmap(m.clone())),
-                (None, Some(f)) => Some(CameraSource::File(f.clone())),
-                (None, None) => None,
-            };
-            if cameras.is_some() && a.images.is_none() {
-                return Err(Error::Input(
-                    "--images: give the folder the cameras' image names are relative to".into(),
-                ));
-            }
-            let job = citytile::texture_command::TextureJob {
-                mesh: a.mesh.clone(),
-                cameras,
-                images: a.images.clone().unwrap_or_default(),
-                orthophotos: a.orthophoto.clone(),
-                out: a.out.clone(),
-                views: a.views,
-                smooth: a.smooth,
-                level: !a.no_levelling,
-                max_atlas: a.max_atlas,
-                similarity,
-                cloud: a.cloud.clone(),
-            };
-            let r = citytile::texture_command::texture_mesh(&job)?;
-            if g.json {
-                let v = serde_json::json!({"command": "texture", "out": a.out, "summary": r});
-                println!("{}", serde_json::to_string_pretty(&v).expect("json"));
-            } else if !g.quiet {
-                println!(
-                    "{} of {} faces textured from {} views, atlas {}×{} (scale {:.2}), {} bytes \
-                     in {:.2} s → {}",
-                    r.textured_faces,
-                    r.faces,
-                    r.views.len(),
-                    r.atlas[0],
-                    r.atlas[1],
-                    r.atlas_scale,
-                    r.bytes,
-                    r.seconds,
-                    a.out.display()
-                );
-            }
-        }
+        Command::Texture(a) => texture(g, a)?,
         Command::Compare {
             region,
             algorithms,
@@ -513,28 +412,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
             mesh: Some(mesh),
             cloud: Some(cloud),
             ..
-        } => {
-            let m = citytile::mesh_file::read_mesh_file(mesh)?;
-            let c = citytile::cloud::read_cloud(cloud)?;
-            if c.points.is_empty() {
-                return Err(Error::input(cloud, "the cloud has no points"));
-            }
-            let r = citytile::eval::evaluate(&m, &c.points);
-            if g.json {
-                println!("{}", serde_json::to_string_pretty(&r).expect("json"));
-            } else if !g.quiet {
-                println!(
-                    "{} points, {} faces, {} vertices\n\
-                     cloud→mesh: mean {:.4} σ {:.4} median {:.4} p95 {:.4} max {:.4} RMSE {:.4} m\n\
-                     mesh→cloud ({} samples): mean {:.4} σ {:.4} median {:.4} p95 {:.4} max {:.4} RMSE {:.4} m\n\
-                     {} boundary edges, {} holes, {} non-manifold edges, {} components ({:.2} s)",
-                    r.points, r.faces, r.vertices,
-                    r.c2m.mean, r.c2m.std, r.c2m.median, r.c2m.p95, r.c2m.max, r.c2m.rmse,
-                    r.samples, r.m2c.mean, r.m2c.std, r.m2c.median, r.m2c.p95, r.m2c.max, r.m2c.rmse,
-                    r.boundary_edges, r.holes, r.non_manifold_edges, r.components, r.seconds
-                );
-            }
-        }
+        } => eval_files(g, mesh, cloud)?,
         Command::Eval { .. } => {
             return Err(Error::Input(
                 "eval needs a region file, or both --mesh and --cloud".into(),
@@ -545,29 +423,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
             port,
             bind,
             cesium,
-        } => {
-            let cesium = citytile::serve::find_cesium(cesium.as_deref());
-            if cesium.is_none() {
-                tracing::warn!("CesiumJS not found: the viewer page will say how to install it");
-            }
-            let running = citytile::serve::start(&citytile::serve::ServeOptions {
-                dir: dir.clone(),
-                bind: bind.clone(),
-                port: *port,
-                cesium,
-            })?;
-            if g.json {
-                println!("{}", serde_json::json!({ "url": running.url, "dir": dir }));
-            } else {
-                println!("serving {} at {}", dir.display(), running.url);
-                println!("tileset: {}tileset.json (Ctrl-C stops)", running.url);
-            }
-            use std::io::Write;
-            let _ = std::io::stdout().flush();
-            loop {
-                std::thread::park();
-            }
-        }
+        } => serve(g, dir, *port, bind, cesium.as_deref())?,
         Command::Ingest { region, opts } => {
             let region = citytile::config::load(region)?;
             let plan = Plan::prepare(&region)?;
@@ -578,7 +434,7 @@ fn run(cli: &Cli) -> Result<(), Error> {
                 let v = serde_json::json!({ "command": "ingest", "ingest": summary });
                 println!("{}", serde_json::to_string_pretty(&v).expect("json"));
             } else if !g.quiet {
-                print_ingest(&summary);
+                print!("{}", summary.render_text());
             }
         }
         Command::Build {
@@ -597,6 +453,135 @@ fn run(cli: &Cli) -> Result<(), Error> {
         Command::Assemble { region, opts } => build(g, region, Mode::Assemble, opts)?,
     }
     Ok(())
+}
+
+/// `plan`: the region's plan and what a build would redo.
+fn plan(g: &Global, region: &std::path::Path) -> Result<(), Error> {
+    let region = citytile::config::load(region)?;
+    let plan = Plan::prepare(&region)?;
+    let forecast = citytile::build::forecast(&region, &plan)?;
+    if g.json {
+        let mut v = serde_json::to_value(plan.report()).expect("json");
+        v["rebuild"] = serde_json::to_value(&forecast).expect("json");
+        println!("{}", serde_json::to_string_pretty(&v).expect("json"));
+    } else {
+        print!("{}{}", plan.render_text(), forecast.render_text());
+    }
+    Ok(())
+}
+
+/// `texture`: the flags checked, one mesh textured into a GLB.
+fn texture(g: &Global, a: &TextureArgs) -> Result<(), Error> {
+    {
+        if !(a.smooth >= 0.0 && a.smooth.is_finite()) {
+            return Err(Error::Input(format!(
+                "--smooth {}: give a weight ≥ 0",
+                a.smooth
+            )));
+        }
+        if !(64..=16384).contains(&a.max_atlas) {
+            return Err(Error::Input(format!(
+                "--max-atlas {}: give a side from 64 to 16384 texels",
+                a.max_atlas
+            )));
+        }
+        use citytile::texture::similarity::Similarity;
+        let similarity = match (&a.similarity[..], &a.control_points) {
+            ([], None) => None,
+            (v, None) if v.len() == 8 => Some(
+                Similarity::from_values(v)
+                    .map_err(|e| Error::Input(format!("--similarity: {e}")))?,
+            ),
+            ([], Some(f)) => {
+                let (m, w) = citytile::texture::similarity::read_control_points(f)?;
+                Some(Similarity::from_control_points(&m, &w).map_err(|e| Error::input(f, e))?)
+            }
+            _ => {
+                return Err(Error::Input(
+                    "--similarity takes eight numbers: S,QW,QX,QY,QZ,TX,TY,TZ".into(),
+                ))
+            }
+        };
+        use citytile::texture::pipeline::CameraSource;
+        let cameras = match (&a.model, &a.cameras) {
+            (Some(m), _) => Some(CameraSource::Colmap(m.clone())),
+            (None, Some(f)) => Some(CameraSource::File(f.clone())),
+            (None, None) => None,
+        };
+        if cameras.is_some() && a.images.is_none() {
+            return Err(Error::Input(
+                "--images: give the folder the cameras' image names are relative to".into(),
+            ));
+        }
+        let job = citytile::texture_command::TextureJob {
+            mesh: a.mesh.clone(),
+            cameras,
+            images: a.images.clone().unwrap_or_default(),
+            orthophotos: a.orthophoto.clone(),
+            out: a.out.clone(),
+            views: a.views,
+            smooth: a.smooth,
+            level: !a.no_levelling,
+            max_atlas: a.max_atlas,
+            similarity,
+            cloud: a.cloud.clone(),
+        };
+        let r = citytile::texture_command::texture_mesh(&job)?;
+        if g.json {
+            let v = serde_json::json!({"command": "texture", "out": a.out, "summary": r});
+            println!("{}", serde_json::to_string_pretty(&v).expect("json"));
+        } else if !g.quiet {
+            print!("{}", r.render_text(&a.out));
+        }
+    }
+    Ok(())
+}
+
+/// `eval --mesh --cloud`: distances both ways, holes and manifoldness.
+fn eval_files(g: &Global, mesh: &std::path::Path, cloud: &std::path::Path) -> Result<(), Error> {
+    let m = citytile::mesh_file::read_mesh_file(mesh)?;
+    let c = citytile::cloud::read_cloud(cloud)?;
+    if c.points.is_empty() {
+        return Err(Error::input(cloud, "the cloud has no points"));
+    }
+    let r = citytile::eval::evaluate(&m, &c.points);
+    if g.json {
+        println!("{}", serde_json::to_string_pretty(&r).expect("json"));
+    } else if !g.quiet {
+        print!("{}", r.render_text());
+    }
+    Ok(())
+}
+
+/// `serve`: the build folder over HTTP with the CesiumJS viewer, until stopped.
+fn serve(
+    g: &Global,
+    dir: &std::path::Path,
+    port: u16,
+    bind: &str,
+    cesium: Option<&std::path::Path>,
+) -> Result<(), Error> {
+    let cesium = citytile::serve::find_cesium(cesium);
+    if cesium.is_none() {
+        tracing::warn!("CesiumJS not found: the viewer page will say how to install it");
+    }
+    let running = citytile::serve::start(&citytile::serve::ServeOptions {
+        dir: dir.to_path_buf(),
+        bind: bind.to_string(),
+        port,
+        cesium,
+    })?;
+    if g.json {
+        println!("{}", serde_json::json!({ "url": running.url, "dir": dir }));
+    } else {
+        println!("serving {} at {}", dir.display(), running.url);
+        println!("tileset: {}tileset.json (Ctrl-C stops)", running.url);
+    }
+    use std::io::Write;
+    let _ = std::io::stdout().flush();
+    loop {
+        std::thread::park();
+    }
 }
 
 /// `build` (whole, one shard, or assemble): runs it, prints the summary, returns its error.
@@ -618,43 +603,7 @@ fn build(g: &Global, region: &std::path::Path, mode: Mode, opts: &IngestArgs) ->
             println!("{}", serde_json::to_string_pretty(&report).expect("json"));
         }
     } else if !g.quiet {
-        if let Some(s) = &report.ingest {
-            print_ingest(s);
-        }
-        if let Some(m) = &report.mesh {
-            println!(
-                "meshed {} tile(s), reused {}, stitched {}, {} empty: {} faces at {} m cells in {:.2} s → {}",
-                m.meshed, m.reused, m.stitched, m.empty, m.faces, m.cell_size, m.seconds, m.dir
-            );
-        }
-        if let Some(l) = &report.lod {
-            println!(
-                "leaves: {} stitched faces published as {} ({:.1}× fewer), {} simplified now, largest deviation {:.3} m",
-                l.leaf_faces[0],
-                l.leaf_faces[1],
-                l.leaf_faces[0] as f64 / l.leaf_faces[1].max(1) as f64,
-                l.leaves_built,
-                l.leaf_error
-            );
-            println!(
-                "LOD: {} level(s) above the tiles, {} node(s) built, {} reused, {}–{} triangles per node, root error {:.3} m, {:.2} s",
-                l.levels, l.built, l.reused, l.triangles[0], l.triangles[1], l.root_error, l.seconds
-            );
-        }
-        if let Some(t) = &report.tiles {
-            println!(
-                "3D Tiles: {} ({} GLB files, {} written, {}) in {:.2} s; published version {} ({} kept, {} GLBs pruned)",
-                t.tileset,
-                t.glb_files,
-                t.glb_written,
-                bytesize::ByteSize(t.glb_bytes),
-                t.seconds,
-                t.publish.version,
-                t.publish.retained,
-                t.publish.pruned_glbs
-            );
-        }
-        print_stage_times(&report);
+        print!("{}", report.render_text());
     }
     result
 }
@@ -702,134 +651,10 @@ fn eval_region(g: &Global, region: &std::path::Path, stitched: bool) -> Result<(
         println!("{}", serde_json::to_string_pretty(&r).expect("json"));
         return Ok(());
     }
-    if g.quiet {
-        return Ok(());
+    if !g.quiet {
+        print!("{}", r.render_text(&plan.out_dir.join("eval.json")));
     }
-    println!(
-        "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
-        "tile", "points", "faces", "c2m μ", "c2m σ", "c2m p95", "m2c μ", "holes", "n-m"
-    );
-    for t in &r.tiles {
-        let x = &t.report;
-        println!(
-            "{:<16} {:>9} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>6} {:>5}",
-            t.key,
-            x.points,
-            x.faces,
-            x.c2m.mean,
-            x.c2m.std,
-            x.c2m.p95,
-            x.m2c.mean,
-            x.holes,
-            x.non_manifold_edges
-        );
-    }
-    let c = &r.city;
-    println!(
-        "{:<16} {:>9} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>6} {:>5}",
-        "city",
-        c.points,
-        c.faces,
-        c.c2m.mean,
-        c.c2m.std,
-        c.c2m.p95,
-        c.m2c.mean,
-        c.holes,
-        c.non_manifold_edges
-    );
-    for role in &c.roles {
-        println!(
-            "  role {:<10} {:>9} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
-            role.role, role.points, role.c2m.mean, role.c2m.std, role.c2m.median, role.c2m.p95
-        );
-    }
-    // Per layer: surface classes against the surface, vegetation against surface and trees.
-    let layers = [
-        ("surface", Some(&c.surface_c2m), c.layer_points[0]),
-        ("vegetation", c.vegetation_c2m.as_ref(), c.layer_points[1]),
-    ];
-    for (layer, s, n) in layers {
-        if let Some(s) = s.filter(|_| n > 0) {
-            println!(
-                "  layer {layer:<10} {n:>8} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
-                s.mean, s.std, s.median, s.p95
-            );
-        }
-    }
-    if c.dropped_class_points > 0 {
-        println!(
-            "  {} points dropped by class (not scored)",
-            c.dropped_class_points
-        );
-    }
-    println!(
-        "{} tile(s) in {:.1} s → {}",
-        r.tiles.len(),
-        r.seconds,
-        plan.out_dir.join("eval.json").display()
-    );
     Ok(())
-}
-
-/// One line: wall time per stage, the solve pass by step, and the slowest stage.
-fn print_stage_times(r: &citytile::build::BuildReport) {
-    let mut stages: Vec<(&str, f64)> = Vec::new();
-    if let Some(s) = &r.ingest {
-        stages.push(("ingest", s.seconds));
-    }
-    if let Some(m) = &r.mesh {
-        stages.push(("solve", m.solve_seconds));
-        stages.push(("stitch", m.stitch_seconds));
-    }
-    if let Some(q) = &r.quality {
-        stages.push(("quality", q.seconds));
-    }
-    if let Some(l) = &r.lod {
-        stages.push(("LOD", l.seconds));
-    }
-    if let Some(t) = &r.tiles {
-        stages.push(("3D Tiles", t.seconds));
-    }
-    let Some(&(slowest, _)) = stages.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
-        return;
-    };
-    let list: Vec<String> = stages
-        .iter()
-        .map(|(n, s)| format!("{n} {s:.1} s"))
-        .collect();
-    println!(
-        "time: {}; total {:.1} s; slowest: {slowest}",
-        list.join(" · "),
-        r.seconds
-    );
-    if let Some(m) = r.mesh.as_ref().filter(|m| m.meshed > 0) {
-        let s = &m.steps;
-        println!(
-            "solve pass, CPU-s over {} tile(s): read {:.1}, normals {:.1}, octree {:.1}, solve {:.1}, extract {:.1}, trim {:.1}, write {:.1}",
-            m.meshed, s.read, s.normals, s.octree, s.solve, s.extract, s.trim, s.write
-        );
-    }
-}
-
-fn print_ingest(summary: &citytile::ingest::IngestSummary) {
-    println!(
-        "ingested {} points from {} source(s) into {} tile(s) ({} stored with skirts) in {:.2} s ({:.0} points/s)",
-        summary.points_read,
-        summary.sources,
-        summary.tiles,
-        summary.points_stored,
-        summary.seconds,
-        summary.points_per_second
-    );
-    println!(
-        "dropped: {} outside the region, {} invalid, {} by class; chunks written {}, kept {}",
-        summary.dropped_outside,
-        summary.dropped_invalid,
-        summary.dropped_class,
-        summary.chunks_written,
-        summary.chunks_reused
-    );
-    println!("store: {}", summary.store);
 }
 
 fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {

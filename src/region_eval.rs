@@ -505,6 +505,87 @@ fn tree_points(
     out
 }
 
+impl RegionEval {
+    /// The evaluation as `citytile eval region.toml` prints it: a row per tile and the city,
+    /// the city per source role and per layer, and where the JSON is (`eval_json`).
+    pub fn render_text(&self, eval_json: &std::path::Path) -> String {
+        use std::fmt::Write;
+        let r = self;
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>6} {:>5}",
+            "tile", "points", "faces", "c2m μ", "c2m σ", "c2m p95", "m2c μ", "holes", "n-m"
+        );
+        for t in &r.tiles {
+            let x = &t.report;
+            let _ = writeln!(
+                out,
+                "{:<16} {:>9} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>6} {:>5}",
+                t.key,
+                x.points,
+                x.faces,
+                x.c2m.mean,
+                x.c2m.std,
+                x.c2m.p95,
+                x.m2c.mean,
+                x.holes,
+                x.non_manifold_edges
+            );
+        }
+        let c = &r.city;
+        let _ = writeln!(
+            out,
+            "{:<16} {:>9} {:>9} {:>9.4} {:>9.4} {:>9.4} {:>9.4} {:>6} {:>5}",
+            "city",
+            c.points,
+            c.faces,
+            c.c2m.mean,
+            c.c2m.std,
+            c.c2m.p95,
+            c.m2c.mean,
+            c.holes,
+            c.non_manifold_edges
+        );
+        for role in &c.roles {
+            let _ = writeln!(
+                out,
+                "  role {:<10} {:>9} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
+                role.role, role.points, role.c2m.mean, role.c2m.std, role.c2m.median, role.c2m.p95
+            );
+        }
+        // Per layer: surface classes against the surface, vegetation against surface and trees.
+        let layers = [
+            ("surface", Some(&c.surface_c2m), c.layer_points[0]),
+            ("vegetation", c.vegetation_c2m.as_ref(), c.layer_points[1]),
+        ];
+        for (layer, s, n) in layers {
+            if let Some(s) = s.filter(|_| n > 0) {
+                let _ = writeln!(
+                    out,
+                    "  layer {layer:<10} {n:>8} points: cloud→mesh mean {:.4} σ {:.4} median {:.4} p95 {:.4} m",
+                    s.mean, s.std, s.median, s.p95
+                );
+            }
+        }
+        if c.dropped_class_points > 0 {
+            let _ = writeln!(
+                out,
+                "  {} points dropped by class (not scored)",
+                c.dropped_class_points
+            );
+        }
+        let _ = writeln!(
+            out,
+            "{} tile(s) in {:.1} s → {}",
+            r.tiles.len(),
+            r.seconds,
+            eval_json.display()
+        );
+        out
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

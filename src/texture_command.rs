@@ -218,3 +218,23 @@ fn untextured_colours(
     );
     Ok(out)
 }
+
+impl TextureSummary {
+    /// The summary as `citytile texture` prints it, `out` the GLB written.
+    pub fn render_text(&self, out: &Path) -> String {
+        let r = self;
+        format!(
+            "{} of {} faces textured from {} views, atlas {}×{} (scale {:.2}), {} bytes \
+             in {:.2} s → {}\n",
+            r.textured_faces,
+            r.faces,
+            r.views.len(),
+            r.atlas[0],
+            r.atlas[1],
+            r.atlas_scale,
+            r.bytes,
+            r.seconds,
+            out.display()
+        )
+    }
+}

@@ -276,6 +276,35 @@ pub struct TileForecast {
     pub why: String,
 }
 
+impl Forecast {
+    /// The forecast as `citytile plan` prints it below the plan: what a build would redo, the
+    /// changed sources, and the first 20 tiles to redo with why.
+    pub fn render_text(&self) -> String {
+        use std::fmt::Write;
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "rebuild  ingest {}; {} tile(s) to solve, {} to stitch only, {} reused",
+            self.ingest, self.solve, self.stitch, self.reuse
+        );
+        for s in &self.changed_sources {
+            let _ = writeln!(out, "         changed: {s}");
+        }
+        let redo: Vec<_> = self.tiles.iter().filter(|t| t.redo != "none").collect();
+        for t in redo.iter().take(20) {
+            let _ = writeln!(out, "         {} {}: {}", t.redo, t.key, t.why);
+        }
+        if redo.len() > 20 {
+            let _ = writeln!(
+                out,
+                "         … and {} more (--json lists every tile)",
+                redo.len() - 20
+            );
+        }
+        out
+    }
+}
+
 /// Predicts what `citytile build` would redo (see [`Forecast`]).
 pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
     use std::collections::BTreeMap;

@@ -594,3 +594,26 @@ fn read_unit(job: &Job, u: &Unit, bins: &mut Bins) -> Result<Counts> {
     bins.flush()?;
     Ok(c)
 }
+
+impl IngestSummary {
+    /// The summary as the CLI prints it: points read, stored and dropped, and the store.
+    pub fn render_text(&self) -> String {
+        format!(
+            "ingested {} points from {} source(s) into {} tile(s) ({} stored with skirts) in {:.2} s ({:.0} points/s)\n\
+             dropped: {} outside the region, {} invalid, {} by class; chunks written {}, kept {}\n\
+             store: {}\n",
+            self.points_read,
+            self.sources,
+            self.tiles,
+            self.points_stored,
+            self.seconds,
+            self.points_per_second,
+            self.dropped_outside,
+            self.dropped_invalid,
+            self.dropped_class,
+            self.chunks_written,
+            self.chunks_reused,
+            self.store
+        )
+    }
+}
