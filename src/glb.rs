@@ -151,127 +151,43 @@ pub fn write_glb_shared(
     trees: Option<&Mesh>,
     vertex: Option<&VertexInfo>,
 ) -> Option<Vec<u8>> {
+    let s = Surface::new(mesh, skirt_faces, centre, quantum, texture, shared)?;
+    let col = surface_colours(mesh, z_range, texture, vertex);
     let n = mesh.vertices.len();
-    let to_yup = |p: [f64; 3]| [p[0], p[2], -p[1]];
-    let centre = match quantum {
-        Some(q) => centre.map(|c| (c / q).round() * q),
-        None => centre,
-    };
-    let rel: Vec<[f64; 3]> = mesh
-        .vertices
-        .iter()
-        .map(|v| to_yup(std::array::from_fn(|a| v[a] - centre[a])))
-        .collect();
-    let pos: Vec<[f32; 3]> = rel.iter().map(|p| p.map(|c| c as f32)).collect();
-    let qpos: Option<Vec<[i16; 4]>> = match quantum {
-        Some(q) => {
-            let mut out = Vec::with_capacity(n);
-            for p in &rel {
-                let k = p.map(|c| (c / q).round());
-                if k.iter().any(|c| c.abs() > 32767.0) {
-                    return None;
-                }
-                out.push([k[0] as i16, k[1] as i16, k[2] as i16, 0]);
-            }
-            Some(out)
-        }
-        None => None,
-    };
-    // Vertices closer than the step share one quantized position (marching cubes makes such
-    // pairs where a grid node lies within rounding of the iso-value): faces through two of
-    // them would be zero-area slivers that readers see as holes. Each position keeps one
-    // vertex and faces that lose a corner are left out ([`collapse_quantized`]). Not with a
-    // texture: its atlas splits vertices at chart borders (one position, two UVs), and a face
-    // must keep its own chart's.
-    let (faces, skirt_faces) = match &qpos {
-        Some(q) if texture.is_none() => {
-            let on_border =
-                |v: &[f64; 3]| shared.is_some_and(|s| s.contains_key(&crate::pieces::key(v)));
-            let (f, s) = collapse_quantized(mesh, q, skirt_faces, on_border);
-            (std::borrow::Cow::Owned(f), s)
-        }
-        _ => (std::borrow::Cow::Borrowed(&mesh.faces), skirt_faces),
-    };
-    let mut normals = vertex_normals(mesh);
-    if let Some(shared) = shared {
-        for (n, v) in normals.iter_mut().zip(&mesh.vertices) {
-            if let Some(s) = shared.get(&crate::pieces::key(v)) {
-                *n = unit_or_up(*s);
-            }
-        }
-    }
-    let nrm: Vec<[f32; 3]> = normals
-        .iter()
-        .map(|v| to_yup(*v).map(|c| c as f32))
-        .collect();
-    let span = (z_range[1] - z_range[0]).max(1e-6);
-    let col: Vec<[u8; 4]> = mesh
-        .vertices
-        .iter()
-        .enumerate()
-        .map(|(i, v)| {
-            if let Some(t) = texture {
-                if t.textured[i] {
-                    return [255; 4];
-                }
-                if let Some([r, g, b]) = t.colours.and_then(|c| c[i]) {
-                    return [r, g, b, 255];
-                }
-            }
-            if let Some(v) = vertex {
-                let [r, g, b] = v.colours[i];
-                return [r, g, b, 255];
-            }
-            // A tint by height over the region's range, and no lighting: the engine lights the
-            // mesh from its normals, and a shade baked in here would light it twice.
-            let h = ((v[2] - z_range[0]) / span).clamp(0.0, 1.0);
-            let rgb = [200.0 - 70.0 * h, 190.0 - 40.0 * h, 165.0 + 50.0 * h];
-            let c = rgb.map(|x| x.round().clamp(0.0, 255.0) as u8);
-            [c[0], c[1], c[2], 255]
-        })
-        .collect();
-    let mut bin: Vec<u8> = Vec::new();
-    let mut views: Vec<(usize, usize, u32, Option<usize>)> = Vec::new();
-    // Vertex and index data 4-byte aligned; the rest (images, property tables) 8-byte, as
-    // EXT_structural_metadata asks of its buffer views.
-    let mut add = |bytes: &[u8], target: u32, stride: Option<usize>| {
-        while !bin.len().is_multiple_of(if target == 0 { 8 } else { 4 }) {
-            bin.push(0);
-        }
-        views.push((bin.len(), bytes.len(), target, stride));
-        bin.extend_from_slice(bytes);
-    };
-    match &qpos {
+    let centre = s.centre;
+    let mut buf = Buffers::default();
+    match &s.qpos {
         // Vertex attributes are 4-byte aligned (glTF 2.0 §3.6.2.4): i16 × 3 padded to 8.
-        Some(q) => add(bytemuck::cast_slice(q), 34962, Some(8)),
-        None => add(bytemuck::cast_slice(&pos), 34962, None),
+        Some(q) => buf.add(bytemuck::cast_slice(q), 34962, Some(8)),
+        None => buf.add(bytemuck::cast_slice(&s.pos), 34962, None),
     }
     if quantum.is_some() {
-        let qn: Vec<[i8; 4]> = nrm
+        let qn: Vec<[i8; 4]> = s
+            .nrm
             .iter()
             .map(|v| {
                 let k = v.map(|c| (c * 127.0).round().clamp(-127.0, 127.0) as i8);
                 [k[0], k[1], k[2], 0]
             })
             .collect();
-        add(bytemuck::cast_slice(&qn), 34962, Some(4));
+        buf.add(bytemuck::cast_slice(&qn), 34962, Some(4));
     } else {
-        add(bytemuck::cast_slice(&nrm), 34962, None);
+        buf.add(bytemuck::cast_slice(&s.nrm), 34962, None);
     }
-    add(bytemuck::cast_slice(&col), 34962, None);
+    buf.add(bytemuck::cast_slice(&col), 34962, None);
     if let Some(t) = texture {
-        add(bytemuck::cast_slice(t.uv), 34962, None); // view 3
+        buf.add(bytemuck::cast_slice(t.uv), 34962, None); // view 3
     }
     let wide = n > u16::MAX as usize;
     if wide {
-        let idx: Vec<u32> = faces.iter().flatten().copied().collect();
-        add(bytemuck::cast_slice(&idx), 34963, None);
+        let idx: Vec<u32> = s.faces.iter().flatten().copied().collect();
+        buf.add(bytemuck::cast_slice(&idx), 34963, None);
     } else {
-        let idx: Vec<u16> = faces.iter().flatten().map(|&v| v as u16).collect();
-        add(bytemuck::cast_slice(&idx), 34963, None);
+        let idx: Vec<u16> = s.faces.iter().flatten().map(|&v| v as u16).collect();
+        buf.add(bytemuck::cast_slice(&idx), 34963, None);
     }
     if let Some(t) = texture {
-        add(t.image, 0, None); // an image: no target
+        buf.add(t.image, 0, None); // an image: no target
     }
     // The trees: f32 positions in the node's frame (in quantization steps when quantized, as
     // the node's scale applies to every primitive), normals, colours, u32 indices.
@@ -286,22 +202,15 @@ pub fn write_glb_shared(
             .iter()
             .map(|v| to_yup(*v).map(|c| c as f32))
             .collect();
-        let tc: Vec<[u8; 4]> = vec![
-            [
-                crate::vertex_classes::TREE_COLOUR[0],
-                crate::vertex_classes::TREE_COLOUR[1],
-                crate::vertex_classes::TREE_COLOUR[2],
-                255
-            ];
-            tpos.len()
-        ];
+        let [r, g, b] = crate::vertex_classes::TREE_COLOUR;
+        let tc: Vec<[u8; 4]> = vec![[r, g, b, 255]; tpos.len()];
         let ti: Vec<u32> = t.faces.iter().flatten().copied().collect();
         // After positions, normals, colours, UVs, indices and the image.
         let first = 4 + 2 * usize::from(texture.is_some());
-        add(bytemuck::cast_slice(&tpos), 34962, None);
-        add(bytemuck::cast_slice(&tn), 34962, None);
-        add(bytemuck::cast_slice(&tc), 34962, None);
-        add(bytemuck::cast_slice(&ti), 34963, None);
+        buf.add(bytemuck::cast_slice(&tpos), 34962, None);
+        buf.add(bytemuck::cast_slice(&tn), 34962, None);
+        buf.add(bytemuck::cast_slice(&tc), 34962, None);
+        buf.add(bytemuck::cast_slice(&ti), 34963, None);
         (first, tpos, ti.len())
     });
     // The feature IDs (surface, then trees) and the property table's three buffers, after
@@ -309,27 +218,27 @@ pub fn write_glb_shared(
     let feature_views = vertex.map(|v| {
         let f = v.features;
         let first = 4 + 2 * usize::from(texture.is_some()) + 4 * usize::from(tree_views.is_some());
-        add(
+        buf.add(
             &features::Features::attribute(f.surface.iter().copied()),
             34962,
             Some(4),
         );
         let tree_rows = tree_views.as_ref().map(|(_, tpos, _)| {
             let row = f.trees.unwrap_or(0);
-            add(
+            buf.add(
                 &features::Features::attribute(std::iter::repeat_n(row, tpos.len())),
                 34962,
                 Some(4),
             );
         });
         for b in f.table_buffers() {
-            add(&b, 0, None);
+            buf.add(&b, 0, None);
         }
         let table = first + 1 + usize::from(tree_rows.is_some());
         (first, [table, table + 1, table + 2])
     });
-    while !bin.len().is_multiple_of(4) {
-        bin.push(0);
+    while !buf.bin.len().is_multiple_of(4) {
+        buf.bin.push(0);
     }
 
     let mut root = json::Root {
@@ -340,31 +249,8 @@ pub fn write_glb_shared(
         },
         ..Default::default()
     };
-    let buffer = root.push(json::Buffer {
-        byte_length: USize64::from(bin.len()),
-        extensions: None,
-        extras: Default::default(),
-        uri: None,
-    });
-    let view_ids: Vec<json::Index<json::buffer::View>> = views
-        .iter()
-        .map(|&(off, len, target, stride)| {
-            root.push(json::buffer::View {
-                buffer,
-                byte_length: USize64::from(len),
-                byte_offset: Some(USize64::from(off)),
-                byte_stride: stride.map(json::buffer::Stride),
-                extensions: None,
-                extras: Default::default(),
-                target: match target {
-                    34962 => Some(Valid(json::buffer::Target::ArrayBuffer)),
-                    34963 => Some(Valid(json::buffer::Target::ElementArrayBuffer)),
-                    _ => None,
-                },
-            })
-        })
-        .collect();
-    let (lo, hi) = match &qpos {
+    let views = buf.push_views(&mut root);
+    let (lo, hi) = match &s.qpos {
         Some(q) => {
             let f: Vec<[f32; 3]> = q
                 .iter()
@@ -372,83 +258,34 @@ pub fn write_glb_shared(
                 .collect();
             min_max(&f)
         }
-        None => min_max(&pos),
-    };
-    let accessor = |view: usize,
-                    count: usize,
-                    ty: json::accessor::Type,
-                    ct: json::accessor::ComponentType,
-                    normalized: bool,
-                    min: Option<json::Value>,
-                    max: Option<json::Value>| json::Accessor {
-        buffer_view: Some(view_ids[view]),
-        byte_offset: Some(USize64(0)),
-        count: USize64::from(count),
-        component_type: Valid(json::accessor::GenericComponentType(ct)),
-        extensions: None,
-        extras: Default::default(),
-        type_: Valid(ty),
-        min,
-        max,
-        normalized,
-        sparse: None,
+        None => min_max(&s.pos),
     };
     use json::accessor::{ComponentType as C, Type as T};
-    let a_pos = root.push(accessor(
+    let a_pos = root.push(views.accessor(
         0,
         n,
-        T::Vec3,
-        if quantum.is_some() { C::I16 } else { C::F32 },
+        (T::Vec3, if quantum.is_some() { C::I16 } else { C::F32 }),
         false,
-        Some(json::serialize::to_value(lo).expect("json")),
-        Some(json::serialize::to_value(hi).expect("json")),
+        Some((lo, hi)),
     ));
     let a_nrm = root.push(if quantum.is_some() {
-        accessor(1, n, T::Vec3, C::I8, true, None, None)
+        views.accessor(1, n, (T::Vec3, C::I8), true, None)
     } else {
-        accessor(1, n, T::Vec3, C::F32, false, None, None)
+        views.accessor(1, n, (T::Vec3, C::F32), false, None)
     });
-    let a_col = root.push(accessor(2, n, T::Vec4, C::U8, true, None, None));
+    let a_col = root.push(views.accessor(2, n, (T::Vec4, C::U8), true, None));
     let uv_view = texture.map(|_| 3);
     let idx_view = 3 + usize::from(texture.is_some());
-    let a_uv = uv_view.map(|v| root.push(accessor(v, n, T::Vec2, C::F32, false, None, None)));
-    let a_idx = root.push(accessor(
+    let a_uv = uv_view.map(|v| root.push(views.accessor(v, n, (T::Vec2, C::F32), false, None)));
+    let a_idx = root.push(views.accessor(
         idx_view,
-        faces.len() * 3,
-        T::Scalar,
-        if wide { C::U32 } else { C::U16 },
+        s.faces.len() * 3,
+        (T::Scalar, if wide { C::U32 } else { C::U16 }),
         false,
         None,
-        None,
     ));
-    let base_color_texture = texture.map(|t| {
-        let image = root.push(json::Image {
-            buffer_view: Some(view_ids[idx_view + 1]),
-            mime_type: Some(json::image::MimeType(t.mime.to_string())),
-            uri: None,
-            extensions: None,
-            extras: Default::default(),
-        });
-        let sampler = root.push(json::texture::Sampler {
-            mag_filter: Some(Valid(json::texture::MagFilter::Linear)),
-            min_filter: Some(Valid(json::texture::MinFilter::Linear)),
-            wrap_s: Valid(json::texture::WrappingMode::ClampToEdge),
-            wrap_t: Valid(json::texture::WrappingMode::ClampToEdge),
-            ..Default::default()
-        });
-        let tex = root.push(json::Texture {
-            sampler: Some(sampler),
-            source: image,
-            extensions: None,
-            extras: Default::default(),
-        });
-        json::texture::Info {
-            index: tex,
-            tex_coord: 0,
-            extensions: None,
-            extras: Default::default(),
-        }
-    });
+    let base_color_texture =
+        texture.map(|t| texture_info(&mut root, views.ids[idx_view + 1], t.mime));
     let material = root.push(matte(base_color_texture));
     let mut attributes = BTreeMap::new();
     attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
@@ -457,99 +294,24 @@ pub fn write_glb_shared(
     if let Some(a) = a_uv {
         attributes.insert(Valid(json::mesh::Semantic::TexCoords(0)), a);
     }
-    let feature_id = || Valid(json::mesh::Semantic::Extras("FEATURE_ID_0".into()));
     if let Some((first, _)) = feature_views {
-        let a = root.push(accessor(first, n, T::Scalar, C::U8, false, None, None));
+        let a = root.push(views.accessor(first, n, (T::Scalar, C::U8), false, None));
         attributes.insert(feature_id(), a);
     }
-    let feature_extension = || {
-        vertex.map(|v| {
-            let mut others = json::extensions::mesh::Primitive::default();
-            others
-                .others
-                .insert("EXT_mesh_features".into(), v.features.primitive_extension());
-            Box::new(others)
-        })
-    };
     let tree_primitive = tree_views.map(|(first, tpos, indices)| {
-        let (tlo, thi) = min_max(&tpos);
-        let a_pos = root.push(accessor(
-            first,
-            tpos.len(),
-            T::Vec3,
-            C::F32,
-            false,
-            Some(json::serialize::to_value(tlo).expect("json")),
-            Some(json::serialize::to_value(thi).expect("json")),
-        ));
-        let a_nrm = root.push(accessor(
-            first + 1,
-            tpos.len(),
-            T::Vec3,
-            C::F32,
-            false,
-            None,
-            None,
-        ));
-        let a_col = root.push(accessor(
-            first + 2,
-            tpos.len(),
-            T::Vec4,
-            C::U8,
-            true,
-            None,
-            None,
-        ));
-        let a_idx = root.push(accessor(
-            first + 3,
-            indices,
-            T::Scalar,
-            C::U32,
-            false,
-            None,
-            None,
-        ));
-        let material = root.push(matte(None));
-        let mut attributes = BTreeMap::new();
-        attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
-        attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
-        attributes.insert(Valid(json::mesh::Semantic::Colors(0)), a_col);
-        if let Some((first, _)) = feature_views {
-            let a = root.push(accessor(
-                first + 1,
-                tpos.len(),
-                T::Scalar,
-                C::U8,
-                false,
-                None,
-                None,
-            ));
-            attributes.insert(feature_id(), a);
-        }
-        json::mesh::Primitive {
-            attributes,
-            extensions: feature_extension().map(|b| *b),
-            extras: Some(
-                json::extras::RawValue::from_string(format!(
-                    "{{\"{LAYER_EXTRAS_KEY}\":\"vegetation\"}}"
-                ))
-                .expect("json"),
-            ),
-            indices: Some(a_idx),
-            material: Some(material),
-            mode: Valid(json::mesh::Mode::Triangles),
-            targets: None,
-        }
+        let features = feature_views.map(|(f, _)| f + 1);
+        tree_primitive(&mut root, &views, first, &tpos, indices, features, vertex)
     });
     let gmesh = root.push(json::Mesh {
         extensions: None,
         extras: Default::default(),
         primitives: std::iter::once(json::mesh::Primitive {
             attributes,
-            extensions: feature_extension().map(|b| *b),
-            extras: (skirt_faces > 0).then(|| {
+            extensions: feature_extension(vertex),
+            extras: (s.skirt_faces > 0).then(|| {
                 json::extras::RawValue::from_string(format!(
-                    "{{\"{SKIRT_EXTRAS_KEY}\":{skirt_faces}}}"
+                    "{{\"{SKIRT_EXTRAS_KEY}\":{}}}",
+                    s.skirt_faces
                 ))
                 .expect("json")
             }),
@@ -591,8 +353,325 @@ pub fn write_glb_shared(
     root.scene = Some(scene);
     Some(container(
         json::serialize::to_vec(&root).expect("json"),
-        &bin,
+        &buf.bin,
     ))
+}
+
+/// CRS axes (x east, y north, z up) to glTF's (y up, z south).
+fn to_yup(p: [f64; 3]) -> [f64; 3] {
+    [p[0], p[2], -p[1]]
+}
+
+/// The surface primitive's geometry in the node's frame.
+struct Surface<'a> {
+    /// The node's centre, on the quantization grid when quantized.
+    centre: [f64; 3],
+    /// f32 positions about `centre`, Y-up.
+    pos: Vec<[f32; 3]>,
+    /// The same in quantization steps (i16, padded to 4), when quantized.
+    qpos: Option<Vec<[i16; 4]>>,
+    /// Faces, less those quantization collapses.
+    faces: std::borrow::Cow<'a, [[u32; 3]]>,
+    /// Skirt faces among them (last).
+    skirt_faces: usize,
+    /// Unit normals, Y-up (shared border normals where given).
+    nrm: Vec<[f32; 3]>,
+}
+
+impl<'a> Surface<'a> {
+    /// `None` when a position does not fit 16 bits at `quantum`.
+    fn new(
+        mesh: &'a Mesh,
+        skirt_faces: usize,
+        centre: [f64; 3],
+        quantum: Option<f64>,
+        texture: Option<&GlbTexture>,
+        shared: Option<&SharedNormals>,
+    ) -> Option<Surface<'a>> {
+        let n = mesh.vertices.len();
+        let centre = match quantum {
+            Some(q) => centre.map(|c| (c / q).round() * q),
+            None => centre,
+        };
+        let rel: Vec<[f64; 3]> = mesh
+            .vertices
+            .iter()
+            .map(|v| to_yup(std::array::from_fn(|a| v[a] - centre[a])))
+            .collect();
+        let pos: Vec<[f32; 3]> = rel.iter().map(|p| p.map(|c| c as f32)).collect();
+        let qpos: Option<Vec<[i16; 4]>> = match quantum {
+            Some(q) => {
+                let mut out = Vec::with_capacity(n);
+                for p in &rel {
+                    let k = p.map(|c| (c / q).round());
+                    if k.iter().any(|c| c.abs() > 32767.0) {
+                        return None;
+                    }
+                    out.push([k[0] as i16, k[1] as i16, k[2] as i16, 0]);
+                }
+                Some(out)
+            }
+            None => None,
+        };
+        // Vertices closer than the step share one quantized position (marching cubes makes
+        // such pairs where a grid node lies within rounding of the iso-value): faces through
+        // two of them would be zero-area slivers that readers see as holes. Each position
+        // keeps one vertex and faces that lose a corner are left out ([`collapse_quantized`]).
+        // Not with a texture: its atlas splits vertices at chart borders (one position, two
+        // UVs), and a face must keep its own chart's.
+        let (faces, skirt_faces) = match &qpos {
+            Some(q) if texture.is_none() => {
+                let on_border =
+                    |v: &[f64; 3]| shared.is_some_and(|s| s.contains_key(&crate::pieces::key(v)));
+                let (f, s) = collapse_quantized(mesh, q, skirt_faces, on_border);
+                (std::borrow::Cow::Owned(f), s)
+            }
+            _ => (std::borrow::Cow::Borrowed(&mesh.faces[..]), skirt_faces),
+        };
+        let mut normals = vertex_normals(mesh);
+        if let Some(shared) = shared {
+            for (n, v) in normals.iter_mut().zip(&mesh.vertices) {
+                if let Some(s) = shared.get(&crate::pieces::key(v)) {
+                    *n = unit_or_up(*s);
+                }
+            }
+        }
+        let nrm: Vec<[f32; 3]> = normals
+            .iter()
+            .map(|v| to_yup(*v).map(|c| c as f32))
+            .collect();
+        Some(Surface {
+            centre,
+            pos,
+            qpos,
+            faces,
+            skirt_faces,
+            nrm,
+        })
+    }
+}
+
+/// Each surface vertex's `COLOR_0`: white where textured (the texture gives the colour),
+/// else the texture's point colour, else `vertex`'s colour, else a tint by height.
+fn surface_colours(
+    mesh: &Mesh,
+    z_range: [f64; 2],
+    texture: Option<&GlbTexture>,
+    vertex: Option<&VertexInfo>,
+) -> Vec<[u8; 4]> {
+    let span = (z_range[1] - z_range[0]).max(1e-6);
+    mesh.vertices
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            if let Some(t) = texture {
+                if t.textured[i] {
+                    return [255; 4];
+                }
+                if let Some([r, g, b]) = t.colours.and_then(|c| c[i]) {
+                    return [r, g, b, 255];
+                }
+            }
+            if let Some(v) = vertex {
+                let [r, g, b] = v.colours[i];
+                return [r, g, b, 255];
+            }
+            // A tint by height over the region's range, and no lighting: the engine lights the
+            // mesh from its normals, and a shade baked in here would light it twice.
+            let h = ((v[2] - z_range[0]) / span).clamp(0.0, 1.0);
+            let rgb = [200.0 - 70.0 * h, 190.0 - 40.0 * h, 165.0 + 50.0 * h];
+            let c = rgb.map(|x| x.round().clamp(0.0, 255.0) as u8);
+            [c[0], c[1], c[2], 255]
+        })
+        .collect()
+}
+
+/// The binary chunk as it is laid out: bytes, and each buffer view's (offset, length,
+/// target, stride).
+#[derive(Default)]
+struct Buffers {
+    bin: Vec<u8>,
+    views: Vec<(usize, usize, u32, Option<usize>)>,
+}
+
+impl Buffers {
+    /// Appends a view. Vertex and index data 4-byte aligned; the rest (images, property
+    /// tables; target 0) 8-byte, as EXT_structural_metadata asks of its buffer views.
+    fn add(&mut self, bytes: &[u8], target: u32, stride: Option<usize>) {
+        while !self
+            .bin
+            .len()
+            .is_multiple_of(if target == 0 { 8 } else { 4 })
+        {
+            self.bin.push(0);
+        }
+        self.views
+            .push((self.bin.len(), bytes.len(), target, stride));
+        self.bin.extend_from_slice(bytes);
+    }
+
+    /// The buffer and its views in `root`.
+    fn push_views(&self, root: &mut json::Root) -> Views {
+        let buffer = root.push(json::Buffer {
+            byte_length: USize64::from(self.bin.len()),
+            extensions: None,
+            extras: Default::default(),
+            uri: None,
+        });
+        let ids = self
+            .views
+            .iter()
+            .map(|&(off, len, target, stride)| {
+                root.push(json::buffer::View {
+                    buffer,
+                    byte_length: USize64::from(len),
+                    byte_offset: Some(USize64::from(off)),
+                    byte_stride: stride.map(json::buffer::Stride),
+                    extensions: None,
+                    extras: Default::default(),
+                    target: match target {
+                        34962 => Some(Valid(json::buffer::Target::ArrayBuffer)),
+                        34963 => Some(Valid(json::buffer::Target::ElementArrayBuffer)),
+                        _ => None,
+                    },
+                })
+            })
+            .collect();
+        Views { ids }
+    }
+}
+
+/// The buffer views of a GLB being written.
+struct Views {
+    ids: Vec<json::Index<json::buffer::View>>,
+}
+
+impl Views {
+    /// An accessor of `count` elements of `kind` (type, component type) over view `view`,
+    /// with its `bounds` (min, max) where given.
+    fn accessor(
+        &self,
+        view: usize,
+        count: usize,
+        kind: (json::accessor::Type, json::accessor::ComponentType),
+        normalized: bool,
+        bounds: Option<([f32; 3], [f32; 3])>,
+    ) -> json::Accessor {
+        let (min, max) = match bounds {
+            Some((lo, hi)) => (
+                Some(json::serialize::to_value(lo).expect("json")),
+                Some(json::serialize::to_value(hi).expect("json")),
+            ),
+            None => (None, None),
+        };
+        json::Accessor {
+            buffer_view: Some(self.ids[view]),
+            byte_offset: Some(USize64(0)),
+            count: USize64::from(count),
+            component_type: Valid(json::accessor::GenericComponentType(kind.1)),
+            extensions: None,
+            extras: Default::default(),
+            type_: Valid(kind.0),
+            min,
+            max,
+            normalized,
+            sparse: None,
+        }
+    }
+}
+
+/// The atlas as the base colour texture: its image (in buffer view `image`), a linear
+/// clamping sampler and the texture.
+fn texture_info(
+    root: &mut json::Root,
+    image: json::Index<json::buffer::View>,
+    mime: &str,
+) -> json::texture::Info {
+    let image = root.push(json::Image {
+        buffer_view: Some(image),
+        mime_type: Some(json::image::MimeType(mime.to_string())),
+        uri: None,
+        extensions: None,
+        extras: Default::default(),
+    });
+    let sampler = root.push(json::texture::Sampler {
+        mag_filter: Some(Valid(json::texture::MagFilter::Linear)),
+        min_filter: Some(Valid(json::texture::MinFilter::Linear)),
+        wrap_s: Valid(json::texture::WrappingMode::ClampToEdge),
+        wrap_t: Valid(json::texture::WrappingMode::ClampToEdge),
+        ..Default::default()
+    });
+    let tex = root.push(json::Texture {
+        sampler: Some(sampler),
+        source: image,
+        extensions: None,
+        extras: Default::default(),
+    });
+    json::texture::Info {
+        index: tex,
+        tex_coord: 0,
+        extensions: None,
+        extras: Default::default(),
+    }
+}
+
+/// The feature IDs' vertex attribute.
+fn feature_id() -> json::validation::Checked<json::mesh::Semantic> {
+    Valid(json::mesh::Semantic::Extras("FEATURE_ID_0".into()))
+}
+
+/// A primitive's `EXT_mesh_features` extension, with `vertex`.
+fn feature_extension(vertex: Option<&VertexInfo>) -> Option<json::extensions::mesh::Primitive> {
+    vertex.map(|v| {
+        let mut others = json::extensions::mesh::Primitive::default();
+        others
+            .others
+            .insert("EXT_mesh_features".into(), v.features.primitive_extension());
+        others
+    })
+}
+
+/// The vegetation layer's primitive: positions `tpos`, normals, colours and `indices` indices
+/// in the views from `first`, its feature IDs in view `features`, its own matte material.
+fn tree_primitive(
+    root: &mut json::Root,
+    views: &Views,
+    first: usize,
+    tpos: &[[f32; 3]],
+    indices: usize,
+    features: Option<usize>,
+    vertex: Option<&VertexInfo>,
+) -> json::mesh::Primitive {
+    use json::accessor::{ComponentType as C, Type as T};
+    let n = tpos.len();
+    let bounds = min_max(tpos);
+    let a_pos = root.push(views.accessor(first, n, (T::Vec3, C::F32), false, Some(bounds)));
+    let a_nrm = root.push(views.accessor(first + 1, n, (T::Vec3, C::F32), false, None));
+    let a_col = root.push(views.accessor(first + 2, n, (T::Vec4, C::U8), true, None));
+    let a_idx = root.push(views.accessor(first + 3, indices, (T::Scalar, C::U32), false, None));
+    let material = root.push(matte(None));
+    let mut attributes = BTreeMap::new();
+    attributes.insert(Valid(json::mesh::Semantic::Positions), a_pos);
+    attributes.insert(Valid(json::mesh::Semantic::Normals), a_nrm);
+    attributes.insert(Valid(json::mesh::Semantic::Colors(0)), a_col);
+    if let Some(view) = features {
+        let a = root.push(views.accessor(view, n, (T::Scalar, C::U8), false, None));
+        attributes.insert(feature_id(), a);
+    }
+    json::mesh::Primitive {
+        attributes,
+        extensions: feature_extension(vertex),
+        extras: Some(
+            json::extras::RawValue::from_string(format!(
+                "{{\"{LAYER_EXTRAS_KEY}\":\"vegetation\"}}"
+            ))
+            .expect("json"),
+        ),
+        indices: Some(a_idx),
+        material: Some(material),
+        mode: Valid(json::mesh::Mode::Triangles),
+        targets: None,
+    }
 }
 
 /// A rough, non-metallic material: base colour `COLOR_0`, times the texture when given
