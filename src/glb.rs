@@ -155,91 +155,12 @@ pub fn write_glb_shared(
     let col = surface_colours(mesh, z_range, texture, vertex);
     let n = mesh.vertices.len();
     let centre = s.centre;
-    let mut buf = Buffers::default();
-    match &s.qpos {
-        // Vertex attributes are 4-byte aligned (glTF 2.0 §3.6.2.4): i16 × 3 padded to 8.
-        Some(q) => buf.add(bytemuck::cast_slice(q), 34962, Some(8)),
-        None => buf.add(bytemuck::cast_slice(&s.pos), 34962, None),
-    }
-    if quantum.is_some() {
-        let qn: Vec<[i8; 4]> = s
-            .nrm
-            .iter()
-            .map(|v| {
-                let k = v.map(|c| (c * 127.0).round().clamp(-127.0, 127.0) as i8);
-                [k[0], k[1], k[2], 0]
-            })
-            .collect();
-        buf.add(bytemuck::cast_slice(&qn), 34962, Some(4));
-    } else {
-        buf.add(bytemuck::cast_slice(&s.nrm), 34962, None);
-    }
-    buf.add(bytemuck::cast_slice(&col), 34962, None);
-    if let Some(t) = texture {
-        buf.add(bytemuck::cast_slice(t.uv), 34962, None); // view 3
-    }
-    let wide = n > u16::MAX as usize;
-    if wide {
-        let idx: Vec<u32> = s.faces.iter().flatten().copied().collect();
-        buf.add(bytemuck::cast_slice(&idx), 34963, None);
-    } else {
-        let idx: Vec<u16> = s.faces.iter().flatten().map(|&v| v as u16).collect();
-        buf.add(bytemuck::cast_slice(&idx), 34963, None);
-    }
-    if let Some(t) = texture {
-        buf.add(t.image, 0, None); // an image: no target
-    }
-    // The trees: f32 positions in the node's frame (in quantization steps when quantized, as
-    // the node's scale applies to every primitive), normals, colours, u32 indices.
-    let tree_views = trees.filter(|t| !t.faces.is_empty()).map(|t| {
-        let scale = quantum.unwrap_or(1.0);
-        let tpos: Vec<[f32; 3]> = t
-            .vertices
-            .iter()
-            .map(|v| to_yup(std::array::from_fn(|a| (v[a] - centre[a]) / scale)).map(|c| c as f32))
-            .collect();
-        let tn: Vec<[f32; 3]> = vertex_normals(t)
-            .iter()
-            .map(|v| to_yup(*v).map(|c| c as f32))
-            .collect();
-        let [r, g, b] = crate::vertex_classes::TREE_COLOUR;
-        let tc: Vec<[u8; 4]> = vec![[r, g, b, 255]; tpos.len()];
-        let ti: Vec<u32> = t.faces.iter().flatten().copied().collect();
-        // After positions, normals, colours, UVs, indices and the image.
-        let first = 4 + 2 * usize::from(texture.is_some());
-        buf.add(bytemuck::cast_slice(&tpos), 34962, None);
-        buf.add(bytemuck::cast_slice(&tn), 34962, None);
-        buf.add(bytemuck::cast_slice(&tc), 34962, None);
-        buf.add(bytemuck::cast_slice(&ti), 34963, None);
-        (first, tpos, ti.len())
-    });
-    // The feature IDs (surface, then trees) and the property table's three buffers, after
-    // everything else.
-    let feature_views = vertex.map(|v| {
-        let f = v.features;
-        let first = 4 + 2 * usize::from(texture.is_some()) + 4 * usize::from(tree_views.is_some());
-        buf.add(
-            &features::Features::attribute(f.surface.iter().copied()),
-            34962,
-            Some(4),
-        );
-        let tree_rows = tree_views.as_ref().map(|(_, tpos, _)| {
-            let row = f.trees.unwrap_or(0);
-            buf.add(
-                &features::Features::attribute(std::iter::repeat_n(row, tpos.len())),
-                34962,
-                Some(4),
-            );
-        });
-        for b in f.table_buffers() {
-            buf.add(&b, 0, None);
-        }
-        let table = first + 1 + usize::from(tree_rows.is_some());
-        (first, [table, table + 1, table + 2])
-    });
-    while !buf.bin.len().is_multiple_of(4) {
-        buf.bin.push(0);
-    }
+    let Layout {
+        buf,
+        wide,
+        tree_views,
+        feature_views,
+    } = Layout::new(&s, &col, quantum, texture, trees, vertex);
 
     let mut root = json::Root {
         asset: json::Asset {
@@ -355,6 +276,127 @@ pub fn write_glb_shared(
         json::serialize::to_vec(&root).expect("json"),
         &buf.bin,
     ))
+}
+
+/// The binary chunk of a GLB: the surface's views (positions, normals, colours, UVs, indices,
+/// image), then the trees' (from `tree_views.0`: positions, normals, colours, indices), then
+/// the feature IDs and the property table's buffers (from `feature_views.0`).
+struct Layout {
+    buf: Buffers,
+    /// Whether the surface's indices are u32.
+    wide: bool,
+    /// The trees' first view, their positions and their index count.
+    tree_views: Option<(usize, Vec<[f32; 3]>, usize)>,
+    /// The feature IDs' first view and the property table's three views.
+    feature_views: Option<(usize, [usize; 3])>,
+}
+
+impl Layout {
+    fn new(
+        s: &Surface,
+        col: &[[u8; 4]],
+        quantum: Option<f64>,
+        texture: Option<&GlbTexture>,
+        trees: Option<&Mesh>,
+        vertex: Option<&VertexInfo>,
+    ) -> Layout {
+        let n = s.pos.len();
+        let centre = s.centre;
+        let mut buf = Buffers::default();
+        match &s.qpos {
+            // Vertex attributes are 4-byte aligned (glTF 2.0 §3.6.2.4): i16 × 3 padded to 8.
+            Some(q) => buf.add(bytemuck::cast_slice(q), 34962, Some(8)),
+            None => buf.add(bytemuck::cast_slice(&s.pos), 34962, None),
+        }
+        if quantum.is_some() {
+            let qn: Vec<[i8; 4]> = s
+                .nrm
+                .iter()
+                .map(|v| {
+                    let k = v.map(|c| (c * 127.0).round().clamp(-127.0, 127.0) as i8);
+                    [k[0], k[1], k[2], 0]
+                })
+                .collect();
+            buf.add(bytemuck::cast_slice(&qn), 34962, Some(4));
+        } else {
+            buf.add(bytemuck::cast_slice(&s.nrm), 34962, None);
+        }
+        buf.add(bytemuck::cast_slice(col), 34962, None);
+        if let Some(t) = texture {
+            buf.add(bytemuck::cast_slice(t.uv), 34962, None); // view 3
+        }
+        let wide = n > u16::MAX as usize;
+        if wide {
+            let idx: Vec<u32> = s.faces.iter().flatten().copied().collect();
+            buf.add(bytemuck::cast_slice(&idx), 34963, None);
+        } else {
+            let idx: Vec<u16> = s.faces.iter().flatten().map(|&v| v as u16).collect();
+            buf.add(bytemuck::cast_slice(&idx), 34963, None);
+        }
+        if let Some(t) = texture {
+            buf.add(t.image, 0, None); // an image: no target
+        }
+        // The trees: f32 positions in the node's frame (in quantization steps when quantized, as
+        // the node's scale applies to every primitive), normals, colours, u32 indices.
+        let tree_views = trees.filter(|t| !t.faces.is_empty()).map(|t| {
+            let scale = quantum.unwrap_or(1.0);
+            let tpos: Vec<[f32; 3]> = t
+                .vertices
+                .iter()
+                .map(|v| {
+                    to_yup(std::array::from_fn(|a| (v[a] - centre[a]) / scale)).map(|c| c as f32)
+                })
+                .collect();
+            let tn: Vec<[f32; 3]> = vertex_normals(t)
+                .iter()
+                .map(|v| to_yup(*v).map(|c| c as f32))
+                .collect();
+            let [r, g, b] = crate::vertex_classes::TREE_COLOUR;
+            let tc: Vec<[u8; 4]> = vec![[r, g, b, 255]; tpos.len()];
+            let ti: Vec<u32> = t.faces.iter().flatten().copied().collect();
+            // After positions, normals, colours, UVs, indices and the image.
+            let first = 4 + 2 * usize::from(texture.is_some());
+            buf.add(bytemuck::cast_slice(&tpos), 34962, None);
+            buf.add(bytemuck::cast_slice(&tn), 34962, None);
+            buf.add(bytemuck::cast_slice(&tc), 34962, None);
+            buf.add(bytemuck::cast_slice(&ti), 34963, None);
+            (first, tpos, ti.len())
+        });
+        // The feature IDs (surface, then trees) and the property table's three buffers, after
+        // everything else.
+        let feature_views = vertex.map(|v| {
+            let f = v.features;
+            let first =
+                4 + 2 * usize::from(texture.is_some()) + 4 * usize::from(tree_views.is_some());
+            buf.add(
+                &features::Features::attribute(f.surface.iter().copied()),
+                34962,
+                Some(4),
+            );
+            let tree_rows = tree_views.as_ref().map(|(_, tpos, _)| {
+                let row = f.trees.unwrap_or(0);
+                buf.add(
+                    &features::Features::attribute(std::iter::repeat_n(row, tpos.len())),
+                    34962,
+                    Some(4),
+                );
+            });
+            for b in f.table_buffers() {
+                buf.add(&b, 0, None);
+            }
+            let table = first + 1 + usize::from(tree_rows.is_some());
+            (first, [table, table + 1, table + 2])
+        });
+        while !buf.bin.len().is_multiple_of(4) {
+            buf.bin.push(0);
+        }
+        Layout {
+            buf,
+            wide,
+            tree_views,
+            feature_views,
+        }
+    }
 }
 
 /// CRS axes (x east, y north, z up) to glTF's (y up, z south).
