@@ -169,8 +169,8 @@ impl MeshOptions {
             },
             parallel_tiles: m.parallel_tiles.max(1),
             threads: m.threads.filter(|&t| t > 0),
-            // `LodOptions::from_region` reports an unknown method.
-            proxy_budget: (region.file.lod.method.get_ref() == "extract")
+            proxy_budget: (*region.file.lod.method.get_ref()
+                == crate::config::ProxyMethod::Extract)
                 .then(|| *region.file.lod.triangles.get_ref()),
         })
     }

@@ -90,6 +90,43 @@ mod tests {
 
     const OK: &str = "[region]\nname = \"x\"\ncrs = \"EPSG:2154\"\n[[sources]]\npath = \"a.laz\"\n";
 
+    /// A `[lod]` choice is read into its enum, and an unknown name is refused at its line and
+    /// column with the names it may take.
+    #[test]
+    fn choices_are_typed_and_checked_when_read() {
+        let r = parse(OK).unwrap();
+        assert_eq!(
+            *r.file.lod.method.get_ref(),
+            super::super::ProxyMethod::Simplify
+        );
+        assert_eq!(
+            *r.file.lod.error_metric.get_ref(),
+            super::super::ErrorMetric::Max
+        );
+        let r = parse(&format!(
+            "{OK}[lod]\nmethod = \"extract\"\nerror_metric = \"p99\"\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            *r.file.lod.method.get_ref(),
+            super::super::ProxyMethod::Extract
+        );
+        assert_eq!(
+            *r.file.lod.error_metric.get_ref(),
+            super::super::ErrorMetric::P99
+        );
+        let e = parse(&format!("{OK}[lod]\nmethod = \"coarsen\"\n")).unwrap_err();
+        assert!(
+            e.contains("r.toml:7:10")
+                && e.contains(
+                    "[lod] method `coarsen` is not known; use \"simplify\" or \"extract\""
+                ),
+            "{e}"
+        );
+        let e = parse(&format!("{OK}[lod]\nerror_metric = 3\n")).unwrap_err();
+        assert!(e.contains("r.toml:7:"), "{e}");
+    }
+
     #[test]
     fn minimal_file_parses_with_defaults() {
         let r = parse(OK).unwrap();

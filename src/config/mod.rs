@@ -164,9 +164,9 @@ pub struct TextureSection {
     /// Largest atlas side (texels), 64–4096. Default 4096.
     #[serde(default = "default_max_atlas")]
     pub max_atlas: Spanned<u32>,
-    /// Atlas encoding: `"jpeg"` or `"png"`. Default `"jpeg"`.
-    #[serde(default = "default_atlas_format")]
-    pub format: Spanned<String>,
+    /// Atlas encoding: `"jpeg"` (or `"jpg"`) or `"png"`. Default `"jpeg"`.
+    #[serde(default = "default_atlas_format", deserialize_with = "choice")]
+    pub format: Spanned<ImageFormat>,
     /// JPEG quality, 1–100. Default 90.
     #[serde(default = "default_jpeg_quality")]
     pub jpeg_quality: Spanned<u8>,
@@ -187,8 +187,23 @@ fn default_true() -> bool {
 fn default_max_atlas() -> Spanned<u32> {
     Spanned::new(0..0, 4096)
 }
-fn default_atlas_format() -> Spanned<String> {
-    Spanned::new(0..0, "jpeg".to_string())
+fn default_atlas_format() -> Spanned<ImageFormat> {
+    Spanned::new(0..0, ImageFormat::Jpeg)
+}
+
+/// How a texture atlas is encoded (`[texture] format`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ImageFormat {
+    /// Lossy, at `[texture] jpeg_quality`.
+    Jpeg,
+    /// Lossless.
+    Png,
+}
+
+impl Choice for ImageFormat {
+    const KEY: &'static str = "[texture] format";
+    const NAMES: &'static [(&'static str, Self)] = &[("jpeg", Self::Jpeg), ("png", Self::Png)];
+    const ALIASES: &'static [(&'static str, Self)] = &[("jpg", Self::Jpeg)];
 }
 fn default_jpeg_quality() -> Spanned<u8> {
     Spanned::new(0..0, 90)
@@ -206,15 +221,15 @@ pub struct LodSection {
     pub levels: Option<Spanned<u32>>,
     /// How a node's geometric error is measured against its children's surface:
     /// `"max"` (the largest distance, 3D Tiles' meaning) or `"p99"`. Default `"max"`.
-    #[serde(default = "default_lod_metric")]
-    pub error_metric: Spanned<String>,
+    #[serde(default = "default_lod_metric", deserialize_with = "choice")]
+    pub error_metric: Spanned<ErrorMetric>,
     /// How a full-resolution tile enters its parent: `"extract"` (the tile's solution
     /// extracted a few levels coarser with the seam mechanism: each level is crack-free on its
     /// own, and skirts close the openings where a leaf meets a coarser node) or `"simplify"`
     /// (the published leaf simplified further with its border locked: any mix of levels
     /// meets exactly, no skirts, and proxies closer to their tiles). Default `"simplify"`.
-    #[serde(default = "default_lod_method")]
-    pub method: Spanned<String>,
+    #[serde(default = "default_lod_method", deserialize_with = "choice")]
+    pub method: Spanned<ProxyMethod>,
 }
 
 impl Default for LodSection {
@@ -285,16 +300,84 @@ pub const DEFAULT_VEGETATION_ERROR: f64 = 0.4;
 /// suggestion.
 pub const DEFAULT_SIMPLIFY_ERROR: f64 = 0.035;
 
-fn default_lod_method() -> Spanned<String> {
-    Spanned::new(0..0, "simplify".to_string())
+fn default_lod_method() -> Spanned<ProxyMethod> {
+    Spanned::new(0..0, ProxyMethod::Simplify)
 }
 
 fn default_lod_triangles() -> Spanned<usize> {
     Spanned::new(0..0, 131_072)
 }
 
-fn default_lod_metric() -> Spanned<String> {
-    Spanned::new(0..0, "max".to_string())
+fn default_lod_metric() -> Spanned<ErrorMetric> {
+    Spanned::new(0..0, ErrorMetric::Max)
+}
+
+/// A key whose value is one of a few names (`[lod] method = "extract"`): read into its enum
+/// when region.toml is parsed, so an unknown name is an error at its line and column.
+pub trait Choice: Sized + Copy + 'static {
+    /// The key, as `[section] key`.
+    const KEY: &'static str;
+    /// Each name and its value, the default first.
+    const NAMES: &'static [(&'static str, Self)];
+    /// Other names accepted (not listed in the error).
+    const ALIASES: &'static [(&'static str, Self)] = &[];
+}
+
+/// Deserializes a [`Choice`] with its span; an unknown name is an error that names the key
+/// and lists the names.
+fn choice<'de, D: serde::Deserializer<'de>, T: Choice>(d: D) -> Result<Spanned<T>, D::Error> {
+    let v = Spanned::<String>::deserialize(d)?;
+    let span = v.span();
+    if let Some(&(_, x)) = T::NAMES
+        .iter()
+        .chain(T::ALIASES)
+        .find(|(n, _)| n == v.get_ref())
+    {
+        return Ok(Spanned::new(span, x));
+    }
+    let names: Vec<String> = T::NAMES.iter().map(|(n, _)| format!("\"{n}\"")).collect();
+    let list = match names.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} or {last}", rest.join(", ")),
+        _ => names.join(""),
+    };
+    Err(serde::de::Error::custom(format!(
+        "{} `{}` is not known; use {list}",
+        T::KEY,
+        v.get_ref()
+    )))
+}
+
+/// How a LOD node's geometric error is measured (`[lod] error_metric`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorMetric {
+    /// Largest distance.
+    Max,
+    /// 99th percentile of the distances.
+    P99,
+}
+
+impl Choice for ErrorMetric {
+    const KEY: &'static str = "[lod] error_metric";
+    const NAMES: &'static [(&'static str, Self)] = &[("max", Self::Max), ("p99", Self::P99)];
+}
+
+/// How a full-resolution tile enters its parent (`[lod] method`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ProxyMethod {
+    /// The leaf simplified alone with its tile border locked (above [`crate::lod::PROXY_ABOVE`] times the
+    /// budget): every node keeps the full-resolution border, so any cut through the levels
+    /// is crack-free.
+    Simplify,
+    /// The tile's solution extracted `2^k` times coarser in the mesh stage, with the seam
+    /// mechanism on that grid ([`crate::meshing`]): every level is crack-free on its own, but a
+    /// leaf beside a coarser node meets it with a gap up to their errors.
+    Extract,
+}
+
+impl Choice for ProxyMethod {
+    const KEY: &'static str = "[lod] method";
+    const NAMES: &'static [(&'static str, Self)] =
+        &[("simplify", Self::Simplify), ("extract", Self::Extract)];
 }
 
 /// `[mesh]`: surface reconstruction of each tile (its skirt included).

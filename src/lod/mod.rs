@@ -31,6 +31,7 @@
 
 use crate::build_dir::remove_stale_temporaries;
 use crate::config::Region;
+pub use crate::config::{ErrorMetric, ProxyMethod};
 use crate::error::{Error, Result};
 
 mod leaf_pieces;
@@ -58,15 +59,6 @@ use tiling::QuadKey;
 /// 190k faces against a 131k budget) proxies were a third of the input's size on disk.
 pub const PROXY_ABOVE: usize = 2;
 
-/// How node errors are measured.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ErrorMetric {
-    /// Largest distance.
-    Max,
-    /// 99th percentile of the distances.
-    P99,
-}
-
 /// Validated `[lod]` settings.
 #[derive(Clone, Debug)]
 pub struct LodOptions {
@@ -91,19 +83,6 @@ pub struct LodOptions {
     pub surface_rule: (usize, f32),
 }
 
-/// How a full-resolution tile enters its parent (`[lod] method`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ProxyMethod {
-    /// The leaf simplified alone with its tile border locked (above [`PROXY_ABOVE`] times the
-    /// budget): every node keeps the full-resolution border, so any cut through the levels
-    /// is crack-free.
-    Simplify,
-    /// The tile's solution extracted `2^k` times coarser in the mesh stage, with the seam
-    /// mechanism on that grid ([`crate::meshing`]): every level is crack-free on its own, but a
-    /// leaf beside a coarser node meets it with a gap up to their errors.
-    Extract,
-}
-
 impl LodOptions {
     /// Checks `[lod]`; errors point at the key.
     pub fn from_region(region: &Region) -> Result<LodOptions> {
@@ -115,26 +94,8 @@ impl LodOptions {
                 "[lod] triangles must be at least 1024 (64k–256k suit streaming clients)",
             ));
         }
-        let metric = match l.error_metric.get_ref().as_str() {
-            "max" => ErrorMetric::Max,
-            "p99" => ErrorMetric::P99,
-            other => {
-                return Err(region.error_at(
-                    &l.error_metric,
-                    format!("[lod] error_metric `{other}` is not known; use \"max\" or \"p99\""),
-                ))
-            }
-        };
-        let method = match l.method.get_ref().as_str() {
-            "simplify" => ProxyMethod::Simplify,
-            "extract" => ProxyMethod::Extract,
-            other => {
-                return Err(region.error_at(
-                    &l.method,
-                    format!("[lod] method `{other}` is not known; use \"simplify\" or \"extract\""),
-                ))
-            }
-        };
+        let metric = *l.error_metric.get_ref();
+        let method = *l.method.get_ref();
         let levels = match &l.levels {
             Some(v) if !(1..=24).contains(v.get_ref()) => {
                 return Err(region.error_at(v, "[lod] levels must be between 1 and 24"))

@@ -141,9 +141,9 @@ impl NodeTexturer {
                 "[texture] max_atlas: give a side from 64 to 4096 texels",
             ));
         }
-        let format = match t.format.get_ref().as_str() {
-            "png" => AtlasFormat::Png,
-            "jpeg" | "jpg" => {
+        let format = match t.format.get_ref() {
+            crate::config::ImageFormat::Png => AtlasFormat::Png,
+            crate::config::ImageFormat::Jpeg => {
                 let q = *t.jpeg_quality.get_ref();
                 if !(1..=100).contains(&q) {
                     return Err(region.error_at(
@@ -152,12 +152,6 @@ impl NodeTexturer {
                     ));
                 }
                 AtlasFormat::Jpeg(q)
-            }
-            other => {
-                return Err(region.error_at(
-                    &t.format,
-                    format!("[texture] format `{other}`: use \"jpeg\" or \"png\""),
-                ))
             }
         };
         let similarity = match (&t.similarity, &t.control_points) {
