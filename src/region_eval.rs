@@ -244,165 +244,49 @@ pub fn evaluate_region(
     pb: &ProgressBar,
 ) -> Result<RegionEval> {
     let t = std::time::Instant::now();
-    let store = plan.store_dir();
     let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile build` first")))?;
-    let index_path = crate::build_dir::mesh_index_path(plan);
     let index = MeshIndex::load(plan, "no meshes to evaluate; run `citytile build` first")?;
-    let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
     let published = if stitched {
         Default::default()
     } else {
         published_leaves(plan, &index)
     };
-    let meshed: HashSet<TileKey> = index
-        .tiles
-        .iter()
-        .filter_map(|e| e.key.parse().ok())
-        .collect();
-    let (mut c2m, mut m2c) = (Accum::default(), Accum::default());
-    let mut by_role: BTreeMap<String, Accum> = BTreeMap::new();
-    let mut by_class: BTreeMap<u8, Accum> = BTreeMap::new();
-    let mut surface = Accum::default();
-    let mut vegetation = Accum::default();
-    let mut piece_meshes: Vec<(TileKey, PathBuf)> = Vec::new();
-    let policy = &plan.classes;
-    let rule = crate::classes::SurfaceRule::new(&manifest, policy, surface_rule.0, surface_rule.1);
-    let mut city = CityEval::default();
+    let scoring = Scoring {
+        plan,
+        manifest: &manifest,
+        roles: manifest.sources.iter().map(|s| s.role.clone()).collect(),
+        meshed: index
+            .tiles
+            .iter()
+            .filter_map(|e| e.key.parse().ok())
+            .collect(),
+        rule: crate::classes::SurfaceRule::new(
+            &manifest,
+            &plan.classes,
+            surface_rule.0,
+            surface_rule.1,
+        ),
+        published,
+    };
+    let mut totals = Totals::default();
     let mut tiles = Vec::new();
     pb.set_length(index.tiles.len() as u64);
     pb.set_position(0);
     pb.set_message("evaluating tiles");
     for e in &index.tiles {
-        let entry = manifest
-            .tiles
-            .iter()
-            .find(|t| t.key.to_string() == e.key)
-            .ok_or_else(|| {
-                Error::Resumable(format!(
-                    "tile {} is in {} but not in the chunk store; run `citytile build` again",
-                    e.key,
-                    index_path.display()
-                ))
-            })?;
-        let mesh_path = published
-            .get(&e.key)
-            .map(|p| p.0.clone())
-            .unwrap_or_else(|| e.path(plan));
-        let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
-        let chunk_path = store.join("tiles").join(&entry.file);
-        let chunk =
-            ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
-        let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
-        let owned: Vec<usize> = (0..all.len())
-            .filter(|&i| eval::owner(plan, &meshed, &all[i]) == Some(entry.key))
-            .collect();
-        let own: Vec<[f64; 3]> = owned.iter().map(|&i| all[i]).collect();
-        let tags: Vec<PointTags> = owned
-            .iter()
-            .map(|&i| {
-                let r = &chunk.records()[i];
-                (r.source, r.class, r.ndvi)
-            })
-            .collect();
-        let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
-        let d = eval::detailed(&mesh, &own, &all);
-        c2m.add(&d.c2m);
-        m2c.add(&d.m2c);
-        let mut tile_classes: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
-        for (x, t) in d.c2m.iter().zip(&tags) {
-            tile_classes.entry(t.1).or_default().push(*x);
-        }
-        if !published.is_empty() {
-            let trees = tree_layers(&published, entry.key)?;
-            let grid =
-                (!trees.faces.is_empty()).then(|| crate::mesh::distance::TriangleGrid::new(&trees));
-            let in_tree = tree_points(plan, &chunk, entry.key, &rule);
-            let green = |i: usize, t: &PointTags| {
-                policy.role(t.1) == Role::Vegetation || policy.vegetated(t.1, t.2) || in_tree[i]
-            };
-            let v: Vec<f64> = d
-                .c2m
-                .iter()
-                .zip(&own)
-                .zip(owned.iter().zip(&tags))
-                .filter(|(_, (&i, t))| green(i, t))
-                .map(|((&x, p), _)| grid.as_ref().map_or(x, |g| x.min(g.distance(*p))))
-                .collect();
-            vegetation.add(&v);
-        }
-        for (c, v) in tile_classes {
-            if policy.role(c) == Role::Surface {
-                surface.add(&v);
-            }
-            by_class.entry(c).or_default().add(&v);
-        }
-        piece_meshes.push((entry.key, mesh_path.clone()));
-        let mut tile_roles: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
-        for (x, s) in d.c2m.iter().zip(&source) {
-            let role = roles.get(*s as usize).map_or("unknown", String::as_str);
-            tile_roles.entry(role).or_default().push(*x);
-        }
-        let roles_out: Vec<RoleStats> = tile_roles
-            .into_iter()
-            .map(|(role, mut v)| {
-                by_role.entry(role.to_string()).or_default().add(&v);
-                RoleStats {
-                    role: role.to_string(),
-                    points: v.len() as u64,
-                    c2m: Stats::of(&mut v),
-                }
-            })
-            .collect();
-        city.faces += d.report.faces;
-        city.holes += d.report.holes;
-        city.non_manifold_edges += d.report.non_manifold_edges;
-        tracing::debug!(tile = %e.key, c2m_mean = d.report.c2m.mean, "evaluated");
-        tiles.push(TileEval {
-            key: e.key.clone(),
-            report: d.report,
-            roles: roles_out,
-        });
+        tiles.push(scoring.tile(e, &mut totals)?);
         pb.inc(1);
     }
-    city.points = c2m.count();
-    city.c2m = c2m.stats();
-    city.m2c = m2c.stats();
-    city.roles = by_role
-        .into_iter()
-        .map(|(role, a)| RoleStats {
-            role,
-            points: a.count(),
-            c2m: a.stats(),
-        })
-        .collect();
-    city.surface_c2m = surface.stats();
-    city.vegetation_c2m =
-        (!published.is_empty() && vegetation.count() > 0).then(|| vegetation.stats());
-    city.layer_points = [surface.count(), vegetation.count()];
-    city.dropped_class_points = manifest.sources.iter().map(|s| s.dropped_class).sum();
-    city.classes = by_class
-        .into_iter()
-        .map(|(class, a)| ClassStats {
-            class,
-            role: match policy.role(class) {
-                Role::Surface => "surface",
-                Role::Vegetation => "vegetation",
-                Role::Noise => "noise",
-                Role::Other => "other",
-            },
-            points: a.count(),
-            c2m: a.stats(),
-        })
-        .collect();
+    let mut city = totals.city(&scoring);
     pb.set_message("joining pieces");
-    let p = evaluate_pieces(plan, &piece_meshes)?;
+    let p = evaluate_pieces(plan, &totals.piece_meshes)?;
     city.pieces = p.0;
     city.floating_pieces = p.1;
     city.faces_outside_largest = p.2;
     let out = RegionEval {
         region: plan.name.clone(),
-        scored: if published.is_empty() {
+        scored: if scoring.published.is_empty() {
             "stitched"
         } else {
             "published"
@@ -415,6 +299,182 @@ pub fn evaluate_region(
     let bytes = serde_json::to_vec_pretty(&out).expect("json");
     tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
     Ok(out)
+}
+
+/// What scoring a tile reads.
+struct Scoring<'a> {
+    plan: &'a Plan,
+    manifest: &'a Manifest,
+    /// Each source's `role`, by source index.
+    roles: Vec<String>,
+    /// The tiles with a mesh.
+    meshed: HashSet<TileKey>,
+    rule: crate::classes::SurfaceRule,
+    /// Each tile's published leaf and tree layer ([`published_leaves`]); empty when the
+    /// stitched tiles are scored.
+    published: std::collections::HashMap<String, (PathBuf, Option<PathBuf>)>,
+}
+
+/// The city's accumulators, tile by tile in index order.
+#[derive(Default)]
+struct Totals {
+    c2m: Accum,
+    m2c: Accum,
+    by_role: BTreeMap<String, Accum>,
+    by_class: BTreeMap<u8, Accum>,
+    surface: Accum,
+    vegetation: Accum,
+    piece_meshes: Vec<(TileKey, PathBuf)>,
+    faces: usize,
+    holes: usize,
+    non_manifold_edges: usize,
+}
+
+impl Scoring<'_> {
+    /// Scores tile `e`: the stored points it owns against its mesh, by role, class and layer,
+    /// added to `totals`.
+    fn tile(&self, e: &crate::build_dir::MeshEntry, totals: &mut Totals) -> Result<TileEval> {
+        let (plan, policy) = (self.plan, &self.plan.classes);
+        let entry = self
+            .manifest
+            .tiles
+            .iter()
+            .find(|t| t.key.to_string() == e.key)
+            .ok_or_else(|| {
+                Error::Resumable(format!(
+                    "tile {} is in {} but not in the chunk store; run `citytile build` again",
+                    e.key,
+                    crate::build_dir::mesh_index_path(plan).display()
+                ))
+            })?;
+        let mesh_path = self
+            .published
+            .get(&e.key)
+            .map(|p| p.0.clone())
+            .unwrap_or_else(|| e.path(plan));
+        let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
+        let chunk_path = plan.store_dir().join("tiles").join(&entry.file);
+        let chunk =
+            ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
+        let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
+        let owned: Vec<usize> = (0..all.len())
+            .filter(|&i| eval::owner(plan, &self.meshed, &all[i]) == Some(entry.key))
+            .collect();
+        let own: Vec<[f64; 3]> = owned.iter().map(|&i| all[i]).collect();
+        let tags: Vec<PointTags> = owned
+            .iter()
+            .map(|&i| {
+                let r = &chunk.records()[i];
+                (r.source, r.class, r.ndvi)
+            })
+            .collect();
+        let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
+        let d = eval::detailed(&mesh, &own, &all);
+        totals.c2m.add(&d.c2m);
+        totals.m2c.add(&d.m2c);
+        let mut tile_classes: BTreeMap<u8, Vec<f64>> = BTreeMap::new();
+        for (x, t) in d.c2m.iter().zip(&tags) {
+            tile_classes.entry(t.1).or_default().push(*x);
+        }
+        if !self.published.is_empty() {
+            let trees = tree_layers(&self.published, entry.key)?;
+            let grid =
+                (!trees.faces.is_empty()).then(|| crate::mesh::distance::TriangleGrid::new(&trees));
+            let in_tree = tree_points(plan, &chunk, entry.key, &self.rule);
+            let green = |i: usize, t: &PointTags| {
+                policy.role(t.1) == Role::Vegetation || policy.vegetated(t.1, t.2) || in_tree[i]
+            };
+            let v: Vec<f64> = d
+                .c2m
+                .iter()
+                .zip(&own)
+                .zip(owned.iter().zip(&tags))
+                .filter(|(_, (&i, t))| green(i, t))
+                .map(|((&x, p), _)| grid.as_ref().map_or(x, |g| x.min(g.distance(*p))))
+                .collect();
+            totals.vegetation.add(&v);
+        }
+        for (c, v) in tile_classes {
+            if policy.role(c) == Role::Surface {
+                totals.surface.add(&v);
+            }
+            totals.by_class.entry(c).or_default().add(&v);
+        }
+        totals.piece_meshes.push((entry.key, mesh_path.clone()));
+        let mut tile_roles: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+        for (x, s) in d.c2m.iter().zip(&source) {
+            let role = self
+                .roles
+                .get(*s as usize)
+                .map_or("unknown", String::as_str);
+            tile_roles.entry(role).or_default().push(*x);
+        }
+        let roles_out: Vec<RoleStats> = tile_roles
+            .into_iter()
+            .map(|(role, mut v)| {
+                totals.by_role.entry(role.to_string()).or_default().add(&v);
+                RoleStats {
+                    role: role.to_string(),
+                    points: v.len() as u64,
+                    c2m: Stats::of(&mut v),
+                }
+            })
+            .collect();
+        totals.faces += d.report.faces;
+        totals.holes += d.report.holes;
+        totals.non_manifold_edges += d.report.non_manifold_edges;
+        tracing::debug!(tile = %e.key, c2m_mean = d.report.c2m.mean, "evaluated");
+        Ok(TileEval {
+            key: e.key.clone(),
+            report: d.report,
+            roles: roles_out,
+        })
+    }
+}
+
+impl Totals {
+    /// The city's figures from every tile's (its pieces apart).
+    fn city(&self, s: &Scoring) -> CityEval {
+        let policy = &s.plan.classes;
+        CityEval {
+            faces: self.faces,
+            holes: self.holes,
+            non_manifold_edges: self.non_manifold_edges,
+            points: self.c2m.count(),
+            c2m: self.c2m.stats(),
+            m2c: self.m2c.stats(),
+            roles: self
+                .by_role
+                .iter()
+                .map(|(role, a)| RoleStats {
+                    role: role.clone(),
+                    points: a.count(),
+                    c2m: a.stats(),
+                })
+                .collect(),
+            surface_c2m: self.surface.stats(),
+            vegetation_c2m: (!s.published.is_empty() && self.vegetation.count() > 0)
+                .then(|| self.vegetation.stats()),
+            layer_points: [self.surface.count(), self.vegetation.count()],
+            dropped_class_points: s.manifest.sources.iter().map(|s| s.dropped_class).sum(),
+            classes: self
+                .by_class
+                .iter()
+                .map(|(&class, a)| ClassStats {
+                    class,
+                    role: match policy.role(class) {
+                        Role::Surface => "surface",
+                        Role::Vegetation => "vegetation",
+                        Role::Noise => "noise",
+                        Role::Other => "other",
+                    },
+                    points: a.count(),
+                    c2m: a.stats(),
+                })
+                .collect(),
+            ..CityEval::default()
+        }
+    }
 }
 
 /// Pieces of the city, floating pieces and faces outside the largest (see [`CityEval`]).
