@@ -79,8 +79,8 @@ pub fn cameras(data: &[u8]) {
 pub fn region(data: &[u8]) {
     let text = String::from_utf8_lossy(data).into_owned();
     if let Ok(region) = citytile::config::load_str(Path::new("fuzz/region.toml"), text) {
-        let _ = citytile::meshing::MeshOptions::from_region(&region);
-        let _ = citytile::lod::LodOptions::from_region(&region);
+        let _ = citytile::stages::mesh::MeshOptions::from_region(&region);
+        let _ = citytile::stages::lod::LodOptions::from_region(&region);
     }
 }
 

@@ -17,12 +17,12 @@ use crate::classes::Role;
 use crate::coverage::Footprint;
 use crate::error::{Error, Result};
 use crate::eval::{self, Stats};
-use crate::meshing::MeshOptions;
 use crate::normals::PointTree;
 use crate::plan::Plan;
 use crate::reconstruct::{self, Algorithm};
 use crate::region_eval::{Accum, RoleStats};
 use crate::report_image::{self, Canvas};
+use crate::stages::mesh::MeshOptions;
 use indicatif::ProgressBar;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashSet};
@@ -120,7 +120,7 @@ pub fn compare(
     let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
     // The build's finest cell, so the crop's reach is the build's.
-    let cell = crate::meshing::world_grid(&manifest, plan, &mesh.settings)?.cell;
+    let cell = crate::stages::mesh::world_grid(&manifest, plan, &mesh.settings)?.cell;
     let reach = crate::coverage::reach(max_gap, cell, plan.grid.skirt);
     let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
     let keys: HashSet<TileKey> = manifest.tiles.iter().map(|t| t.key).collect();

@@ -4,8 +4,10 @@
 //! the pipeline stages; the `citytile` binary only parses the command line and calls them.
 //!
 //! Data flows one way: [`config`] reads `region.toml` → [`plan`] lays out the grid and reads the
-//! sources' headers → [`ingest`] streams the points into the chunk store (see the `tiling`
-//! crate). Meshing, seams, LOD and 3D Tiles output build on the chunk store.
+//! sources' headers → [`build`] runs the [`stages`] in order (ingest into the chunk store of the
+//! `tiling` crate, mesh, quality, LOD, tiles, publish), each reading what the one before wrote
+//! through [`build_dir`]. The stages call the algorithms (`normals`, `poisson`, `seams`,
+//! `simplify`, `skirts`, `glb`, `texture`, …), which import no stage.
 
 pub mod ball_pivoting;
 pub mod build;
@@ -20,21 +22,16 @@ pub mod eval;
 pub mod file_digests;
 pub mod glb;
 pub mod greedy;
-pub mod ingest;
 pub mod json_cache;
-pub mod lod;
 pub mod memory;
 pub mod mesh;
 pub mod mesh_file;
-pub mod meshing;
 pub mod normals;
 pub mod oriented;
 pub mod pieces;
 pub mod plan;
 pub mod ply_binary;
 pub mod poisson;
-pub mod publish;
-pub mod quality;
 pub mod reconstruct;
 pub mod region_eval;
 pub mod remote;
@@ -43,9 +40,9 @@ pub mod seams;
 pub mod serve;
 pub mod simplify;
 pub mod skirts;
+pub mod stages;
 pub mod texture;
 pub mod texture_command;
-pub mod tiles3d;
 pub mod trees;
 pub mod vec3;
 pub mod vertex_classes;

@@ -2,8 +2,8 @@
 
 use citytile::build::Mode;
 use citytile::error::Error;
-use citytile::ingest::{ingest, IngestOptions};
 use citytile::plan::Plan;
+use citytile::stages::ingest::{ingest, IngestOptions};
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::path::PathBuf;
@@ -618,7 +618,7 @@ fn compare(
 ) -> Result<(), Error> {
     let region = citytile::config::load(region)?;
     let plan = Plan::prepare(&region)?;
-    let mesh = citytile::meshing::MeshOptions::from_region(&region)?;
+    let mesh = citytile::stages::mesh::MeshOptions::from_region(&region)?;
     let max_gap = citytile::coverage::max_gap(&region)?;
     let mut list = Vec::new();
     for name in algorithms {
@@ -643,7 +643,7 @@ fn compare(
 fn eval_region(g: &Global, region: &std::path::Path, stitched: bool) -> Result<(), Error> {
     let region = citytile::config::load(region)?;
     let plan = Plan::prepare(&region)?;
-    let lod = citytile::lod::LodOptions::from_region(&region)?;
+    let lod = citytile::stages::lod::LodOptions::from_region(&region)?;
     let pb = progress(g);
     let r = citytile::region_eval::evaluate_region(&plan, lod.surface_rule, stitched, &pb)?;
     pb.finish_and_clear();

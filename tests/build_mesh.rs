@@ -421,7 +421,7 @@ fn a_changed_tile_rebuilds_only_its_neighbourhood() {
 fn glb_files(tileset: &std::path::Path) -> Vec<String> {
     let t: serde_json::Value = serde_json::from_slice(&std::fs::read(tileset).unwrap()).unwrap();
     let mut out = Vec::new();
-    citytile::publish::content_uris(&t["root"], &mut out);
+    citytile::stages::publish::content_uris(&t["root"], &mut out);
     out
 }
 

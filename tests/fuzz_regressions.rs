@@ -106,6 +106,6 @@ fn seeds_are_valid_inputs() {
         let p = root.join("region").join(name);
         let text = std::fs::read_to_string(&p).unwrap();
         let region = citytile::config::load_str(&p, text).unwrap();
-        citytile::lod::LodOptions::from_region(&region).unwrap();
+        citytile::stages::lod::LodOptions::from_region(&region).unwrap();
     }
 }

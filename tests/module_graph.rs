@@ -18,7 +18,7 @@ fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
 }
 
 /// The module path of a source file (`src/texture/views.rs` → `texture::views`,
-/// `src/lod/mod.rs` → `lod`); `None` for the crate roots.
+/// `src/stages/lod/mod.rs` → `stages::lod`); `None` for the crate roots.
 fn module_of(src: &Path, file: &Path) -> Option<String> {
     let rel = file.strip_prefix(src).ok()?.with_extension("");
     let mut parts: Vec<String> = rel
@@ -183,10 +183,11 @@ fn modules_import_each_other_without_a_cycle() {
     let graph = import_graph(&src);
     // The graph is the crate's: the stages and the algorithms they call are all in it.
     for (stage, uses) in [
-        ("lod", "build_dir"),
-        ("tiles3d", "build_dir"),
-        ("meshing", "build_dir"),
-        ("ingest", "cloud"),
+        ("stages::lod", "build_dir"),
+        ("stages::tiles", "build_dir"),
+        ("stages::mesh", "build_dir"),
+        ("stages::ingest", "cloud"),
+        ("build", "stages::publish"),
     ] {
         let within = |m: &str, top: &str| m == top || m.starts_with(&format!("{top}::"));
         let seen = graph
@@ -211,6 +212,40 @@ fn modules_import_each_other_without_a_cycle() {
         })
         .collect();
     assert!(found.is_empty(), "import cycles: {describe:#?}");
+}
+
+/// No stage imports another stage, and only the commands that run stages (`build`, and
+/// `compare`, which meshes a region's tiles with the mesh stage's settings) import one: the
+/// algorithms import none.
+#[test]
+fn stages_import_no_stage() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let graph = import_graph(&src);
+    let stage_of = |m: &str| -> Option<String> {
+        let rest = m.strip_prefix("stages::")?;
+        Some(rest.split("::").next().unwrap().to_string())
+    };
+    let stages: BTreeSet<String> = graph.keys().filter_map(|m| stage_of(m)).collect();
+    assert!(
+        ["ingest", "mesh", "quality", "lod", "tiles", "publish"]
+            .iter()
+            .all(|s| stages.contains(*s)),
+        "{stages:?}"
+    );
+    let mut wrong = Vec::new();
+    for (m, to) in &graph {
+        let top = m.split("::").next().unwrap();
+        for t in to.iter().filter(|t| stage_of(t).is_some()) {
+            let allowed = match stage_of(m) {
+                Some(own) => stage_of(t) == Some(own),
+                None => ["build", "compare"].contains(&top),
+            };
+            if !allowed {
+                wrong.push(format!("{m} → {t}"));
+            }
+        }
+    }
+    assert!(wrong.is_empty(), "imports of a stage: {wrong:#?}");
 }
 
 /// The cycle finder finds a cycle, and the path reader expands braces.

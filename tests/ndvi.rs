@@ -7,7 +7,7 @@ mod common;
 
 use citytile::classes::{surface_mask, ClassPolicy, Tagged};
 use citytile::cloud::Batch;
-use citytile::ingest::colour::ndvi_points;
+use citytile::stages::ingest::colour::ndvi_points;
 use citytile::texture::orthophoto::Orthophoto;
 use std::path::PathBuf;
 use tiling::chunk::{ndvi_value, PointRecord};

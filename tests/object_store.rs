@@ -133,7 +133,7 @@ fn sources_from_and_output_to_s3() {
     let t: serde_json::Value =
         serde_json::from_slice(&std::fs::read(reference.join("tileset.json")).unwrap()).unwrap();
     let mut uris = Vec::new();
-    citytile::publish::content_uris(&t["root"], &mut uris);
+    citytile::stages::publish::content_uris(&t["root"], &mut uris);
     assert_eq!(uris.len() as u64, glbs);
     for u in &uris {
         assert_eq!(remote.get(u), Some(&sha256_file(&reference.join(u))), "{u}");

@@ -91,7 +91,7 @@ pub fn html(name: &str, r: &BuildReport) -> String {
             ),
         );
     }
-    if let Some(t) = &r.tiles {
+    if let Some(t) = r.tiles.as_ref().map(|t| &t.written) {
         row(
             "3D Tiles",
             t.seconds,
@@ -121,7 +121,7 @@ pub fn html(name: &str, r: &BuildReport) -> String {
              all, both ways). Solve time for tiles solved by this run.</p>\n\
              <table><tr><th>Tile</th><th>Points</th><th>Faces</th><th>μ (m)</th><th>σ (m)</th>\
              <th>p95 (m)</th><th>max (m)</th><th>Holes</th><th>Non-manifold edges</th><th>Solve (s)</th></tr>\n",
-            crate::quality::SAMPLE
+            crate::stages::quality::SAMPLE
         ));
         for t in &q.tiles {
             let secs = times

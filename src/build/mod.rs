@@ -10,15 +10,16 @@
 mod html;
 mod report;
 
-pub use report::{BuildReport, Skipped};
+pub use report::{BuildReport, Skipped, TilesReport};
 
 use crate::config::Region;
 use crate::error::{Error, Result};
-use crate::ingest::{ingest, IngestOptions};
-use crate::lod::{build_lod, LodOptions};
-use crate::meshing::{mesh_tiles, MeshOptions};
 use crate::plan::Plan;
-use crate::tiles3d::{write_tiles, TilesOptions};
+use crate::stages::ingest::{ingest, IngestOptions};
+use crate::stages::lod::{build_lod, LodOptions};
+use crate::stages::mesh::{mesh_tiles, MeshOptions};
+use crate::stages::publish::publish;
+use crate::stages::tiles::{write_tiles, TilesOptions};
 use indicatif::ProgressBar;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -196,18 +197,25 @@ fn stages(
     if shard.is_some() {
         return Ok(());
     }
-    report.quality = Some(crate::quality::assess(plan, pb)?);
+    report.quality = Some(crate::stages::quality::assess(plan, pb)?);
     report.lod = Some(build_lod(plan, &lod_opts, pb)?);
-    report.tiles = Some(write_tiles(
+    let (written, tileset) = write_tiles(
         plan,
         &TilesOptions {
             quantize: out.quantize,
             draco: *out.draco.get_ref(),
-            keep_versions,
         },
         texturer,
         pb,
-    )?);
+    )?;
+    // Last: the switch to the new version, then retention.
+    let publish = publish(
+        &plan.out_dir,
+        &written.tileset_version,
+        &tileset,
+        keep_versions,
+    )?;
+    report.tiles = Some(TilesReport { written, publish });
     if let Some(url) = &out.publish {
         pb.set_message("mirroring to object storage");
         report.mirror = Some(crate::remote::mirror(&plan.out_dir, url.get_ref())?);
@@ -395,7 +403,7 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
     match (&manifest, &index) {
         (Some(m), Some(i)) => {
             let opts = MeshOptions::from_region(region)?;
-            if crate::meshing::settings_digest(m, plan, &opts)? != i.settings {
+            if crate::stages::mesh::settings_digest(m, plan, &opts)? != i.settings {
                 redo = all("[mesh] settings or the world grid changed");
             }
             for k in &keys {
@@ -412,7 +420,7 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
         if redo.contains_key(k) {
             continue;
         }
-        if let Some(n) = crate::meshing::neighbour_keys(*k).find(|n| solved.contains(n)) {
+        if let Some(n) = crate::stages::mesh::neighbour_keys(*k).find(|n| solved.contains(n)) {
             redo.insert(*k, ("stitch", format!("its neighbour {n} is solved again")));
         }
     }

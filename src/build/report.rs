@@ -1,10 +1,21 @@
 //! `report.json` (and `--json`): what a build did, as the stages summarized it.
 
-use crate::ingest::IngestSummary;
-use crate::lod::LodSummary;
-use crate::meshing::MeshSummary;
-use crate::tiles3d::TilesSummary;
+use crate::stages::ingest::IngestSummary;
+use crate::stages::lod::LodSummary;
+use crate::stages::mesh::MeshSummary;
+use crate::stages::publish::PublishSummary;
+use crate::stages::tiles::TilesSummary;
 use serde::Serialize;
+
+/// The tiles stage and the publish stage that follows it, reported together as `tiles`.
+#[derive(Clone, Debug, Serialize)]
+pub struct TilesReport {
+    /// What the tiles stage wrote.
+    #[serde(flatten)]
+    pub written: TilesSummary,
+    /// Publishing: version switch and retention.
+    pub publish: PublishSummary,
+}
 
 /// `report.json` (and `--json`): what a build did.
 #[derive(Clone, Debug, Serialize)]
@@ -28,13 +39,13 @@ pub struct BuildReport {
     /// Meshing.
     pub mesh: Option<MeshSummary>,
     /// Per-tile accuracy, holes and manifoldness of the stitched meshes.
-    pub quality: Option<crate::quality::QualitySummary>,
+    pub quality: Option<crate::stages::quality::QualitySummary>,
     /// Tiles that have no mesh, and why.
     pub skipped: Vec<Skipped>,
     /// LOD.
     pub lod: Option<LodSummary>,
     /// 3D Tiles output and publishing.
-    pub tiles: Option<TilesSummary>,
+    pub tiles: Option<TilesReport>,
     /// Mirroring to `[output] publish`.
     pub mirror: Option<crate::remote::MirrorSummary>,
     /// Wall time of the whole run (s).
@@ -88,11 +99,11 @@ impl BuildReport {
             let _ = writeln!(
                 out,
                 "3D Tiles: {} ({} GLB files, {} written, {}) in {:.2} s; published version {} ({} kept, {} GLBs pruned)",
-                t.tileset,
-                t.glb_files,
-                t.glb_written,
-                bytesize::ByteSize(t.glb_bytes),
-                t.seconds,
+                t.written.tileset,
+                t.written.glb_files,
+                t.written.glb_written,
+                bytesize::ByteSize(t.written.glb_bytes),
+                t.written.seconds,
                 t.publish.version,
                 t.publish.retained,
                 t.publish.pruned_glbs
@@ -119,7 +130,7 @@ impl BuildReport {
             stages.push(("LOD", l.seconds));
         }
         if let Some(t) = &self.tiles {
-            stages.push(("3D Tiles", t.seconds));
+            stages.push(("3D Tiles", t.written.seconds));
         }
         let Some(&(slowest, _)) = stages.iter().max_by(|a, b| a.1.total_cmp(&b.1)) else {
             return String::new();

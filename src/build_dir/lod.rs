@@ -1,5 +1,5 @@
 //! The LOD stage's index, `lod/index.json`: the pyramid's nodes, the leaves' proxies and
-//! tree layers, and the simplified leaves (written by [`crate::lod`], read by the tiles stage
+//! tree layers, and the simplified leaves (written by [`crate::stages::lod`], read by the tiles stage
 //! and `eval`).
 
 use crate::error::{Error, Result};

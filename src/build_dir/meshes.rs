@@ -1,5 +1,5 @@
 //! The mesh stage's index, `meshes/index.json`, and the world grid the tiles were meshed on
-//! (written by [`crate::meshing`], read by the LOD and tiles stages, `quality` and `eval`).
+//! (written by [`crate::stages::mesh`], read by the LOD and tiles stages, `quality` and `eval`).
 
 use crate::error::{Error, Result};
 use crate::plan::Plan;
@@ -40,7 +40,7 @@ impl MeshEntry {
 /// `meshes/index.json`.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct MeshIndex {
-    /// [`crate::meshing::MESH_VERSION`].
+    /// [`crate::stages::mesh::MESH_VERSION`].
     pub version: u32,
     /// Finest cell size used (m).
     pub cell_size: f64,
@@ -48,7 +48,7 @@ pub struct MeshIndex {
     pub anchor: [f64; 3],
     /// z range every tile was solved in (m).
     pub z_range: [f64; 2],
-    /// [`crate::meshing::settings_digest`] of the build.
+    /// [`crate::stages::mesh::settings_digest`] of the build.
     #[serde(default)]
     pub settings: String,
     /// Tiles with a surface, in key order.

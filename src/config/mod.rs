@@ -364,12 +364,12 @@ impl Choice for ErrorMetric {
 /// How a full-resolution tile enters its parent (`[lod] method`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ProxyMethod {
-    /// The leaf simplified alone with its tile border locked (above [`crate::lod::PROXY_ABOVE`] times the
+    /// The leaf simplified alone with its tile border locked (above [`crate::stages::lod::PROXY_ABOVE`] times the
     /// budget): every node keeps the full-resolution border, so any cut through the levels
     /// is crack-free.
     Simplify,
     /// The tile's solution extracted `2^k` times coarser in the mesh stage, with the seam
-    /// mechanism on that grid ([`crate::meshing`]): every level is crack-free on its own, but a
+    /// mechanism on that grid ([`crate::stages::mesh`]): every level is crack-free on its own, but a
     /// leaf beside a coarser node meets it with a gap up to their errors.
     Extract,
 }

@@ -1,6 +1,7 @@
 //! Triangle meshes: the data type the meshing stages produce, topology checks and PLY I/O
 //! (GLB and tileset read-back for evaluation: [`crate::glb::read`], [`crate::mesh_file`]).
 
+pub mod deviation;
 pub mod distance;
 pub mod ply;
 
@@ -284,6 +285,27 @@ impl UnionFind {
     }
 }
 
+/// The children merged, vertices welded where their bits are equal (the seams).
+pub fn merge(meshes: &[Mesh]) -> Mesh {
+    let mut out = Mesh::default();
+    let mut at: std::collections::HashMap<[u64; 3], u32> = std::collections::HashMap::new();
+    for m in meshes {
+        let map: Vec<u32> = m
+            .vertices
+            .iter()
+            .map(|v| {
+                *at.entry(v.map(f64::to_bits)).or_insert_with(|| {
+                    out.vertices.push(*v);
+                    out.vertices.len() as u32 - 1
+                })
+            })
+            .collect();
+        out.faces
+            .extend(m.faces.iter().map(|f| f.map(|v| map[v as usize])));
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,5 +344,34 @@ mod tests {
         let t = m.topology();
         assert_eq!(t.boundary_edges, 3);
         assert_eq!(m.vertices.len(), 4);
+    }
+
+    /// Merging welds exactly the vertices with equal bits: two triangles sharing an edge
+    /// become one piece with one shared edge; a vertex one ulp away stays apart.
+    #[test]
+    fn merge_welds_equal_bits_only() {
+        let a = Mesh {
+            vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            faces: vec![[0, 1, 2]],
+            density: None,
+        };
+        let b = Mesh {
+            vertices: vec![[1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
+            faces: vec![[0, 1, 2]],
+            density: None,
+        };
+        let m = merge(&[a.clone(), b]);
+        assert_eq!((m.vertices.len(), m.faces.len()), (4, 2));
+        assert_eq!(m.topology().boundary_edges, 4);
+        let c = Mesh {
+            vertices: vec![
+                [f64::from_bits(1.0f64.to_bits() + 1), 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [0.0, 1.0, 0.0],
+            ],
+            faces: vec![[0, 1, 2]],
+            density: None,
+        };
+        assert_eq!(merge(&[a, c]).vertices.len(), 5);
     }
 }

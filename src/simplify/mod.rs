@@ -33,7 +33,7 @@ pub struct Simplified {
     pub mesh: Mesh,
     /// The largest collapse error made (m): the area-weighted RMS distance of a surviving
     /// vertex from the planes merged into it (see [`collapse`]); the distance to the input
-    /// surface is measured apart ([`crate::lod::deviation`]).
+    /// surface is measured apart ([`crate::mesh::deviation::deviation`]).
     pub estimate: f64,
 }
 
@@ -283,7 +283,7 @@ mod tests {
         );
         // Within the bound (meshoptimizer's estimate is of the quadric error; the measured
         // distance both ways may exceed it a little).
-        let d = crate::lod::deviation(&s.mesh, &m, crate::lod::ErrorMetric::Max);
+        let d = crate::mesh::deviation::deviation(&s.mesh, &m, crate::config::ErrorMetric::Max);
         assert!(d < 0.05, "deviation {d}");
         // No face flipped against the surface, none a sliver.
         let mut min_angle = f64::MAX;
@@ -394,8 +394,10 @@ mod tests {
         let loose = to_error(&m, None, 0.1);
         let tight = to_error(&m, None, 0.01);
         assert!(tight.mesh.faces.len() > loose.mesh.faces.len());
-        let dl = crate::lod::deviation(&loose.mesh, &m, crate::lod::ErrorMetric::Max);
-        let dt = crate::lod::deviation(&tight.mesh, &m, crate::lod::ErrorMetric::Max);
+        let dl =
+            crate::mesh::deviation::deviation(&loose.mesh, &m, crate::config::ErrorMetric::Max);
+        let dt =
+            crate::mesh::deviation::deviation(&tight.mesh, &m, crate::config::ErrorMetric::Max);
         assert!(dt < dl && dt < 0.03, "{dt} {dl}");
     }
 

@@ -217,7 +217,7 @@ pub fn assert_same(got: &[(String, Vec<u8>)], want: &[(String, Vec<u8>)]) {
 /// All tiles in one mesh, vertices welded where their bits are equal (nothing else).
 pub fn union(tiles: &[(String, citytile::mesh::Mesh)]) -> citytile::mesh::Mesh {
     let meshes: Vec<citytile::mesh::Mesh> = tiles.iter().map(|t| t.1.clone()).collect();
-    citytile::lod::merge(&meshes)
+    citytile::mesh::merge(&meshes)
 }
 
 /// Boundary edges (used by one face) of `m`, as vertex pairs.

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The ingest's work-unit size, so both sides decode the same ranges.
-const UNIT: u64 = citytile::ingest::run::UNIT_POINTS;
+const UNIT: u64 = citytile::stages::ingest::run::UNIT_POINTS;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -42,8 +42,6 @@ pub struct TilesSummary {
     pub texture: Option<TextureSummary>,
     /// `asset.tilesetVersion`.
     pub tileset_version: String,
-    /// Publishing: version switch and retention.
-    pub publish: crate::publish::PublishSummary,
     /// Wall time (s).
     pub seconds: f64,
 }
@@ -72,8 +70,6 @@ pub struct TilesOptions {
     pub quantize: bool,
     /// The quantized content compressed with `KHR_draco_mesh_compression`.
     pub draco: bool,
-    /// Published versions kept servable (`[output] keep_versions`).
-    pub keep_versions: usize,
 }
 
 /// A box in the local frame: centre and half extents.
@@ -159,13 +155,14 @@ pub fn enu_to_ecef(crs: &str, origin: [f64; 3]) -> Result<[f64; 16]> {
     ])
 }
 
-/// Writes the tileset and the GLBs from `lod/index.json`.
+/// Writes the GLBs and `gltf/index.json` from `lod/index.json`, and returns the tileset for
+/// the publish stage to switch to (with the summary).
 pub fn write_tiles(
     plan: &Plan,
     opts: &TilesOptions,
     mut texture: Option<NodeTexturer>,
     pb: &ProgressBar,
-) -> Result<TilesSummary> {
+) -> Result<(TilesSummary, Value)> {
     let t = std::time::Instant::now();
     let index = LodIndex::load(plan, "run the build again")?;
     let meshes = crate::build_dir::MeshIndex::load(plan, "run the build again")?;
@@ -266,18 +263,16 @@ pub fn write_tiles(
     };
     let tileset = tileset_json(plan, &frame, &index, &by_key, &file_of, &version)?;
     write_gltf_index(plan, &frame, &index, &file_of)?;
-    // Last: the switch to the new version, then retention.
-    let publish = crate::publish::publish(&plan.out_dir, &version, &tileset, opts.keep_versions)?;
-    Ok(TilesSummary {
+    let summary = TilesSummary {
         tileset: plan.out_dir.join("tileset.json").display().to_string(),
         glb_files: index.nodes.len(),
         glb_written,
         glb_bytes,
         texture: tex_summary,
-        publish,
         tileset_version: version,
         seconds: t.elapsed().as_secs_f64(),
-    })
+    };
+    Ok((summary, tileset))
 }
 
 /// Where the content sits: the output frame, each level's quantization step and each node's

@@ -340,7 +340,7 @@ impl LocalBounds {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ingest::bins::{seq, RunHeader};
+    use crate::stages::ingest::bins::{seq, RunHeader};
 
     fn rec(x: f32, normal: bool) -> PointRecord {
         PointRecord {
