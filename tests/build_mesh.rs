@@ -415,6 +415,40 @@ fn a_changed_tile_rebuilds_only_its_neighbourhood() {
             assert_eq!(t, t2, "{f} was rewritten");
         }
     }
+    // The extra points moved up a metre and ingested alone: the store is current and the
+    // meshes are not. The forecast reads each tile's points digest against the one its mesh
+    // was solved from, as the mesh stage does.
+    let moved: Vec<common::P> = pts.iter().map(|p| common::P { z: 41.0, ..*p }).collect();
+    common::write_las(&dir.path().join("data/extra.las"), &moved, 0.01);
+    ok(dir.path(), &["--quiet", "ingest", "region.toml"]);
+    let p: serde_json::Value =
+        serde_json::from_str(&ok(dir.path(), &["--json", "plan", "region.toml"])).unwrap();
+    let r = &p["rebuild"];
+    assert_eq!(
+        (
+            r["solve"].as_u64(),
+            r["stitch"].as_u64(),
+            r["reuse"].as_u64()
+        ),
+        (Some(1), Some(3), Some(2)),
+        "{r}"
+    );
+    let why: Vec<&serde_json::Value> = r["tiles"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["redo"] == "solve")
+        .map(|t| &t["why"])
+        .collect();
+    assert_eq!(why, ["its points changed since it was meshed"], "{r}");
+    assert!(
+        p["rebuild"]["ingest"]
+            .as_str()
+            .unwrap()
+            .starts_with("up to date"),
+        "{}",
+        p["rebuild"]
+    );
 }
 
 /// The content URIs of a tileset, in tree order.

@@ -398,19 +398,40 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
             }
         }
     };
-    // Settings: the solve digest recorded by the last build.
+    // Settings and each tile's digests, by the rule the mesh stage reuses by.
     let index = crate::build_dir::MeshIndex::read(plan);
+    let mut seams = None;
     match (&manifest, &index) {
         (Some(m), Some(i)) => {
             let opts = MeshOptions::from_region(region)?;
-            if crate::stages::mesh::settings_digest(m, plan, &opts)? != i.settings {
+            let (text, proxy) = crate::stages::mesh::settings_text(m, plan, &opts)?;
+            if crate::build_dir::reuse::digest(&text) != i.settings {
                 redo = all("[mesh] settings or the world grid changed");
             }
+            let meshed: BTreeMap<TileKey, &crate::build_dir::MeshEntry> = i
+                .tiles
+                .iter()
+                .filter_map(|t| Some((t.key.parse().ok()?, t)))
+                .collect();
             for k in &keys {
-                if !redo.contains_key(k) && !i.tiles.iter().any(|t| t.key == k.to_string()) {
+                if redo.contains_key(k) {
+                    continue;
+                }
+                let Some(prev) = meshed.get(k) else {
                     redo.insert(*k, ("solve", "no mesh from an earlier build".to_string()));
+                    continue;
+                };
+                let entry = m.tile(*k);
+                if entry.is_none_or(|e| {
+                    crate::stages::mesh::solve_digest(e, &text) != prev.solve_digest
+                }) {
+                    redo.insert(
+                        *k,
+                        ("solve", "its points changed since it was meshed".into()),
+                    );
                 }
             }
+            seams = Some((meshed, proxy));
         }
         (Some(_), None) => redo = all("no earlier build"),
         _ => {}
@@ -422,6 +443,21 @@ pub fn forecast(region: &Region, plan: &Plan) -> Result<Forecast> {
         }
         if let Some(n) = crate::stages::mesh::neighbour_keys(*k).find(|n| solved.contains(n)) {
             redo.insert(*k, ("stitch", format!("its neighbour {n} is solved again")));
+        }
+    }
+    // A tile whose solve and neighbours' solves are all kept is stitched again only when its
+    // stitch's own inputs changed (the seam format, a neighbour with or without a surface).
+    if let Some((meshed, proxy)) = &seams {
+        for k in &keys {
+            let Some(prev) = meshed.get(k).filter(|_| !redo.contains_key(k)) else {
+                continue;
+            };
+            let neighbours = crate::stages::mesh::neighbour_keys(*k)
+                .filter_map(|n| meshed.get(&n).map(|e| (n, e.solve_digest.as_str())));
+            let digest = crate::stages::mesh::stitch_digest(&prev.solve_digest, neighbours, *proxy);
+            if !crate::build_dir::reuse::reusable(Some(*prev), &digest, |_| true) {
+                redo.insert(*k, ("stitch", "its seams' inputs changed".to_string()));
+            }
         }
     }
     let tiles: Vec<TileForecast> = keys

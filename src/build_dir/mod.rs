@@ -9,9 +9,13 @@
 //! <out>/lod/index.json         LOD      leaves, trees, proxies, nodes (LodIndex)
 //! <out>/gltf/, tiles/          tiles    GLB content and tileset.json
 //! ```
+//!
+//! Every product is reused by the same rule ([`reuse`]): kept while the digest of what it
+//! would be made from is the one it records and its files are there.
 
 pub mod lod;
 pub mod meshes;
+pub mod reuse;
 pub mod stale;
 
 pub use lod::{stem, LodIndex, LodNode, Part, TreeLayer, LOD_VERSION};

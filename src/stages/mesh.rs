@@ -10,6 +10,7 @@
 //! and re-stitches itself and its neighbours. Every file is written atomically and
 //! `meshes/index.json` last, so a killed build resumes where it stopped.
 
+use crate::build_dir::reuse::{digest, reusable, reuse_or_make, Recorded};
 use crate::build_dir::{remove_stale_temporaries, MeshEntry, MeshIndex, WorldGrid};
 use crate::config::{MeshSection, Region};
 use crate::error::{Error, Result};
@@ -525,35 +526,29 @@ impl Pass<'_> {
     /// Solves one tile, or reuses its parts when its points and the settings are unchanged.
     fn solve(&self, entry: &TileEntry) -> Result<Solved> {
         let parts = &self.parts;
-        // The points, not the chunk file: source indices shift when unrelated files come or go.
-        let points = if entry.points.is_empty() {
-            &entry.digest
-        } else {
-            &entry.points
-        };
-        let digest = blake3::hash(format!("{points} {}", self.settings_text).as_bytes()).to_hex()
-            [..32]
-            .to_string();
+        let digest = solve_digest(entry, &self.settings_text);
         let border_path = parts.join(format!("{}.border", entry.key));
         // A tile without a surface leaves `<key>.empty` holding its digest.
         let empty_path = parts.join(format!("{}.empty", entry.key));
         if std::fs::read(&empty_path).is_ok_and(|d| d == digest.as_bytes()) {
             return Ok(None);
         }
-        let reused = read_border(&border_path)
-            .ok()
-            .filter(|b| b.digest == digest)
-            .is_some()
-            && parts
+        let proxy_border = |k: u32| {
+            read_border(&parts.join(format!("{}.{PROXY}.border", entry.key)))
+                .ok()
+                .filter(|b| b.digest == proxy_digest(&digest, k))
+        };
+        let reused = reusable(read_border(&border_path).ok().as_ref(), &digest, |_| {
+            parts
                 .join(format!("{}.{INTERMEDIATE_EXT}", entry.key))
                 .exists()
-            && self.proxy.is_none_or(|k| {
-                read_border(&parts.join(format!("{}.{PROXY}.border", entry.key)))
-                    .is_ok_and(|b| b.digest == proxy_digest(&digest, k))
-                    && parts
-                        .join(format!("{}.{PROXY}.{INTERMEDIATE_EXT}", entry.key))
-                        .exists()
-            });
+                && self.proxy.is_none_or(|k| {
+                    proxy_border(k).is_some()
+                        && parts
+                            .join(format!("{}.{PROXY}.{INTERMEDIATE_EXT}", entry.key))
+                            .exists()
+                })
+        });
         if reused {
             return Ok(Some((digest, true, SolveSteps::default())));
         }
@@ -588,67 +583,60 @@ impl Pass<'_> {
         let neighbours: Vec<TileKey> = neighbour_keys(entry.key)
             .filter(|k| s.by_key.contains_key(k))
             .collect();
-        let mut text = format!("{MESH_VERSION} {solve_digest}");
-        for k in &neighbours {
-            text.push_str(&format!(" {k}:{}", s.by_key[k]));
-        }
-        if let Some(k) = self.proxy {
-            text.push_str(&format!(" proxy {k}"));
-        }
-        let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+        let digest = stitch_digest(
+            solve_digest,
+            neighbours.iter().map(|k| (*k, s.by_key[k].as_str())),
+            self.proxy,
+        );
         let file = format!("{}.{INTERMEDIATE_EXT}", entry.key);
         let path = dir.join(&file);
-        if let Some(prev) = s
+        let prev = s
             .old
             .as_ref()
-            .and_then(|o| o.tiles.iter().find(|e| e.key == entry.key.to_string()))
-        {
-            let proxy_there = prev
-                .proxy
-                .as_ref()
-                .is_none_or(|(f, _)| dir.join(f).exists());
-            if prev.digest == digest
-                && prev.solve_digest == *solve_digest
+            .and_then(|o| o.tiles.iter().find(|e| e.key == entry.key.to_string()));
+        let complete = |prev: &MeshEntry| {
+            prev.solve_digest == *solve_digest
                 && path.exists()
-                && proxy_there
-            {
-                return Ok((prev.clone(), true));
-            }
-        }
-        let stitch = |part: &str, out: &Path| {
-            stitch_one(
-                self.plan,
-                &self.world,
-                &self.parts,
-                part,
-                entry.key,
-                &neighbours,
-                s.min_piece,
-                out,
-            )
+                && prev
+                    .proxy
+                    .as_ref()
+                    .is_none_or(|(f, _)| dir.join(f).exists())
         };
-        let (faces, vertices) = stitch("", &path)?;
-        let proxy = match self.proxy {
-            None => None,
-            Some(_) => {
-                let t = std::time::Instant::now();
-                let file = format!("{PROXY}/{}.{INTERMEDIATE_EXT}", entry.key);
-                let (faces, _) = stitch(&format!(".{PROXY}"), &dir.join(&file))?;
-                *s.proxy_seconds.lock().expect("not poisoned") += t.elapsed().as_secs_f64();
-                Some((file, faces))
-            }
-        };
-        let mesh = MeshEntry {
-            key: entry.key.to_string(),
-            file,
-            digest,
-            solve_digest: solve_digest.clone(),
-            faces,
-            vertices,
-            points: entry.count as usize,
-            proxy,
-        };
-        Ok((mesh, false))
+        reuse_or_make(prev, &digest, complete, || {
+            let stitch = |part: &str, out: &Path| {
+                stitch_one(
+                    self.plan,
+                    &self.world,
+                    &self.parts,
+                    part,
+                    entry.key,
+                    &neighbours,
+                    s.min_piece,
+                    out,
+                )
+            };
+            let (faces, vertices) = stitch("", &path)?;
+            let proxy = match self.proxy {
+                None => None,
+                Some(_) => {
+                    let t = std::time::Instant::now();
+                    let file = format!("{PROXY}/{}.{INTERMEDIATE_EXT}", entry.key);
+                    let (faces, _) = stitch(&format!(".{PROXY}"), &dir.join(&file))?;
+                    *s.proxy_seconds.lock().expect("not poisoned") += t.elapsed().as_secs_f64();
+                    Some((file, faces))
+                }
+            };
+            Ok(MeshEntry {
+                key: entry.key.to_string(),
+                file,
+                digest: digest.clone(),
+                solve_digest: solve_digest.clone(),
+                faces,
+                vertices,
+                points: entry.count as usize,
+                proxy,
+            })
+        })
     }
 
     /// Writes `meshes/index.json` (when it changed) and removes the meshes of tiles no longer
@@ -660,7 +648,7 @@ impl Pass<'_> {
             cell_size: self.world.cell,
             anchor: self.world.anchor,
             z_range: self.world.z,
-            settings: blake3::hash(self.settings_text.as_bytes()).to_hex()[..32].to_string(),
+            settings: digest(&self.settings_text),
             tiles,
         };
         let index_path = crate::build_dir::mesh_index_path(self.plan);
@@ -758,11 +746,51 @@ pub fn proxy_levels(tile: f64, cell: f64, budget: usize) -> Option<u32> {
     best
 }
 
+/// The digest a tile's solve is keyed by: its points and the solve settings' text
+/// ([`settings_text`]).
+pub fn solve_digest(entry: &TileEntry, settings_text: &str) -> String {
+    // The points, not the chunk file: source indices shift when unrelated files come or go.
+    let points = if entry.points.is_empty() {
+        &entry.digest
+    } else {
+        &entry.points
+    };
+    digest(&format!("{points} {settings_text}"))
+}
+
+/// The digest a tile's stitch is keyed by: its solve's, its neighbours' (those with a
+/// surface, with their keys) and the proxy levels.
+pub fn stitch_digest<'a>(
+    solve_digest: &str,
+    neighbours: impl Iterator<Item = (TileKey, &'a str)>,
+    proxy: Option<u32>,
+) -> String {
+    let mut text = format!("{MESH_VERSION} {solve_digest}");
+    for (k, d) in neighbours {
+        text.push_str(&format!(" {k}:{d}"));
+    }
+    if let Some(k) = proxy {
+        text.push_str(&format!(" proxy {k}"));
+    }
+    digest(&text)
+}
+
+/// The text of the solve settings a build with `opts` would use on the store of `manifest`
+/// (part of every solve's digest), and the proxy levels.
+pub fn settings_text(
+    manifest: &Manifest,
+    plan: &Plan,
+    opts: &MeshOptions,
+) -> Result<(String, Option<u32>)> {
+    let (_, _, text, proxy) = solve_settings(manifest, plan, opts)?;
+    Ok((text, proxy))
+}
+
 /// Digest of the solve settings a build with `opts` would use on the store of `manifest`
 /// (`meshes/index.json` records the last build's, so `plan` can tell when they changed).
 pub fn settings_digest(manifest: &Manifest, plan: &Plan, opts: &MeshOptions) -> Result<String> {
     let (_, _, text, _) = solve_settings(manifest, plan, opts)?;
-    Ok(blake3::hash(text.as_bytes()).to_hex()[..32].to_string())
+    Ok(digest(&text))
 }
 
 /// The eight tiles around `k`.
@@ -974,6 +1002,12 @@ fn solve_one(
         write: t3.elapsed().as_secs_f64() - proxy_write,
         proxy: report.coarse_seconds + proxy_write,
     }))
+}
+
+impl Recorded for Border {
+    fn digest(&self) -> &str {
+        &self.digest
+    }
 }
 
 /// A proxy border's digest: its solve's, and the levels it lies above the tile's grid.

@@ -8,6 +8,7 @@
 //! σ of 10,000 distances are within about 1% of all the points'). `citytile eval region.toml`
 //! measures every point, both ways.
 
+use crate::build_dir::reuse::{digest, reuse_or_make, Recorded};
 use crate::build_dir::MeshIndex;
 use crate::error::{Error, Result};
 use crate::eval::{self, Stats};
@@ -119,15 +120,16 @@ pub fn assess(plan: &Plan, pb: &ProgressBar) -> Result<QualitySummary> {
                     m.key
                 ))
             })?;
-            let digest = blake3::hash(
-                format!("{QUALITY_VERSION} {SAMPLE} {} {}", m.digest, entry.digest).as_bytes(),
-            )
-            .to_hex()[..32]
-                .to_string();
-            let r = match old.get(&m.key) {
-                Some(q) if q.digest == digest => Ok((q.clone(), true)),
-                _ => measure(plan, &meshed, m, entry, digest).map(|q| (q, false)),
-            };
+            let digest = digest(&format!(
+                "{QUALITY_VERSION} {SAMPLE} {} {}",
+                m.digest, entry.digest
+            ));
+            let r = reuse_or_make(
+                old.get(&m.key),
+                &digest,
+                |_| true,
+                || measure(plan, &meshed, m, entry, digest.clone()),
+            );
             pb.inc(1);
             r
         })
@@ -204,4 +206,10 @@ fn measure(
         holes: eval::holes(&mesh),
         non_manifold_edges: topo.non_manifold_edges,
     })
+}
+
+impl Recorded for TileQuality {
+    fn digest(&self) -> &str {
+        &self.digest
+    }
 }

@@ -197,14 +197,13 @@ fn publish(
 ) -> Result<LodNode> {
     let removed: Vec<usize> = (0..keep.len()).filter(|&p| !keep[p]).collect();
     let text = format!("{} published less {removed:?}", node.digest);
-    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let digest = crate::build_dir::reuse::digest(&text);
     let name = format!("leaf_{}.{}", stem(&node.key), crate::mesh::INTERMEDIATE_EXT);
     let file = format!("lod/{name}");
     let path = dir.join(&name);
-    if let Some(prev) = old.get(&node.key) {
-        if prev.digest == digest && prev.file == file && path.exists() {
-            return Ok(prev.clone());
-        }
+    let complete = |prev: &LodNode| prev.file == file && path.exists();
+    if crate::build_dir::reuse::reusable(old.get(&node.key), &digest, complete) {
+        return Ok(old[&node.key].clone());
     }
     let root = dir.parent().expect("lod/ is in the build folder");
     let mut mesh = read_mesh(&root.join(&node.file))?;

@@ -35,15 +35,15 @@ pub(super) fn make_trees(
         "{TREES_VERSION} {points_digest} {p:?} {}",
         plan.classes.digest_text()
     );
-    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let digest = crate::build_dir::reuse::digest(&text);
     let name = format!(
         "trees_{}.{}",
         crate::build_dir::stem(&key),
         crate::mesh::INTERMEDIATE_EXT
     );
     let path = dir.join(&name);
-    if let Some(o) = old.filter(|o| o.digest == digest && path.exists()) {
-        return Ok(Some(o.clone()));
+    if crate::build_dir::reuse::reusable(old, &digest, |_| path.exists()) {
+        return Ok(old.cloned());
     }
     let cpath = plan.store_dir().join("tiles").join(file);
     let c = tiling::ChunkFile::open(&cpath).map_err(|err| Error::io("open", &cpath, err))?;

@@ -30,6 +30,7 @@
 //! inequality, and never less than a child's.
 
 use crate::build_dir::remove_stale_temporaries;
+use crate::build_dir::reuse::{digest, reusable};
 use crate::config::Region;
 pub use crate::config::{ErrorMetric, ProxyMethod};
 use crate::error::{Error, Result};
@@ -672,14 +673,13 @@ fn make_leaf(
         e.digest,
         plan.classes.digest_text()
     );
-    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let digest = digest(&text);
     let name = format!("simplified_{}.{INTERMEDIATE_EXT}", stem(&key));
     let file = format!("lod/{name}");
     let path = dir.join(&name);
-    if let Some(prev) = old.get(&key) {
-        if prev.digest == digest && prev.file == file && path.exists() {
-            return Ok(prev.clone());
-        }
+    let complete = |prev: &LodNode| prev.file == file && path.exists();
+    if reusable(old.get(&key), &digest, complete) {
+        return Ok(old[&key].clone());
     }
     let mut full = read_mesh(&e.path(plan))?;
     let stitched_faces = full.faces.len();
@@ -809,12 +809,11 @@ fn make_proxy(
     if let Some((file, faces)) = extracted {
         text.push_str(&format!(" {file} {faces} crop {:?}", crop.1));
     }
-    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let digest = digest(&text);
     let name = format!("{}.{INTERMEDIATE_EXT}", stem(&leaf.key));
-    if let Some(prev) = old.get(&leaf.key) {
-        if prev.digest == digest && plan.out_dir.join(&prev.file).exists() {
-            return Ok((prev.clone(), true));
-        }
+    let prev = old.get(&leaf.key);
+    if reusable(prev, &digest, |p| plan.out_dir.join(&p.file).exists()) {
+        return Ok((old[&leaf.key].clone(), true));
     }
     let full = read_mesh(&plan.out_dir.join(&leaf.file))?;
     let t0 = std::time::Instant::now();
@@ -909,13 +908,11 @@ fn make_node(
     for c in children {
         text.push_str(&format!(" {}:{}", stem(&c.key), c.digest));
     }
-    let digest = blake3::hash(text.as_bytes()).to_hex()[..32].to_string();
+    let digest = digest(&text);
     let file = format!("lod/{}.{INTERMEDIATE_EXT}", stem(&key));
     let path: PathBuf = dir.join(format!("{}.{INTERMEDIATE_EXT}", stem(&key)));
-    if let Some(prev) = old.get(&key) {
-        if prev.digest == digest && path.exists() {
-            return Ok((prev.clone(), true));
-        }
+    if reusable(old.get(&key), &digest, |_| path.exists()) {
+        return Ok((old[&key].clone(), true));
     }
     let meshes: Vec<Mesh> = children
         .iter()
