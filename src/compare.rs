@@ -15,7 +15,7 @@
 
 use crate::classes::Role;
 use crate::coverage::Footprint;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::eval::{self, Stats};
 use crate::normals::PointTree;
 use crate::plan::Plan;
@@ -125,7 +125,7 @@ pub fn compare(
     let roles: Vec<String> = manifest.sources.iter().map(|s| s.role.clone()).collect();
     let keys: HashSet<TileKey> = manifest.tiles.iter().map(|t| t.key).collect();
     let dir = plan.out_dir.join("compare");
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(Io::Create, &dir, e))?;
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for t in &manifest.tiles {
         for a in 0..2 {
@@ -155,7 +155,7 @@ pub fn compare(
         let mut seconds = 0.0;
         for entry in &manifest.tiles {
             let path = store.join("tiles").join(&entry.file);
-            let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
+            let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
             let pts: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
             let normals: Option<Vec<[f32; 3]>> = chunk.normals().map(|n| n.to_vec());
             let core = plan.grid.core_bounds(entry.key);
@@ -319,7 +319,7 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 
 fn write(dir: &std::path::Path, name: &str, bytes: &[u8]) -> Result<()> {
     let p: PathBuf = dir.join(name);
-    tiling::atomic::write_atomic(&p, bytes).map_err(|e| Error::io("write", &p, e))
+    tiling::atomic::write_atomic(&p, bytes).map_err(|e| Error::io(Io::Write, &p, e))
 }
 
 /// Forgets the peak resident size so far (Linux: `clear_refs` 5), so each algorithm's peak

@@ -1,6 +1,6 @@
 //! Digests of input files (sources, images), cached by path, size and modification time.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::path::Path;
 
 /// Each file's content digest, in order. Digests are cached in `cache` under the file's size
@@ -25,11 +25,11 @@ pub fn cached_digests(paths: &[&Path], cache: &Path, write: bool) -> Result<Vec<
     let mut out = Vec::with_capacity(paths.len());
     for path in paths {
         let key = path.display().to_string();
-        let f = Fingerprint::of(path).map_err(|e| Error::io("read", path, e))?;
+        let f = Fingerprint::of(path).map_err(|e| Error::io(Io::Read, path, e))?;
         let (d, hashed) = match old.get(&key) {
             Some((g, d, t)) if *g == f && f.modified_ns + 2_000_000_000 < *t => (d.clone(), *t),
             _ => (
-                file_digest(path).map_err(|e| Error::io("read", path, e))?,
+                file_digest(path).map_err(|e| Error::io(Io::Read, path, e))?,
                 now,
             ),
         };
@@ -39,7 +39,7 @@ pub fn cached_digests(paths: &[&Path], cache: &Path, write: bool) -> Result<Vec<
     if new != old && write {
         let bytes = serde_json::to_vec_pretty(&new).expect("json");
         tiling::atomic::write_if_changed(cache, &bytes)
-            .map_err(|e| Error::io("write", cache, e))?;
+            .map_err(|e| Error::io(Io::Write, cache, e))?;
     }
     Ok(out)
 }

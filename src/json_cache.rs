@@ -1,6 +1,6 @@
 //! Small JSON results kept beside a build's intermediates, reused while their digest holds.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -31,7 +31,7 @@ pub fn reuse_or_make<T: Serialize + DeserializeOwned>(
         value,
     };
     let bytes = serde_json::to_vec(&c).expect("json");
-    tiling::atomic::write_atomic(path, &bytes).map_err(|e| Error::io("write", path, e))?;
+    tiling::atomic::write_atomic(path, &bytes).map_err(|e| Error::io(Io::Write, path, e))?;
     Ok(c.value)
 }
 

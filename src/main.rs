@@ -1,7 +1,7 @@
 //! The `citytile` command line: parses arguments and dispatches to the library's stages.
 
 use citytile::build::Mode;
-use citytile::error::Error;
+use citytile::error::{Error, Io};
 use citytile::plan::Plan;
 use citytile::stages::ingest::{ingest, IngestOptions};
 use clap::{Args, Parser, Subcommand};
@@ -151,16 +151,16 @@ struct ReconstructArgs {
     #[arg(long, value_name = "M")]
     cell_size: Option<f64>,
     /// Meshing algorithm.
-    #[arg(long, default_value = "screened-poisson", value_parser = citytile::reconstruct::Algorithm::NAMES)]
+    #[arg(long, default_value = citytile::reconstruct::AlgorithmName::NAMES[0], value_parser = citytile::reconstruct::Algorithm::NAMES)]
     algorithm: String,
     /// Screening weight α (screened-poisson; default 2; 0 = unscreened Poisson).
     #[arg(long, value_name = "A")]
     point_weight: Option<f64>,
     /// Points a cell needs for its samples to refine the next level.
-    #[arg(long, default_value_t = 1.5, value_name = "S")]
+    #[arg(long, default_value_t = citytile::poisson::Params::default().samples_per_node, value_name = "S")]
     samples_per_node: f32,
     /// Gauss–Seidel sweeps per level.
-    #[arg(long, default_value_t = 8, value_name = "N")]
+    #[arg(long, default_value_t = citytile::poisson::Params::default().iters, value_name = "N")]
     iters: u32,
     /// Neighbours for normal and area estimation.
     #[arg(long, default_value_t = citytile::normals::DEFAULT_NEIGHBOURS, value_name = "K")]
@@ -220,13 +220,13 @@ struct TextureArgs {
     #[arg(long, value_name = "N")]
     views: Option<usize>,
     /// Weight of choice smoothing, so neighbouring faces prefer one view (0: off).
-    #[arg(long, default_value_t = 2.0, value_name = "W")]
+    #[arg(long, default_value_t = citytile::texture::pipeline::Method::default().smooth, value_name = "W")]
     smooth: f64,
     /// Do not level colours between views.
     #[arg(long)]
     no_levelling: bool,
     /// Largest atlas side (texels).
-    #[arg(long, default_value_t = 4096, value_name = "PX")]
+    #[arg(long, default_value_t = citytile::texture::atlas::AtlasOptions::default().max_size, value_name = "PX")]
     max_atlas: u32,
     /// Places a model made in another frame: world = S · R(q) · model + T.
     #[arg(
@@ -261,28 +261,28 @@ struct InterpolatingArgs {
     radii: Vec<f64>,
     /// ball-pivoting: points closer than this fraction of the smallest radius to an earlier
     /// point are dropped.
-    #[arg(long, default_value_t = 0.2, value_name = "FRACTION")]
+    #[arg(long, default_value_t = citytile::ball_pivoting::Params::default().clustering, value_name = "FRACTION")]
     clustering: f64,
     /// ball-pivoting: largest angle between neighbouring faces' normals (degrees).
-    #[arg(long, default_value_t = 90.0, value_name = "DEG")]
+    #[arg(long, default_value_t = citytile::ball_pivoting::Params::default().angle, value_name = "DEG")]
     angle: f64,
     /// greedy: neighbourhood radius as a multiple of the nearest neighbour's distance.
-    #[arg(long, default_value_t = 2.5)]
+    #[arg(long, default_value_t = citytile::greedy::Params::default().mu)]
     mu: f64,
     /// greedy: neighbours considered per point.
-    #[arg(long, default_value_t = 100, value_name = "N")]
+    #[arg(long, default_value_t = citytile::greedy::Params::default().max_neighbours, value_name = "N")]
     max_neighbours: usize,
     /// greedy: largest edge length in metres (0: 10 × the mean nearest-neighbour distance).
-    #[arg(long, default_value_t = 0.0, value_name = "M")]
+    #[arg(long, default_value_t = citytile::greedy::Params::default().search_radius, value_name = "M")]
     search_radius: f64,
     /// greedy: smallest triangle angle (degrees).
-    #[arg(long, default_value_t = 10.0, value_name = "DEG")]
+    #[arg(long, default_value_t = citytile::greedy::Params::default().min_angle, value_name = "DEG")]
     min_angle: f64,
     /// greedy: largest triangle angle (degrees).
-    #[arg(long, default_value_t = 120.0, value_name = "DEG")]
+    #[arg(long, default_value_t = citytile::greedy::Params::default().max_angle, value_name = "DEG")]
     max_angle: f64,
     /// greedy: largest angle between a point's normal and a neighbour's (degrees).
-    #[arg(long, default_value_t = 45.0, value_name = "DEG")]
+    #[arg(long, default_value_t = citytile::greedy::Params::default().max_surface_angle, value_name = "DEG")]
     max_surface_angle: f64,
     /// greedy: the normals are not consistently oriented (compare them up to sign).
     #[arg(long)]
@@ -767,7 +767,7 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
     let comment = format!("citytile {} reconstruct", env!("CARGO_PKG_VERSION"));
     let mut bytes = Vec::new();
     citytile::mesh::ply::write(&mut bytes, &mesh, &comment).expect("in-memory write");
-    tiling::atomic::write_atomic(&a.out, &bytes).map_err(|e| Error::io("write", &a.out, e))?;
+    tiling::atomic::write_atomic(&a.out, &bytes).map_err(|e| Error::io(Io::Write, &a.out, e))?;
     let seconds = t.elapsed().as_secs_f64();
     if g.json {
         let v = serde_json::json!({"command": "reconstruct", "algorithm": a.algorithm, "out": a.out, "seconds": seconds, "report": report});

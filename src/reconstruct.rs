@@ -87,20 +87,70 @@ pub enum Algorithm {
     Greedy(crate::greedy::Params),
 }
 
+/// The paper's four algorithms by name, as `--algorithm` and `[mesh] algorithm` give them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AlgorithmName {
+    /// `screened-poisson` (the default).
+    ScreenedPoisson,
+    /// `poisson`: unscreened (point weight 0).
+    Poisson,
+    /// `ball-pivoting`.
+    BallPivoting,
+    /// `greedy`.
+    Greedy,
+}
+
+impl AlgorithmName {
+    /// Each name and its value, the default first.
+    pub const CHOICES: [(&'static str, AlgorithmName); 4] = [
+        ("screened-poisson", Self::ScreenedPoisson),
+        ("poisson", Self::Poisson),
+        ("ball-pivoting", Self::BallPivoting),
+        ("greedy", Self::Greedy),
+    ];
+    /// The names alone (for the CLI's value parser).
+    pub const NAMES: [&'static str; 4] = {
+        let mut names = [""; 4];
+        let mut i = 0;
+        while i < 4 {
+            names[i] = Self::CHOICES[i].0;
+            i += 1;
+        }
+        names
+    };
+
+    /// Its name.
+    pub fn name(self) -> &'static str {
+        Self::CHOICES
+            .iter()
+            .find(|c| c.1 == self)
+            .expect("every name is listed")
+            .0
+    }
+
+    /// The algorithm with default parameters, and the screening weight it implies (`None`:
+    /// not a Poisson variant).
+    pub fn algorithm(self) -> (Algorithm, Option<f64>) {
+        match self {
+            Self::ScreenedPoisson => (Algorithm::Poisson, Some(Params::default().point_weight)),
+            Self::Poisson => (Algorithm::Poisson, Some(0.0)),
+            Self::BallPivoting => (Algorithm::BallPivoting(Default::default()), None),
+            Self::Greedy => (Algorithm::Greedy(Default::default()), None),
+        }
+    }
+}
+
 impl Algorithm {
     /// The names `--algorithm` and `[mesh] algorithm` take.
-    pub const NAMES: [&'static str; 4] = ["screened-poisson", "poisson", "ball-pivoting", "greedy"];
+    pub const NAMES: [&'static str; 4] = AlgorithmName::NAMES;
 
     /// The algorithm called `name` with default parameters, and the screening weight it implies
     /// (`None`: not a Poisson variant); an error naming the choices otherwise.
     pub fn named(name: &str) -> Result<(Algorithm, Option<f64>), String> {
-        match name {
-            "screened-poisson" => Ok((Algorithm::Poisson, Some(2.0))),
-            "poisson" => Ok((Algorithm::Poisson, Some(0.0))),
-            "ball-pivoting" => Ok((Algorithm::BallPivoting(Default::default()), None)),
-            "greedy" => Ok((Algorithm::Greedy(Default::default()), None)),
-            other => Err(format!(
-                "algorithm `{other}` is not known; use one of {}",
+        match AlgorithmName::CHOICES.iter().find(|c| c.0 == name) {
+            Some(&(_, a)) => Ok(a.algorithm()),
+            None => Err(format!(
+                "algorithm `{name}` is not known; use one of {}",
                 Algorithm::NAMES.join(", ")
             )),
         }

@@ -16,7 +16,7 @@
 
 use crate::build_dir::MeshIndex;
 use crate::classes::Role;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::eval::{self, Stats};
 use crate::pieces;
 use crate::plan::Plan;
@@ -297,7 +297,7 @@ pub fn evaluate_region(
     };
     let path = plan.out_dir.join("eval.json");
     let bytes = serde_json::to_vec_pretty(&out).expect("json");
-    tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
+    tiling::atomic::write_atomic(&path, &bytes).map_err(|e| Error::io(Io::Write, &path, e))?;
     Ok(out)
 }
 
@@ -355,7 +355,7 @@ impl Scoring<'_> {
         let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
         let chunk_path = plan.store_dir().join("tiles").join(&entry.file);
         let chunk =
-            ChunkFile::open(&chunk_path).map_err(|err| Error::io("open", &chunk_path, err))?;
+            ChunkFile::open(&chunk_path).map_err(|err| Error::io(Io::Open, &chunk_path, err))?;
         let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
         let owned: Vec<usize> = (0..all.len())
             .filter(|&i| eval::owner(plan, &self.meshed, &all[i]) == Some(entry.key))

@@ -15,7 +15,7 @@
 //! (`AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_REGION`, `AWS_ENDPOINT`, `AWS_ALLOW_HTTP`;
 //! `GOOGLE_SERVICE_ACCOUNT`; `AZURE_STORAGE_ACCOUNT_NAME`, `AZURE_STORAGE_ACCOUNT_KEY`, …).
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use futures::TryStreamExt;
 use object_store::path::Path as ObjPath;
 use object_store::{ObjectStore, PutPayload, WriteMultipart};
@@ -128,7 +128,7 @@ impl Remote {
 
     /// Uploads the local file `from` as `rel`: one PUT, or a multipart upload above 8 MiB.
     fn upload(&self, from: &Path, rel: &str) -> Result<()> {
-        let bytes = std::fs::read(from).map_err(|e| Error::io("read", from, e))?;
+        let bytes = std::fs::read(from).map_err(|e| Error::io(Io::Read, from, e))?;
         let key = self.key(rel);
         self.rt
             .block_on(async {
@@ -180,7 +180,7 @@ pub fn fetch_sources(url: &str, cache: &Path) -> Result<Vec<PathBuf>> {
     }
     // cache/<scheme>/<bucket>/<folder of the objects>/
     let bucket_dir = cache.join(dir.replacen("://", "/", 1));
-    std::fs::create_dir_all(&bucket_dir).map_err(|e| Error::io("create", &bucket_dir, e))?;
+    std::fs::create_dir_all(&bucket_dir).map_err(|e| Error::io(Io::Create, &bucket_dir, e))?;
     let mut out = Vec::new();
     for (rel, size, etag) in objects {
         let file_name = if rel.is_empty() {
@@ -201,7 +201,7 @@ pub fn fetch_sources(url: &str, cache: &Path) -> Result<Vec<PathBuf>> {
                 remote.key(&rel)
             };
             let mut f = tiling::atomic::AtomicFile::create(&local)
-                .map_err(|e| Error::io("write", &local, e))?;
+                .map_err(|e| Error::io(Io::Write, &local, e))?;
             remote
                 .rt
                 .block_on(async {
@@ -216,9 +216,9 @@ pub fn fetch_sources(url: &str, cache: &Path) -> Result<Vec<PathBuf>> {
                     Ok::<(), object_store::Error>(())
                 })
                 .map_err(|e| remote.err("download", &rel, e))?;
-            f.commit().map_err(|e| Error::io("write", &local, e))?;
+            f.commit().map_err(|e| Error::io(Io::Write, &local, e))?;
             tiling::atomic::write_atomic(&meta_path, want.as_bytes())
-                .map_err(|e| Error::io("write", &meta_path, e))?;
+                .map_err(|e| Error::io(Io::Write, &meta_path, e))?;
         }
         out.push(local);
     }
@@ -245,7 +245,7 @@ pub fn mirror(out: &Path, url: &str) -> Result<MirrorSummary> {
         let d = out.join(sub);
         let mut s = BTreeSet::new();
         for e in std::fs::read_dir(&d)
-            .map_err(|e| Error::io("list", &d, e))?
+            .map_err(|e| Error::io(Io::List, &d, e))?
             .flatten()
         {
             let n = e.file_name().to_string_lossy().into_owned();

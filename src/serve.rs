@@ -12,7 +12,7 @@
 //!   `/cesium/` maps to CesiumJS's `Build/Cesium` folder (`--cesium`, `$CITYTILE_CESIUM`, or the
 //!   `tools/web` install next to the binary's source tree).
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::io::Read;
 use std::path::{Component, Path, PathBuf};
 use tiny_http::{Header, Method, Response, Server, StatusCode};
@@ -71,7 +71,7 @@ pub fn start(opts: &ServeOptions) -> Result<Running> {
     let dir = opts
         .dir
         .canonicalize()
-        .map_err(|e| Error::io("open", &opts.dir, e))?;
+        .map_err(|e| Error::io(Io::Open, &opts.dir, e))?;
     if !dir.join("tileset.json").is_file() {
         return Err(Error::input(
             &opts.dir,

@@ -3,7 +3,7 @@
 //! texturing steps in order: views (all, or n evenly spaced around the mesh), candidates with
 //! depth test, choice (optionally smoothed), colour levelling, atlas, GLB.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::mesh::Mesh;
 use crate::texture::atlas::AtlasOptions;
 use crate::texture::camera::View;
@@ -172,7 +172,7 @@ pub fn texture_mesh(job: &TextureJob) -> Result<TextureSummary> {
         }),
     )
     .ok_or_else(|| Error::Internal("GLB positions do not fit".into()))?;
-    tiling::atomic::write_atomic(&job.out, &glb).map_err(|e| Error::io("write", &job.out, e))?;
+    tiling::atomic::write_atomic(&job.out, &glb).map_err(|e| Error::io(Io::Write, &job.out, e))?;
     Ok(TextureSummary {
         faces: mesh.faces.len(),
         textured_faces: out.textured_faces,

@@ -14,7 +14,7 @@
 //! it reads about as many as a leaf and the nodes of a level see the same points.
 
 use crate::classes::Role;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::normals::PointTree;
 use crate::plan::Plan;
 use tiling::chunk::{ChunkFile, FLAG_HAS_RGB};
@@ -67,7 +67,7 @@ pub fn vertex_classes(
             continue;
         }
         let path = plan.store_dir().join("tiles").join(&t.file);
-        let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
+        let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
         for r in chunk.records().iter().step_by(step) {
             let surface = match plan.classes.role(r.class) {
                 Role::Surface => true,

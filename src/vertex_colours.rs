@@ -2,7 +2,7 @@
 //! nearest stored point that has one (not all-zero), in the tile (core and skirt) under it,
 //! within [`MAX_DISTANCE`].
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::normals::PointTree;
 use crate::plan::Plan;
 use std::collections::BTreeMap;
@@ -46,7 +46,7 @@ pub fn cloud_colours(
             continue;
         };
         let path = plan.store_dir().join("tiles").join(&entry.file);
-        let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
+        let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
         let (points, colours): (Vec<[f64; 3]>, Vec<[u8; 3]>) = chunk
             .records()
             .iter()
@@ -101,7 +101,7 @@ pub fn surface_points_in(
     let [x0, y0, x1, y1] = bounds;
     for t in tiles {
         let path = plan.store_dir().join("tiles").join(&t.file);
-        let chunk = ChunkFile::open(&path).map_err(|e| Error::io("open", &path, e))?;
+        let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
         for r in chunk.records() {
             let surface = match plan.classes.role(r.class) {
                 Role::Surface => true,

@@ -247,6 +247,14 @@ fn bad_mesh_settings_are_named() {
         ),
         ("[lod]\ntriangles = 10\n", "triangles must be at least 1024"),
         (
+            "[mesh]\nsamples_per_node = 0\n",
+            "samples_per_node must be > 0",
+        ),
+        (
+            "[mesh]\nplane_tolerance = -0.1\n",
+            "plane_tolerance must be a distance > 0",
+        ),
+        (
             "[lod]\nerror_metric = \"mean\"\n",
             "error_metric `mean` is not known",
         ),
@@ -264,6 +272,14 @@ fn bad_mesh_settings_are_named() {
             err.contains(want) && err.contains("region.toml"),
             "{extra}: {err}"
         );
+        // A `[mesh]` key's error names its line (the key's, after the appended header).
+        if extra.starts_with("[mesh]\n") && !extra.contains("wieght") {
+            let line = format!("{text}\n[mesh]\n").lines().count() + 1;
+            assert!(
+                err.contains(&format!("region.toml:{line}:")),
+                "{extra}: {err}"
+            );
+        }
     }
 }
 

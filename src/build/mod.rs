@@ -13,7 +13,7 @@ mod report;
 pub use report::{BuildReport, Skipped, TilesReport};
 
 use crate::config::Region;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::plan::Plan;
 use crate::stages::ingest::{ingest, IngestOptions};
 use crate::stages::lod::{build_lod, LodOptions};
@@ -94,11 +94,11 @@ pub fn run(
         .and_then(|()| {
             tiling::atomic::write_atomic(&path, &serde_json::to_vec_pretty(&report).expect("json"))
         })
-        .map_err(|e| Error::io("write", &path, e));
+        .map_err(|e| Error::io(Io::Write, &path, e));
     if written.is_ok() && !matches!(mode, Mode::Shard(_)) {
         let html = path.with_extension("html");
         written = tiling::atomic::write_atomic(&html, html::html(&plan.name, &report).as_bytes())
-            .map_err(|e| Error::io("write", &html, e));
+            .map_err(|e| Error::io(Io::Write, &html, e));
     }
     (report, r.and(written))
 }
@@ -154,7 +154,7 @@ fn stages(
             crate::texture::nodes::NodeTexturer::from_region(region, centre, extent)?
         }
     };
-    std::fs::create_dir_all(&plan.out_dir).map_err(|e| Error::io("create", &plan.out_dir, e))?;
+    std::fs::create_dir_all(&plan.out_dir).map_err(|e| Error::io(Io::Create, &plan.out_dir, e))?;
     let _lock = lock_build(&plan.out_dir, shard.is_some())?;
     let opts = IngestOptions {
         wait: shard.is_some(),
@@ -234,7 +234,7 @@ fn lock_build(out: &Path, shared: bool) -> Result<BuildLock> {
         .truncate(false)
         .write(true)
         .open(&path)
-        .map_err(|e| Error::io("create", &path, e))?;
+        .map_err(|e| Error::io(Io::Create, &path, e))?;
     let r = if shared {
         f.try_lock_shared()
     } else {
@@ -251,7 +251,7 @@ fn lock_build(out: &Path, shared: bool) -> Result<BuildLock> {
                 "build, shard or assemble"
             }
         ))),
-        Err(std::fs::TryLockError::Error(e)) => Err(Error::io("lock", &path, e)),
+        Err(std::fs::TryLockError::Error(e)) => Err(Error::io(Io::Lock, &path, e)),
     }
 }
 

@@ -1,7 +1,7 @@
 //! Cleaning a stage's folder: files an earlier build made that this one no longer has, and
 //! temporary files a killed run left.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::path::Path;
 
 /// Removes files with extension `ext` in `dir` whose names are not in `keep` (nodes of an
@@ -11,12 +11,12 @@ pub fn remove_stale(
     ext: &str,
     keep: &std::collections::HashSet<String>,
 ) -> Result<()> {
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io("list", dir, e))?;
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(Io::List, dir, e))?;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().to_string();
         if name.ends_with(&format!(".{ext}")) && !keep.contains(&name) {
             let p = e.path();
-            std::fs::remove_file(&p).map_err(|e| Error::io("remove", &p, e))?;
+            std::fs::remove_file(&p).map_err(|e| Error::io(Io::Remove, &p, e))?;
         }
     }
     Ok(())
@@ -26,5 +26,5 @@ pub fn remove_stale(
 pub fn remove_stale_temporaries(dir: &Path) -> Result<()> {
     tiling::atomic::remove_temporaries(dir)
         .map(|_| ())
-        .map_err(|e| Error::io("clean temporary files in", dir, e))
+        .map_err(|e| Error::io(Io::CleanTemporaries, dir, e))
 }

@@ -1,7 +1,7 @@
 //! LAS 1.0–1.4 and LAZ (point formats 0–10) through the `las` crate (with LASzip via `laz`).
 
 use super::{Batch, PointReader};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
@@ -53,7 +53,7 @@ fn check_chunk_count(path: &Path, f: &mut File, raw: &las::raw::Header, len: u64
         return Ok(());
     }
     let start = u64::from(raw.offset_to_point_data);
-    let io = |e| Error::io("read", path, e);
+    let io = |e| Error::io(Io::Read, path, e);
     let mut b8 = [0u8; 8];
     let mut i64_at = |f: &mut File, at: u64| -> Result<i64> {
         f.seek(SeekFrom::Start(at)).map_err(io)?;
@@ -173,7 +173,7 @@ fn check_evlr_length(path: &Path, f: &mut File, raw: &las::raw::Header, len: u64
         // Too short to hold one; the crate's own read reports it.
         return Ok(());
     }
-    let io = |e| Error::io("read", path, e);
+    let io = |e| Error::io(Io::Read, path, e);
     let mut b8 = [0u8; 8];
     f.seek(SeekFrom::Start(start + 20)).map_err(io)?;
     f.read_exact(&mut b8).map_err(io)?;
@@ -194,14 +194,17 @@ fn check_evlr_length(path: &Path, f: &mut File, raw: &las::raw::Header, len: u64
 
 /// Reads and checks the header of a LAS/LAZ file.
 pub fn read_header(path: &Path) -> Result<LasHeader> {
-    let mut f = File::open(path).map_err(|e| Error::io("open", path, e))?;
-    let file_len = f.metadata().map_err(|e| Error::io("read", path, e))?.len();
+    let mut f = File::open(path).map_err(|e| Error::io(Io::Open, path, e))?;
+    let file_len = f
+        .metadata()
+        .map_err(|e| Error::io(Io::Read, path, e))?
+        .len();
     let raw = las::raw::Header::read_from(&mut f)
         .map_err(|e| las_err(path, "header", e, "the file is not a valid LAS/LAZ file"))?;
     check_chunk_count(path, &mut f, &raw, file_len)?;
     check_evlr_length(path, &mut f, &raw, file_len)?;
     f.seek(SeekFrom::Start(0))
-        .map_err(|e| Error::io("read", path, e))?;
+        .map_err(|e| Error::io(Io::Read, path, e))?;
     // The header and VLRs only: no decompressor is made (and so no chunk table read) here.
     let header = las::Header::new(&mut BufReader::with_capacity(64 << 10, f))
         .map_err(|e| las_err(path, "header", e, "the header or its VLRs are damaged"))?;
@@ -427,10 +430,10 @@ impl LasReader {
     pub fn open(path: &Path, start: u64) -> Result<LasReader> {
         let damaged =
             |e: las::Error| las_err(path, "header", e, "the header or its VLRs are damaged");
-        let file = File::open(path).map_err(|e| Error::io("open", path, e))?;
+        let file = File::open(path).map_err(|e| Error::io(Io::Open, path, e))?;
         let len = file
             .metadata()
-            .map_err(|e| Error::io("read", path, e))?
+            .map_err(|e| Error::io(Io::Read, path, e))?
             .len();
         // Headers through a small buffer: each seek of a buffered reader refills it, and a large
         // buffer would read a small file several times over.
@@ -438,12 +441,12 @@ impl LasReader {
         let raw = las::raw::Header::read_from(&mut small).map_err(damaged)?;
         let offset = raw.offset_to_point_data;
         // Checked before the `las` crate reads the VLRs and LASzip the chunk table.
-        let mut probe = file.try_clone().map_err(|e| Error::io("open", path, e))?;
+        let mut probe = file.try_clone().map_err(|e| Error::io(Io::Open, path, e))?;
         check_chunk_count(path, &mut probe, &raw, len)?;
         check_evlr_length(path, &mut probe, &raw, len)?;
         small
             .seek(SeekFrom::Start(0))
-            .map_err(|e| Error::io("read", path, e))?;
+            .map_err(|e| Error::io(Io::Read, path, e))?;
         let header = las::Header::new(&mut small).map_err(damaged)?;
         drop(small);
         let mut f = BufReader::with_capacity((len / 4).clamp(64 << 10, 1 << 20) as usize, file);
@@ -467,7 +470,7 @@ impl LasReader {
                 len,
             )
             .map_err(|e| match e {
-                LayerCheck::Io(e) => Error::io("read", path, e),
+                LayerCheck::Io(e) => Error::io(Io::Read, path, e),
                 LayerCheck::Damaged(m) => Error::input_at(
                     path,
                     m,
@@ -476,7 +479,7 @@ impl LasReader {
                 ),
             })?;
             f.seek(SeekFrom::Start(u64::from(offset)))
-                .map_err(|e| Error::io("read", path, e))?;
+                .map_err(|e| Error::io(Io::Read, path, e))?;
             // LASzip indexes its chunk table without bounds checks (a table shorter than the
             // points panicked; found by fuzzing): the table must cover every point. A table
             // that cannot be read is LASzip's to report.
@@ -500,7 +503,7 @@ impl LasReader {
                 }
             }
             f.seek(SeekFrom::Start(u64::from(offset)))
-                .map_err(|e| Error::io("read", path, e))?;
+                .map_err(|e| Error::io(Io::Read, path, e))?;
             let mut d = laz::LasZipDecompressor::selective(f, laz_vlr, stored_fields())
                 .map_err(|e| damaged(e.into()))?;
             if start > 0 {
@@ -509,7 +512,7 @@ impl LasReader {
             Records::Laz(Box::new(d))
         } else {
             f.seek(SeekFrom::Start(0))
-                .map_err(|e| Error::io("read", path, e))?;
+                .map_err(|e| Error::io(Io::Read, path, e))?;
             let mut r = las::Reader::with_options(
                 f,
                 las::ReaderOptions::default().with_laz_parallelism(las::LazParallelism::No),

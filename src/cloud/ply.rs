@@ -4,7 +4,7 @@
 //! bounded whatever the file's size.
 
 use super::{Batch, PointReader};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::ply_binary::{self, number};
 use ply_rs_bw::parser::{Parser, Reader};
 use ply_rs_bw::ply::{
@@ -109,7 +109,7 @@ impl PropertyAccess for Vertex {
 }
 
 fn open_parts(path: &Path) -> Result<(Reader<BufReader<File>>, ElementDef, Encoding, PlyHeader)> {
-    let f = File::open(path).map_err(|e| Error::io("open", path, e))?;
+    let f = File::open(path).map_err(|e| Error::io(Io::Open, path, e))?;
     let mut reader = Reader::new(BufReader::with_capacity(1 << 20, f));
     let header = Parser::<Vertex>::new()
         .read_header(&mut reader)
@@ -143,7 +143,7 @@ fn open_parts(path: &Path) -> Result<(Reader<BufReader<File>>, ElementDef, Encod
                     reader
                         .get_mut()
                         .read_line(&mut line)
-                        .map_err(|e| Error::io("read", path, e))?;
+                        .map_err(|e| Error::io(Io::Read, path, e))?;
                     p.read_ascii_element(line.trim_end(), def).map(drop)
                 }
                 Encoding::BinaryLittleEndian => p
@@ -227,7 +227,7 @@ impl PlyReader {
                     .reader
                     .get_mut()
                     .read_line(&mut self.line)
-                    .map_err(|e| Error::io("read", &self.path, e))?;
+                    .map_err(|e| Error::io(Io::Read, &self.path, e))?;
                 if n == 0 {
                     return Err(Error::input_at(&self.path, place(), lied(&"end of file")));
                 }
@@ -263,7 +263,7 @@ impl PlyReader {
         (&mut self.reader.get_mut())
             .take(want)
             .read_to_end(&mut self.buf)
-            .map_err(|e| Error::io("read", &self.path, e))?;
+            .map_err(|e| Error::io(Io::Read, &self.path, e))?;
         let big = matches!(self.encoding, Encoding::BinaryBigEndian);
         let mut out = Vec::with_capacity(n);
         for rec in self.buf.chunks_exact(size.max(1)).take(n) {

@@ -6,7 +6,7 @@ use super::ply::read_header as ply_header;
 use super::xyz::Column;
 pub use super::xyz::XyzSpec;
 use crate::config::{Format, Region, SourceSection};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -133,13 +133,13 @@ fn expand(region: &Region, s: &SourceSection) -> Result<Vec<PathBuf>> {
 
 /// The format a file's first bytes show.
 fn sniff(path: &Path) -> Result<Option<Format>> {
-    let mut f = std::fs::File::open(path).map_err(|e| Error::io("open", path, e))?;
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(Io::Open, path, e))?;
     let mut head = [0u8; 4];
     let mut n = 0;
     while n < 4 {
         match f
             .read(&mut head[n..])
-            .map_err(|e| Error::io("read", path, e))?
+            .map_err(|e| Error::io(Io::Read, path, e))?
         {
             0 => break,
             k => n += k,

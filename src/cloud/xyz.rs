@@ -1,7 +1,7 @@
 //! Delimited text ("XYZ", CSV): one point per line, columns named in region.toml.
 
 use super::{Batch, PointReader};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::fs::File;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -111,7 +111,7 @@ pub struct XyzReader {
 impl XyzReader {
     /// Opens `path` and skips its header lines.
     pub fn open(path: &Path, spec: XyzSpec) -> Result<XyzReader> {
-        let f = File::open(path).map_err(|e| Error::io("open", path, e))?;
+        let f = File::open(path).map_err(|e| Error::io(Io::Open, path, e))?;
         let mut flags = 0;
         if [Column::Nx, Column::Ny, Column::Nz]
             .iter()
@@ -144,7 +144,7 @@ impl XyzReader {
             if e.kind() == std::io::ErrorKind::InvalidData {
                 Error::input_at(&self.path, self.line_no + 1, "line is not UTF-8 text")
             } else {
-                Error::io("read", &self.path, e)
+                Error::io(Io::Read, &self.path, e)
             }
         })?;
         self.line_no += 1;

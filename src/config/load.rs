@@ -2,7 +2,7 @@
 //! and column, and unknown keys get the nearest valid key suggested.
 
 use super::{Region, RegionFile};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::path::Path;
 
 /// Reads and checks the schema of a region file (values are checked when they are used).
@@ -10,7 +10,7 @@ pub fn load(path: &Path) -> Result<Region> {
     let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => Error::input(path, "region file not found"),
         std::io::ErrorKind::InvalidData => Error::input(path, "region file is not UTF-8 text"),
-        _ => Error::io("read", path, e),
+        _ => Error::io(Io::Read, path, e),
     })?;
     load_str(path, text)
 }

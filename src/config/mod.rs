@@ -179,13 +179,16 @@ pub struct TextureSection {
 }
 
 fn default_smooth() -> Spanned<f64> {
-    Spanned::new(0..0, 2.0)
+    Spanned::new(0..0, crate::texture::pipeline::Method::default().smooth)
 }
 fn default_true() -> bool {
     true
 }
 fn default_max_atlas() -> Spanned<u32> {
-    Spanned::new(0..0, 4096)
+    Spanned::new(
+        0..0,
+        crate::texture::atlas::AtlasOptions::default().max_size,
+    )
 }
 fn default_atlas_format() -> Spanned<ImageFormat> {
     Spanned::new(0..0, ImageFormat::Jpeg)
@@ -347,13 +350,12 @@ fn choice<'de, D: serde::Deserializer<'de>, T: Choice>(d: D) -> Result<Spanned<T
     )))
 }
 
-/// How a LOD node's geometric error is measured (`[lod] error_metric`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ErrorMetric {
-    /// Largest distance.
-    Max,
-    /// 99th percentile of the distances.
-    P99,
+pub use crate::mesh::deviation::ErrorMetric;
+pub use crate::reconstruct::AlgorithmName;
+
+impl Choice for AlgorithmName {
+    const KEY: &'static str = "[mesh] algorithm";
+    const NAMES: &'static [(&'static str, Self)] = &AlgorithmName::CHOICES;
 }
 
 impl Choice for ErrorMetric {
@@ -386,8 +388,8 @@ impl Choice for ProxyMethod {
 pub struct MeshSection {
     /// `"screened-poisson"` or `"poisson"` (unscreened: point weight 0). Default
     /// `screened-poisson`.
-    #[serde(default = "default_algorithm")]
-    pub algorithm: Spanned<String>,
+    #[serde(default = "default_algorithm", deserialize_with = "choice")]
+    pub algorithm: Spanned<AlgorithmName>,
     /// Finest cell size, metres; must divide `tile_size`. Default: chosen from the point
     /// density so a cell holds about `samples_per_node` points, rounded to a power of two of
     /// metres (0.25, 0.5, 1, …) when that divides the tile size, else to `tile_size / 2^n`.
@@ -396,7 +398,7 @@ pub struct MeshSection {
     pub depth: Option<Spanned<u32>>,
     /// Points a cell needs before its samples refine the next level. Default 1.5.
     #[serde(default = "default_spn")]
-    pub samples_per_node: f32,
+    pub samples_per_node: Spanned<f32>,
     /// Screening weight α; 0 gives unscreened Poisson. Default 2.
     #[serde(default = "default_point_weight")]
     pub point_weight: Spanned<f64>,
@@ -420,7 +422,7 @@ pub struct MeshSection {
     /// neighbourhood with points further off spans a crease (a wall's foot, an eave) and its
     /// points' planes are searched for. About 2.5 σ of the range noise. Default 0.25.
     #[serde(default = "default_plane_tolerance")]
-    pub plane_tolerance: f32,
+    pub plane_tolerance: Spanned<f32>,
     /// Drop statistical outliers further than this many standard deviations. Default: keep all.
     pub outliers: Option<f32>,
     /// Write the per-vertex `density` property into each tile's PLY. Default false.
@@ -490,26 +492,26 @@ impl Default for MeshSection {
     }
 }
 
-fn default_algorithm() -> Spanned<String> {
-    Spanned::new(0..0, "screened-poisson".to_string())
+fn default_algorithm() -> Spanned<AlgorithmName> {
+    Spanned::new(0..0, AlgorithmName::CHOICES[0].1)
 }
-fn default_spn() -> f32 {
-    1.5
+fn default_spn() -> Spanned<f32> {
+    Spanned::new(0..0, crate::poisson::Params::default().samples_per_node)
 }
 fn default_point_weight() -> Spanned<f64> {
-    Spanned::new(0..0, 2.0)
+    Spanned::new(0..0, crate::poisson::Params::default().point_weight)
 }
 fn default_degree() -> Spanned<u32> {
     Spanned::new(0..0, 1)
 }
 fn default_iters() -> u32 {
-    8
+    crate::poisson::Params::default().iters
 }
 fn default_neighbours() -> usize {
     crate::normals::DEFAULT_NEIGHBOURS
 }
-fn default_plane_tolerance() -> f32 {
-    crate::normals::DEFAULT_TOLERANCE
+fn default_plane_tolerance() -> Spanned<f32> {
+    Spanned::new(0..0, crate::normals::DEFAULT_TOLERANCE)
 }
 fn default_parallel_tiles() -> usize {
     2

@@ -3,8 +3,16 @@
 
 use super::distance::TriangleGrid;
 use super::Mesh;
-use crate::config::ErrorMetric;
 use rayon::prelude::*;
+
+/// How a LOD node's geometric error is measured (`[lod] error_metric`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorMetric {
+    /// Largest distance.
+    Max,
+    /// 99th percentile of the distances.
+    P99,
+}
 
 /// The distance between `node` and `children` both ways under `metric`: from every child
 /// vertex to the node's triangles and from every node face centroid to the children's

@@ -37,8 +37,10 @@ pub const INTERMEDIATE_EXT: &str = "ply.zst";
 
 /// Writes an intermediate mesh atomically (temporary file + rename), zstd-compressed.
 pub fn write_intermediate(path: &std::path::Path, mesh: &Mesh, comment: &str) -> crate::Result<()> {
-    let bytes = ply::write_zst(mesh, comment).map_err(|e| crate::Error::io("compress", path, e))?;
-    tiling::atomic::write_atomic(path, &bytes).map_err(|e| crate::Error::io("write", path, e))
+    let bytes = ply::write_zst(mesh, comment)
+        .map_err(|e| crate::Error::io(crate::error::Io::Compress, path, e))?;
+    tiling::atomic::write_atomic(path, &bytes)
+        .map_err(|e| crate::Error::io(crate::error::Io::Write, path, e))
 }
 
 impl Mesh {

@@ -283,7 +283,11 @@ mod tests {
         );
         // Within the bound (meshoptimizer's estimate is of the quadric error; the measured
         // distance both ways may exceed it a little).
-        let d = crate::mesh::deviation::deviation(&s.mesh, &m, crate::config::ErrorMetric::Max);
+        let d = crate::mesh::deviation::deviation(
+            &s.mesh,
+            &m,
+            crate::mesh::deviation::ErrorMetric::Max,
+        );
         assert!(d < 0.05, "deviation {d}");
         // No face flipped against the surface, none a sliver.
         let mut min_angle = f64::MAX;
@@ -394,10 +398,16 @@ mod tests {
         let loose = to_error(&m, None, 0.1);
         let tight = to_error(&m, None, 0.01);
         assert!(tight.mesh.faces.len() > loose.mesh.faces.len());
-        let dl =
-            crate::mesh::deviation::deviation(&loose.mesh, &m, crate::config::ErrorMetric::Max);
-        let dt =
-            crate::mesh::deviation::deviation(&tight.mesh, &m, crate::config::ErrorMetric::Max);
+        let dl = crate::mesh::deviation::deviation(
+            &loose.mesh,
+            &m,
+            crate::mesh::deviation::ErrorMetric::Max,
+        );
+        let dt = crate::mesh::deviation::deviation(
+            &tight.mesh,
+            &m,
+            crate::mesh::deviation::ErrorMetric::Max,
+        );
         assert!(dt < dl && dt < 0.03, "{dt} {dl}");
     }
 

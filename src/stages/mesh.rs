@@ -12,8 +12,8 @@
 
 use crate::build_dir::reuse::{digest, reusable, reuse_or_make, Recorded};
 use crate::build_dir::{remove_stale_temporaries, MeshEntry, MeshIndex, WorldGrid};
-use crate::config::{MeshSection, Region};
-use crate::error::{Error, Result};
+use crate::config::{AlgorithmName, MeshSection, Region};
+use crate::error::{Error, Io, Result};
 use crate::mesh::{ply, write_intermediate, INTERMEDIATE_EXT};
 use crate::plan::Plan;
 use crate::reconstruct::{self, Resolution, Settings};
@@ -47,10 +47,10 @@ impl MeshOptions {
     pub fn from_region(region: &Region) -> Result<MeshOptions> {
         let m: &MeshSection = &region.file.mesh;
         let explicit_weight = !m.point_weight.span().is_empty();
-        let unscreened = match m.algorithm.get_ref().as_str() {
-            "screened-poisson" => false,
+        let unscreened = match *m.algorithm.get_ref() {
+            AlgorithmName::ScreenedPoisson => false,
             // Kazhdan, Bolitho, Hoppe 2006: the same solver without the screening term.
-            "poisson" => {
+            AlgorithmName::Poisson => {
                 if explicit_weight && *m.point_weight.get_ref() != 0.0 {
                     return Err(region.error_at(
                         &m.point_weight,
@@ -62,29 +62,18 @@ impl MeshOptions {
             }
             // They interpolate the points, so there is no solution to share across a seam:
             // their tiles would not meet (see `citytile compare` for them).
-            "ball-pivoting" | "greedy" => {
+            other @ (AlgorithmName::BallPivoting | AlgorithmName::Greedy) => {
+                let name = other.name();
                 return Err(region.error_at(
                     &m.algorithm,
                     format!(
-                        "[mesh] algorithm `{}` cannot make a crack-free tiled city (it has no \
+                        "[mesh] algorithm `{name}` cannot make a crack-free tiled city (it has no \
                          implicit surface to share across tile seams); builds use \
                          `screened-poisson` (default) or `poisson`. Compare it with `citytile \
-                         compare region.toml --algorithms {}` or mesh one cloud with `citytile \
-                         reconstruct --algorithm {}`",
-                        m.algorithm.get_ref(),
-                        m.algorithm.get_ref(),
-                        m.algorithm.get_ref()
+                         compare region.toml --algorithms {name}` or mesh one cloud with `citytile \
+                         reconstruct --algorithm {name}`"
                     ),
-                ))
-            }
-            other => {
-                return Err(region.error_at(
-                    &m.algorithm,
-                    format!(
-                        "[mesh] algorithm `{other}` is not known; use `screened-poisson` \
-                         (default), `poisson`, `ball-pivoting` or `greedy`"
-                    ),
-                ))
+                ));
             }
         };
         if *m.degree.get_ref() != 1 {
@@ -137,16 +126,19 @@ impl MeshOptions {
             }
             (None, None) => Resolution::Auto,
         };
-        if !(m.samples_per_node.is_finite() && m.samples_per_node > 0.0) {
-            return Err(Error::input(
-                &region.path,
-                "[mesh] samples_per_node must be > 0",
-            ));
+        let samples_per_node = *m.samples_per_node.get_ref();
+        if !(samples_per_node.is_finite() && samples_per_node > 0.0) {
+            return Err(region.error_at(&m.samples_per_node, "[mesh] samples_per_node must be > 0"));
         }
-        if !(m.plane_tolerance.is_finite() && m.plane_tolerance > 0.0) {
-            return Err(Error::input(
-                &region.path,
-                "[mesh] plane_tolerance must be a distance > 0 in metres (about 2.5 times the range noise; default 0.25)",
+        let plane_tolerance = *m.plane_tolerance.get_ref();
+        if !(plane_tolerance.is_finite() && plane_tolerance > 0.0) {
+            return Err(region.error_at(
+                &m.plane_tolerance,
+                format!(
+                    "[mesh] plane_tolerance must be a distance > 0 in metres (about 2.5 times \
+                     the range noise; default {})",
+                    crate::normals::DEFAULT_TOLERANCE
+                ),
             ));
         }
         Ok(MeshOptions {
@@ -154,12 +146,12 @@ impl MeshOptions {
                 resolution,
                 poisson: crate::poisson::Params {
                     point_weight: pw,
-                    samples_per_node: m.samples_per_node,
+                    samples_per_node,
                     iters: m.iters.max(1),
                     ..Default::default()
                 },
                 k: m.neighbours.max(3),
-                plane_tolerance: m.plane_tolerance,
+                plane_tolerance,
                 outlier_std: m.outliers,
                 density: m.density,
                 trim: (m.trim > 0.0).then_some(m.trim),
@@ -282,7 +274,7 @@ pub fn mesh_tiles(
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
     let dir = crate::build_dir::meshes_dir(plan);
     let parts = dir.join("parts");
-    std::fs::create_dir_all(&parts).map_err(|e| Error::io("create", &parts, e))?;
+    std::fs::create_dir_all(&parts).map_err(|e| Error::io(Io::Create, &parts, e))?;
     clean_temporaries(&dir, &parts, shard)?;
     let old = MeshIndex::read(plan).filter(|i| i.version == MESH_VERSION);
     let (world, settings, settings_text, proxy) = solve_settings(&manifest, plan, opts)?;
@@ -353,7 +345,7 @@ pub fn mesh_tiles(
             .par_iter()
             .map(|(e, _)| {
                 let p = tiles_dir.join(&e.file);
-                tiling::chunk::compress_cold(&p).map_err(|err| Error::io("compress", &p, err))
+                tiling::chunk::compress_cold(&p).map_err(|err| Error::io(Io::Compress, &p, err))
             })
             .collect::<Result<_>>()
     })?;
@@ -376,7 +368,7 @@ pub fn mesh_tiles(
     pb.set_message("stitching seams");
     if proxy.is_some() {
         let d = pass.dir.join(PROXY);
-        std::fs::create_dir_all(&d).map_err(|e| Error::io("create", &d, e))?;
+        std::fs::create_dir_all(&d).map_err(|e| Error::io(Io::Create, &d, e))?;
         remove_stale_temporaries(&d)?;
     }
     let stitch = Stitch {
@@ -439,7 +431,7 @@ fn clean_temporaries(dir: &Path, parts: &Path, shard: Option<Shard>) -> Result<(
                 .is_some_and(|k| sh.owns(k))
         })
         .map(|_| ())
-        .map_err(|e| Error::io("clean temporary files in", parts, e)),
+        .map_err(|e| Error::io(Io::CleanTemporaries, parts, e)),
     }
 }
 
@@ -564,9 +556,9 @@ impl Pass<'_> {
         )?;
         if solved.is_none() {
             tiling::atomic::write_atomic(&empty_path, digest.as_bytes())
-                .map_err(|e| Error::io("write", &empty_path, e))?;
+                .map_err(|e| Error::io(Io::Write, &empty_path, e))?;
         } else if empty_path.exists() {
-            std::fs::remove_file(&empty_path).map_err(|e| Error::io("remove", &empty_path, e))?;
+            std::fs::remove_file(&empty_path).map_err(|e| Error::io(Io::Remove, &empty_path, e))?;
         }
         Ok(solved.map(|steps| (digest, false, steps)))
     }
@@ -654,7 +646,7 @@ impl Pass<'_> {
         let index_path = crate::build_dir::mesh_index_path(self.plan);
         let bytes = serde_json::to_vec_pretty(&index).expect("json");
         tiling::atomic::write_if_changed(&index_path, &bytes)
-            .map_err(|e| Error::io("write", &index_path, e))?;
+            .map_err(|e| Error::io(Io::Write, &index_path, e))?;
         let keep: std::collections::HashSet<String> =
             index.tiles.iter().map(|e| e.file.clone()).collect();
         crate::build_dir::remove_stale(dir, INTERMEDIATE_EXT, &keep)?;
@@ -914,7 +906,7 @@ fn solve_one(
     digest: &str,
 ) -> Result<Option<SolveSteps>> {
     let t0 = std::time::Instant::now();
-    let chunk = ChunkFile::open(chunk_path).map_err(|e| Error::io("open", chunk_path, e))?;
+    let chunk = ChunkFile::open(chunk_path).map_err(|e| Error::io(Io::Open, chunk_path, e))?;
     let key = chunk.key();
     let a = world.anchor;
     let surface = rule.mask(&chunk);
@@ -1029,7 +1021,7 @@ fn write_part(parts: &Path, stem: &str, solved: &seams::Solved) -> Result<()> {
     let bytes = solved.border.encode().map_err(Error::Internal)?;
     let border_path = parts.join(format!("{stem}.border"));
     tiling::atomic::write_atomic(&border_path, &bytes)
-        .map_err(|e| Error::io("write", &border_path, e))
+        .map_err(|e| Error::io(Io::Write, &border_path, e))
 }
 
 /// Stitches one tile with its neighbours' borders into `out` (world coordinates); returns

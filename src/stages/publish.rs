@@ -9,7 +9,7 @@
 //! `published.json` lists the versions newest first; after the switch, versions beyond
 //! `[output] keep_versions` are pruned with every GLB that no retained version refers to.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::collections::BTreeSet;
@@ -53,7 +53,7 @@ pub fn content_uris(tile: &Value, out: &mut Vec<String>) {
 /// tileset names must already be complete in `out/tiles`.
 pub fn publish(out: &Path, version: &str, tileset: &Value, keep: usize) -> Result<PublishSummary> {
     let versions_dir = out.join("versions");
-    std::fs::create_dir_all(&versions_dir).map_err(|e| Error::io("create", &versions_dir, e))?;
+    std::fs::create_dir_all(&versions_dir).map_err(|e| Error::io(Io::Create, &versions_dir, e))?;
     crate::build_dir::remove_stale_temporaries(&versions_dir)?;
     let mut uris = Vec::new();
     content_uris(&tileset["root"], &mut uris);
@@ -92,7 +92,7 @@ pub fn publish(out: &Path, version: &str, tileset: &Value, keep: usize) -> Resul
         let p = versions_dir.join(format!("{v}.json"));
         if let Err(e) = std::fs::remove_file(&p) {
             if e.kind() != std::io::ErrorKind::NotFound {
-                return Err(Error::io("remove", &p, e));
+                return Err(Error::io(Io::Remove, &p, e));
             }
         }
     }
@@ -116,24 +116,24 @@ pub fn publish(out: &Path, version: &str, tileset: &Value, keep: usize) -> Resul
     }
     let mut pruned_glbs = 0;
     let tiles = out.join("tiles");
-    let entries = std::fs::read_dir(&tiles).map_err(|e| Error::io("list", &tiles, e))?;
+    let entries = std::fs::read_dir(&tiles).map_err(|e| Error::io(Io::List, &tiles, e))?;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         if name.ends_with(".glb") && !used.contains(&name) {
-            std::fs::remove_file(e.path()).map_err(|err| Error::io("remove", &e.path(), err))?;
+            std::fs::remove_file(e.path()).map_err(|err| Error::io(Io::Remove, &e.path(), err))?;
             pruned_glbs += 1;
         }
     }
     // Version files no record names (a run killed between the copy and the record).
     let entries =
-        std::fs::read_dir(&versions_dir).map_err(|e| Error::io("list", &versions_dir, e))?;
+        std::fs::read_dir(&versions_dir).map_err(|e| Error::io(Io::List, &versions_dir, e))?;
     let mut pruned_versions = pruned.len();
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         if let Some(v) = name.strip_suffix(".json") {
             if !published.versions.iter().any(|p| p == v) {
                 std::fs::remove_file(e.path())
-                    .map_err(|err| Error::io("remove", &e.path(), err))?;
+                    .map_err(|err| Error::io(Io::Remove, &e.path(), err))?;
                 if !pruned.iter().any(|p| p == v) {
                     pruned_versions += 1;
                 }
@@ -165,7 +165,7 @@ fn write_json(path: &Path, v: &Value) -> Result<()> {
     let bytes = serde_json::to_vec_pretty(v).expect("json");
     tiling::atomic::write_if_changed(path, &bytes)
         .map(|_| ())
-        .map_err(|e| Error::io("write", path, e))
+        .map_err(|e| Error::io(Io::Write, path, e))
 }
 
 #[cfg(test)]

@@ -10,7 +10,7 @@
 
 use crate::build_dir::reuse::{digest, reuse_or_make, Recorded};
 use crate::build_dir::MeshIndex;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::eval::{self, Stats};
 use crate::mesh::distance::TriangleGrid;
 use crate::plan::Plan;
@@ -162,7 +162,7 @@ pub fn assess(plan: &Plan, pb: &ProgressBar) -> Result<QualitySummary> {
         tiles: s.tiles.clone(),
     };
     let bytes = serde_json::to_vec_pretty(&file).expect("json");
-    tiling::atomic::write_if_changed(&path, &bytes).map_err(|e| Error::io("write", &path, e))?;
+    tiling::atomic::write_if_changed(&path, &bytes).map_err(|e| Error::io(Io::Write, &path, e))?;
     s.seconds = t.elapsed().as_secs_f64();
     Ok(s)
 }
@@ -177,7 +177,7 @@ fn measure(
     let mesh_path = m.path(plan);
     let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
     let chunk_path = plan.store_dir().join("tiles").join(&entry.file);
-    let chunk = ChunkFile::open(&chunk_path).map_err(|e| Error::io("open", &chunk_path, e))?;
+    let chunk = ChunkFile::open(&chunk_path).map_err(|e| Error::io(Io::Open, &chunk_path, e))?;
     let own: Vec<[f64; 3]> = chunk
         .records()
         .iter()

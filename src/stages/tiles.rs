@@ -12,7 +12,7 @@
 
 use crate::build_dir::remove_stale_temporaries;
 use crate::build_dir::{stem, LodIndex, LodNode};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::glb;
 use crate::mesh::ply;
 use crate::plan::Plan;
@@ -185,7 +185,7 @@ pub fn write_tiles(
         ))
     })?);
     let tiles_dir = plan.out_dir.join("tiles");
-    std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
+    std::fs::create_dir_all(&tiles_dir).map_err(|e| Error::io(Io::Create, &tiles_dir, e))?;
     remove_stale_temporaries(&tiles_dir)?;
     remove_stale_temporaries(&plan.out_dir)?;
     pb.set_length(index.nodes.len() as u64);
@@ -517,7 +517,7 @@ impl Nodes<'_> {
         } else {
             bytes
         };
-        tiling::atomic::write_atomic(out, &bytes).map_err(|e| Error::io("write", out, e))?;
+        tiling::atomic::write_atomic(out, &bytes).map_err(|e| Error::io(Io::Write, out, e))?;
         Ok((bytes.len() as u64, w))
     }
 
@@ -649,7 +649,7 @@ fn write_gltf_index(
 ) -> Result<()> {
     let origin = frame.origin;
     let gltf_dir = plan.out_dir.join("gltf");
-    std::fs::create_dir_all(&gltf_dir).map_err(|e| Error::io("create", &gltf_dir, e))?;
+    std::fs::create_dir_all(&gltf_dir).map_err(|e| Error::io(Io::Create, &gltf_dir, e))?;
     remove_stale_temporaries(&gltf_dir)?;
     let entries: Vec<Value> = index
         .nodes
@@ -678,7 +678,7 @@ fn write_gltf_index(
     });
     let p = gltf_dir.join("index.json");
     tiling::atomic::write_if_changed(&p, &serde_json::to_vec_pretty(&gi).expect("json"))
-        .map_err(|e| Error::io("write", &p, e))?;
+        .map_err(|e| Error::io(Io::Write, &p, e))?;
     Ok(())
 }
 
@@ -802,7 +802,7 @@ fn border_contributions(
     origin: [f64; 3],
 ) -> Result<HashMap<QuadKey, Vec<BorderSum>>> {
     let dir = crate::build_dir::lod_dir(plan).join("borders");
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(Io::Create, &dir, e))?;
     remove_stale_temporaries(&dir)?;
     let out: Vec<(QuadKey, Vec<BorderSum>)> = index
         .nodes

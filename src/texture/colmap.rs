@@ -2,7 +2,7 @@
 //! (<https://colmap.github.io/format.html#text-format>). Every error names the file and line.
 
 use super::camera::{Camera, Model, Pose};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -55,7 +55,7 @@ pub fn read_model(dir: &Path) -> Result<Model3> {
 
 /// Data lines of a file: (1-based line number, text), comments and blank lines skipped.
 fn lines(path: &Path) -> Result<Vec<(usize, String)>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(Io::Read, path, e))?;
     Ok(text
         .lines()
         .enumerate()

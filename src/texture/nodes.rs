@@ -24,7 +24,7 @@ use super::pipeline::{
 use super::similarity::Similarity;
 use super::views::{candidates, Coverage, SelectOptions};
 use crate::config::Region;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::mesh::Mesh;
 use std::path::{Path, PathBuf};
 
@@ -294,7 +294,7 @@ impl NodeTexturer {
         let paths: Vec<&Path> = views.iter().map(|(s, _)| s.path()).collect();
         let digests = match &cache {
             Some(dir) => {
-                std::fs::create_dir_all(dir).map_err(|e| Error::io("create", dir, e))?;
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(Io::Create, dir, e))?;
                 crate::file_digests::cached_digests(&paths, &dir.join("image-digests.json"), true)?
             }
             None => crate::file_digests::cached_digests(&paths, std::path::Path::new(""), false)?,
@@ -395,7 +395,8 @@ impl NodeTexturer {
         );
         if let Some(path) = &cached {
             let bytes = serde_json::to_vec_pretty(&(key, self.levels())).expect("json");
-            tiling::atomic::write_atomic(path, &bytes).map_err(|e| Error::io("write", path, e))?;
+            tiling::atomic::write_atomic(path, &bytes)
+                .map_err(|e| Error::io(Io::Write, path, e))?;
         }
         Ok(())
     }

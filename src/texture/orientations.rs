@@ -14,7 +14,7 @@
 
 use super::camera::View;
 use super::camera::{Camera, Model, Pose};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use std::path::Path;
 
 /// One camera entry, as the JSON object or CSV row gives it.
@@ -47,7 +47,7 @@ struct JsonFile {
 
 /// Reads `path` (`.json` or `.csv`): every camera with its image name, in file order.
 pub fn read_orientations(path: &Path) -> Result<Vec<(String, View)>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(Io::Read, path, e))?;
     let is_json = path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("json"));

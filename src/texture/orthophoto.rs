@@ -14,7 +14,7 @@
 
 use super::camera::View;
 use super::ortho_warp::{Grid, Warp};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use image::RgbImage;
 use std::fs::File;
 use std::io::BufReader;
@@ -75,13 +75,15 @@ impl Orthophoto {
     /// blue. Every mistake is an input error naming the file.
     pub fn open(path: &Path, bands: [usize; 3]) -> Result<Orthophoto> {
         let bytes_len = std::fs::metadata(path)
-            .map_err(|e| Error::io("read", path, e))?
+            .map_err(|e| Error::io(Io::Read, path, e))?
             .len();
         let is_tiff = {
             let mut head = [0u8; 4];
             use std::io::Read;
-            let mut f = File::open(path).map_err(|e| Error::io("read", path, e))?;
-            let n = f.read(&mut head).map_err(|e| Error::io("read", path, e))?;
+            let mut f = File::open(path).map_err(|e| Error::io(Io::Read, path, e))?;
+            let n = f
+                .read(&mut head)
+                .map_err(|e| Error::io(Io::Read, path, e))?;
             n == 4
                 && (head == *b"II*\0"
                     || head == *b"MM\0*"
@@ -512,7 +514,7 @@ pub fn reduce_crop(img: &RgbImage, [x0, y0, w, h]: [u32; 4], step: u32) -> RgbIm
 }
 
 fn decoder(path: &Path) -> Result<Decoder<BufReader<File>>> {
-    let f = File::open(path).map_err(|e| Error::io("read", path, e))?;
+    let f = File::open(path).map_err(|e| Error::io(Io::Read, path, e))?;
     Decoder::new(BufReader::new(f)).map_err(|e| bad_tiff(path, e))
 }
 
@@ -752,7 +754,7 @@ fn world_file(path: &Path) -> Result<Option<([f64; 2], [f64; 2])>> {
     else {
         return Ok(None);
     };
-    let text = std::fs::read_to_string(&wf).map_err(|e| Error::io("read", &wf, e))?;
+    let text = std::fs::read_to_string(&wf).map_err(|e| Error::io(Io::Read, &wf, e))?;
     let mut v = Vec::new();
     for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
         let x: f64 = line.trim().parse().map_err(|_| {

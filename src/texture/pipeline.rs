@@ -6,7 +6,7 @@ use super::atlas::{bake_scaled, AtlasOptions, Textured};
 use super::camera::View;
 use super::levelling::{estimate_levels, Level, LevelOptions};
 use super::views::{best_view, candidates_covered, smooth_choice, Coverage, SelectOptions};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::mesh::Mesh;
 use std::path::{Path, PathBuf};
 
@@ -57,6 +57,17 @@ pub struct Method {
     pub smooth: f64,
     /// Atlas size and resolution.
     pub atlas: AtlasOptions,
+}
+
+impl Default for Method {
+    /// The defaults of `[texture]` and `citytile texture`: smoothing weight 2 (neighbouring
+    /// faces prefer one view), atlases of at most 4096 texels a side.
+    fn default() -> Method {
+        Method {
+            smooth: 2.0,
+            atlas: AtlasOptions::default(),
+        }
+    }
 }
 
 /// Colour levels: estimated from this mesh, given (the build estimates them once for the whole
@@ -169,7 +180,7 @@ impl AtlasFormat {
 /// Decodes one image (PNG, JPEG or TIFF, 8 or 16 bits: 16-bit channels are scaled to 8) and
 /// checks it has its camera's size.
 pub fn load_image(path: &Path, v: &View) -> Result<image::RgbImage> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io("read", path, e))?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(Io::Read, path, e))?;
     let img = image::load_from_memory(&bytes)
         .map_err(|e| {
             Error::input(

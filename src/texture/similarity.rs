@@ -5,7 +5,7 @@
 //! symmetric matrix built from the cross-covariance; the scale is the ratio of spreads).
 
 use super::camera::Pose;
-use crate::error::Error;
+use crate::error::{Error, Io};
 use std::path::Path;
 
 /// `X_world = scale · rotation · X_model + translation`.
@@ -212,7 +212,7 @@ pub type ControlPoints = (Vec<[f64; 3]>, Vec<[f64; 3]>);
 /// Reads control points: one pair a line, `model_x model_y model_z world_x world_y world_z`
 /// (spaces or commas), `#` comments; errors name the file and line.
 pub fn read_control_points(path: &Path) -> crate::Result<ControlPoints> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io("read", path, e))?;
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(Io::Read, path, e))?;
     let (mut m, mut w) = (Vec::new(), Vec::new());
     for (i, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();

@@ -3,7 +3,7 @@
 //! Each append is a run headed by the order key (source index, point index) of its first point,
 //! so the store can restore one defined order whatever the threads, batches or spill timing were.
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use bytemuck::{Pod, Zeroable};
 use std::fs::{self, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -110,9 +110,9 @@ impl SpillDir {
     /// Creates (emptied) `dir`.
     pub fn create(dir: &Path) -> Result<SpillDir> {
         if dir.exists() {
-            fs::remove_dir_all(dir).map_err(|e| Error::io("clear", dir, e))?;
+            fs::remove_dir_all(dir).map_err(|e| Error::io(Io::Clear, dir, e))?;
         }
-        fs::create_dir_all(dir).map_err(|e| Error::io("create", dir, e))?;
+        fs::create_dir_all(dir).map_err(|e| Error::io(Io::Create, dir, e))?;
         Ok(SpillDir {
             dir: dir.to_path_buf(),
             locks: (0..STRIPES).map(|_| Mutex::new(())).collect(),
@@ -149,7 +149,7 @@ impl SpillDir {
         };
         let _g = self.lock(tile);
         let path = self.path(tile);
-        let io = |e| Error::io("write", &path, e);
+        let io = |e| Error::io(Io::Write, &path, e);
         let mut w = BufWriter::with_capacity(APPEND_BUFFER, open_append(&path)?);
         w.write_all(bytemuck::bytes_of(&head)).map_err(io)?;
         for r in recs {
@@ -169,7 +169,7 @@ impl SpillDir {
 
     /// Removes the folder.
     pub fn remove(self) -> Result<()> {
-        fs::remove_dir_all(&self.dir).map_err(|e| Error::io("remove", &self.dir, e))
+        fs::remove_dir_all(&self.dir).map_err(|e| Error::io(Io::Remove, &self.dir, e))
     }
 }
 
@@ -178,7 +178,7 @@ fn open_append(path: &Path) -> Result<fs::File> {
         .create(true)
         .append(true)
         .open(path)
-        .map_err(|e| Error::io("write", path, e))
+        .map_err(|e| Error::io(Io::Write, path, e))
 }
 
 /// Called for every tile a worker spills to, under the tile's lock, after the append.

@@ -7,7 +7,7 @@ use super::tracker::{Tracker, Unit};
 use crate::build_dir::remove_stale_temporaries;
 use crate::cloud::{open_reader, Batch, SourceInfo};
 use crate::config::Format;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::plan::Plan;
 use indicatif::ProgressBar;
 use serde::Serialize;
@@ -178,7 +178,7 @@ fn lock_store(dir: &std::path::Path, wait: bool) -> Result<StoreLock> {
         .truncate(false)
         .write(true)
         .open(&path)
-        .map_err(|e| Error::io("create", &path, e))?;
+        .map_err(|e| Error::io(Io::Create, &path, e))?;
     match f.try_lock() {
         Ok(()) => Ok(StoreLock(f)),
         Err(std::fs::TryLockError::WouldBlock) if wait => {
@@ -186,14 +186,14 @@ fn lock_store(dir: &std::path::Path, wait: bool) -> Result<StoreLock> {
                 "another citytile is ingesting into {}; waiting",
                 dir.display()
             );
-            f.lock().map_err(|e| Error::io("lock", &path, e))?;
+            f.lock().map_err(|e| Error::io(Io::Lock, &path, e))?;
             Ok(StoreLock(f))
         }
         Err(std::fs::TryLockError::WouldBlock) => Err(Error::Resumable(format!(
             "{}: another citytile is ingesting into this store; wait for it to finish",
             dir.display()
         ))),
-        Err(std::fs::TryLockError::Error(e)) => Err(Error::io("lock", &path, e)),
+        Err(std::fs::TryLockError::Error(e)) => Err(Error::io(Io::Lock, &path, e)),
     }
 }
 
@@ -214,7 +214,7 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     let started = Instant::now();
     let store = plan.store_dir();
     let tiles_dir = store.join("tiles");
-    fs::create_dir_all(&tiles_dir).map_err(|e| Error::io("create", &tiles_dir, e))?;
+    fs::create_dir_all(&tiles_dir).map_err(|e| Error::io(Io::Create, &tiles_dir, e))?;
     let _lock = lock_store(&store, opts.wait)?;
     // A run killed while writing the manifest leaves its temporary behind.
     remove_stale_temporaries(&store)?;
@@ -306,7 +306,7 @@ pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Resu
     manifest.inputs = inputs;
     manifest
         .write(&manifest_path)
-        .map_err(|e| Error::io("write", &manifest_path, e))?;
+        .map_err(|e| Error::io(Io::Write, &manifest_path, e))?;
     collect_garbage(&job.tiles_dir, &manifest.tiles)?;
     warn_about_drops(plan, &counts);
 

@@ -3,7 +3,7 @@
 //! interrupted ingest never touches a file the current manifest uses), then the manifest.
 
 use super::bins::{runs, Run, SpillDir};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::plan::Plan;
 use rayon::prelude::*;
 use std::fs;
@@ -89,10 +89,10 @@ pub fn publish_chunks(pending: Vec<PendingFile>, tiles_dir: &Path) -> Result<()>
         .into_par_iter()
         .map(|p| {
             let path = p.path().to_path_buf();
-            p.finish().map_err(|e| Error::io("write", &path, e))
+            p.finish().map_err(|e| Error::io(Io::Write, &path, e))
         })
         .collect::<Result<Vec<()>>>()?;
-    sync_dir(tiles_dir).map_err(|e| Error::io("sync", tiles_dir, e))
+    sync_dir(tiles_dir).map_err(|e| Error::io(Io::Sync, tiles_dir, e))
 }
 
 /// Drops the mapping's pages wholly inside `part` (if `part` lies in it) from this process:
@@ -121,9 +121,9 @@ fn release_pages(map: &memmap2::Mmap, part: &[u8]) {
 /// A tile's spill file, mapped read-only. Appends after mapping are not seen (and are caught
 /// by the dirty flag), so the mapping is a consistent snapshot.
 fn map_spill(path: &Path) -> Result<memmap2::Mmap> {
-    let f = fs::File::open(path).map_err(|e| Error::io("read", path, e))?;
+    let f = fs::File::open(path).map_err(|e| Error::io(Io::Read, path, e))?;
     // SAFETY: spill files are only ever appended to; the mapped prefix never changes.
-    unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::io("map", path, e))
+    unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::io(Io::Map, path, e))
 }
 
 /// Records handed on per block (112 KiB: each block stays in cache while it is bounded,
@@ -227,7 +227,7 @@ fn write_tile(
     // One pass over the spill: the records are written under a provisional name while the
     // digests and bounds are taken, and the file is named by its digest at the end.
     let provisional = tiles_dir.join(format!("{key}.pts"));
-    let io = |e| Error::io("write", &provisional, e);
+    let io = |e| Error::io(Io::Write, &provisional, e);
     let mut w = ChunkWriter::create(&provisional, &header).map_err(io)?;
     let mut digests = ChunkDigests::new(&header);
     let mut local = LocalBounds::default();
@@ -256,7 +256,7 @@ fn write_tile(
     } else {
         Some(
             w.into_pending_at(&path)
-                .map_err(|e| Error::io("write", &path, e))?,
+                .map_err(|e| Error::io(Io::Write, &path, e))?,
         )
     };
     Ok((
@@ -281,11 +281,11 @@ pub fn collect_garbage(tiles_dir: &Path, keep: &[TileEntry]) -> Result<usize> {
         .flat_map(|t| [t.file.clone(), format!("{}.zst", t.file)])
         .collect();
     let mut removed = 0;
-    let entries = fs::read_dir(tiles_dir).map_err(|e| Error::io("list", tiles_dir, e))?;
+    let entries = fs::read_dir(tiles_dir).map_err(|e| Error::io(Io::List, tiles_dir, e))?;
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         if !keep.contains(&name) {
-            fs::remove_file(e.path()).map_err(|err| Error::io("remove", &e.path(), err))?;
+            fs::remove_file(e.path()).map_err(|err| Error::io(Io::Remove, &e.path(), err))?;
             removed += 1;
         }
     }

@@ -11,7 +11,7 @@ use super::{read_mesh, write_mesh, QuadKey};
 use crate::build_dir::WorldGrid;
 use crate::build_dir::{border_planes, on_planes, stem, LodNode};
 use crate::classes::SurfaceRule;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::mesh::Mesh;
 use crate::pieces::{self, Judgement, Piece, Rule};
 use crate::plan::Plan;
@@ -157,7 +157,7 @@ fn near_surface_points(
         return Ok(none());
     };
     let path = plan.store_dir().join("tiles").join(file);
-    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
+    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
     let mask = rule.mask(&c);
     let o = plan.grid.tile_origin(tile);
     let local =

@@ -7,7 +7,7 @@
 use super::{write_mesh, QuadKey};
 use crate::build_dir::TreeLayer;
 use crate::classes::SurfaceRule;
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 use crate::mesh::distance::TriangleGrid;
 use crate::mesh::Mesh;
 use crate::plan::Plan;
@@ -46,7 +46,7 @@ pub(super) fn make_trees(
         return Ok(old.cloned());
     }
     let cpath = plan.store_dir().join("tiles").join(file);
-    let c = tiling::ChunkFile::open(&cpath).map_err(|err| Error::io("open", &cpath, err))?;
+    let c = tiling::ChunkFile::open(&cpath).map_err(|err| Error::io(Io::Open, &cpath, err))?;
     let tile = tiling::TileKey { i: key.i, j: key.j };
     let Some(t) = tile_trees(plan, &c, tile, rule, p) else {
         return Ok(None);

@@ -33,7 +33,7 @@ use crate::build_dir::remove_stale_temporaries;
 use crate::build_dir::reuse::{digest, reusable};
 use crate::config::Region;
 pub use crate::config::{ErrorMetric, ProxyMethod};
-use crate::error::{Error, Result};
+use crate::error::{Error, Io, Result};
 
 mod leaf_pieces;
 mod leaf_trees;
@@ -144,7 +144,7 @@ impl LodOptions {
             vegetation_error,
             min_piece_area,
             max_gap: crate::coverage::max_gap(region)?,
-            surface_rule: (m.neighbours.max(3), m.plane_tolerance),
+            surface_rule: (m.neighbours.max(3), *m.plane_tolerance.get_ref()),
         })
     }
 }
@@ -196,7 +196,7 @@ pub fn build_lod(plan: &Plan, opts: &LodOptions, pb: &ProgressBar) -> Result<Lod
     let t = std::time::Instant::now();
     let meshes = MeshIndex::load(plan, "run the build again")?;
     let dir = crate::build_dir::lod_dir(plan);
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io("create", &dir, e))?;
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(Io::Create, &dir, e))?;
     remove_stale_temporaries(&dir)?;
     let manifest = tiling::manifest::Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run the build again")))?;
@@ -615,7 +615,7 @@ impl Stage<'_> {
         let index_path = crate::build_dir::lod_index_path(self.plan);
         let bytes = serde_json::to_vec_pretty(&index).expect("json");
         tiling::atomic::write_if_changed(&index_path, &bytes)
-            .map_err(|e| Error::io("write", &index_path, e))?;
+            .map_err(|e| Error::io(Io::Write, &index_path, e))?;
         let keep: std::collections::HashSet<String> = index
             .nodes
             .iter()
@@ -742,7 +742,7 @@ fn vertex_bounds(
         return Ok(bounds);
     };
     let path = plan.store_dir().join("tiles").join(file);
-    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
+    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
     let mask = rule.mask(&c);
     let kept: Vec<&tiling::PointRecord> = c
         .records()
@@ -774,7 +774,7 @@ fn footprint(plan: &Plan, chunk: Option<&str>) -> Result<crate::coverage::Footpr
         return Ok(crate::coverage::Footprint::new([]));
     };
     let path = plan.store_dir().join("tiles").join(file);
-    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io("open", &path, err))?;
+    let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
     Ok(crate::coverage::Footprint::new(c.records().iter().map(
         |r| {
             let p = c.world(r);
