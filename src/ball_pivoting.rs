@@ -17,9 +17,9 @@
 //! result is an oriented, edge-manifold surface with holes where the sampling is sparse (the
 //! behaviour the paper reports for ball pivoting on aerial data).
 
-use crate::mesh::Mesh;
+use crate::mesh::{unit, Mesh};
 use crate::normals::PointTree;
-use crate::vec3::{cross, dot, mid, norm, sub, unit};
+use glam::DVec3;
 use std::collections::{HashMap, HashSet, VecDeque};
 
 /// Ball-pivoting settings.
@@ -254,25 +254,28 @@ impl Pivoter<'_> {
         edge: &FrontEdge,
         rho: f64,
     ) -> Option<(u32, [f64; 3], [f64; 3])> {
-        let (pa, pb) = (self.p[a as usize], self.p[b as usize]);
-        let m = mid(pa, pb);
-        let axis = unit(sub(pb, pa));
-        let from = sub(edge.centre, m);
+        let (pa, pb) = (
+            DVec3::from(self.p[a as usize]),
+            DVec3::from(self.p[b as usize]),
+        );
+        let m = 0.5 * (pa + pb);
+        let axis = unit(pb - pa);
+        let from = DVec3::from(edge.centre) - m;
         // Any centre on the pivoting circle is within |from| of m; a point it touches is
         // within ρ of that centre.
-        let reach = norm(from) + rho;
+        let reach = from.length() + rho;
         let mut best: Option<(f64, u32, [f64; 3], [f64; 3])> = None;
-        for (k, _) in self.within(m, reach) {
+        for (k, _) in self.within(m.to_array(), reach) {
             if k == a || k == b || k == edge.opposite {
                 continue;
             }
             let Some((centre, normal)) = self.ball([b, a, k], rho) else {
                 continue;
             };
-            let to = sub(centre, m);
+            let to = DVec3::from(centre) - m;
             // Positive angles turn the ball away from the edge's own triangle (the rotation
             // about a → b that takes its normal toward the side away from `opposite`).
-            let mut theta = dot(axis, cross(from, to)).atan2(dot(from, to));
+            let mut theta = axis.dot(from.cross(to)).atan2(from.dot(to));
             if theta < 0.0 {
                 theta += std::f64::consts::TAU;
             }
@@ -284,7 +287,8 @@ impl Pivoter<'_> {
             }
         }
         let (_, k, centre, normal) = best?;
-        (dot(normal, edge.normal) >= self.cos_crease).then_some((k, centre, normal))
+        let turn = DVec3::from(normal).dot(DVec3::from(edge.normal));
+        (turn >= self.cos_crease).then_some((k, centre, normal))
     }
 
     /// Whether triangle `(b, a, k)` can join the mesh: `k` is new or on the front, and its two
@@ -340,41 +344,39 @@ impl Pivoter<'_> {
     /// (counter-clockwise) normal points to, and that unit normal; `None` when the triangle is
     /// degenerate, wider than the ball, or facing against one of its points' normals.
     fn ball(&self, t: [u32; 3], rho: f64) -> Option<([f64; 3], [f64; 3])> {
-        let [p0, p1, p2] = t.map(|i| self.p[i as usize]);
-        let (u, v) = (sub(p1, p0), sub(p2, p0));
-        let w = cross(u, v);
-        let w2 = dot(w, w);
-        let scale = dot(u, u).max(dot(v, v));
+        let [p0, p1, p2] = t.map(|i| DVec3::from(self.p[i as usize]));
+        let (u, v) = (p1 - p0, p2 - p0);
+        let w = u.cross(v);
+        let w2 = w.length_squared();
+        let scale = u.length_squared().max(v.length_squared());
         if w2 <= 1e-18 * scale * scale {
             return None;
         }
-        let normal = w.map(|c| c / w2.sqrt());
-        if t.iter().any(|&i| dot(normal, self.n[i as usize]) < 0.0) {
+        let normal = w / w2.sqrt();
+        if t.iter()
+            .any(|&i| normal.dot(DVec3::from(self.n[i as usize])) < 0.0)
+        {
             return None;
         }
         // Circumcentre p0 + (|u|² (v × w) + |v|² (w × u)) / (2 |w|²).
-        let (a, b) = (cross(v, w), cross(w, u));
-        let (uu, vv) = (dot(u, u), dot(v, v));
-        let off: [f64; 3] = std::array::from_fn(|i| (uu * a[i] + vv * b[i]) / (2.0 * w2));
-        let r2 = dot(off, off);
-        let h2 = rho * rho - r2;
+        let (a, b) = (v.cross(w), w.cross(u));
+        let (uu, vv) = (u.length_squared(), v.length_squared());
+        let off = (uu * a + vv * b) / (2.0 * w2);
+        let h2 = rho * rho - off.length_squared();
         if h2 <= 0.0 {
             return None;
         }
         let h = h2.sqrt();
-        Some((
-            std::array::from_fn(|i| p0[i] + off[i] + h * normal[i]),
-            normal,
-        ))
+        Some(((p0 + off + h * normal).to_array(), normal.to_array()))
     }
 
     /// Whether the ball at `centre` holds no point but the triangle's (points on its sphere
     /// are allowed).
     fn empty(&self, centre: [f64; 3], rho: f64, t: &[u32; 3]) -> bool {
         let inner = rho * (1.0 - 1e-7);
-        self.within(centre, rho)
-            .into_iter()
-            .all(|(k, _)| t.contains(&k) || norm(sub(self.p[k as usize], centre)) >= inner)
+        self.within(centre, rho).into_iter().all(|(k, _)| {
+            t.contains(&k) || DVec3::from(self.p[k as usize]).distance(centre.into()) >= inner
+        })
     }
 
     fn within(&self, q: [f64; 3], r: f64) -> Vec<(u32, f32)> {
@@ -421,7 +423,10 @@ fn cluster(p: &[[f64; 3]], r: f64) -> Vec<usize> {
             for dy in -1..=1 {
                 for dx in -1..=1 {
                     if let Some(list) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        if list.iter().any(|&j| norm(sub(p[j], *v)) < r) {
+                        if list
+                            .iter()
+                            .any(|&j| DVec3::from(p[j]).distance(DVec3::from(*v)) < r)
+                        {
                             near = true;
                             break 'search;
                         }
@@ -473,15 +478,12 @@ mod tests {
             m.vertices.len()
         );
         for f in &m.faces {
-            let c: [f64; 3] = std::array::from_fn(|a| {
-                f.iter().map(|&v| m.vertices[v as usize][a]).sum::<f64>() / 3.0
-            });
-            let w = cross(
-                sub(m.vertices[f[1] as usize], m.vertices[f[0] as usize]),
-                sub(m.vertices[f[2] as usize], m.vertices[f[0] as usize]),
-            );
-            assert!(dot(w, c) > 0.0, "face points inward");
-            assert!(norm(c) > 9.9 && norm(c) <= 10.0 + 1e-9, "{}", norm(c));
+            let [a, b, c] = f.map(|v| DVec3::from(m.vertices[v as usize]));
+            let centroid = (a + b + c) / 3.0;
+            let w = (b - a).cross(c - a);
+            assert!(w.dot(centroid) > 0.0, "face points inward");
+            let r = centroid.length();
+            assert!(r > 9.9 && r <= 10.0 + 1e-9, "{r}");
         }
     }
 

@@ -26,7 +26,7 @@ use crate::stages::mesh::MeshOptions;
 use indicatif::ProgressBar;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashSet};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use tiling::manifest::Manifest;
 use tiling::{ChunkFile, TileKey};
 
@@ -145,14 +145,7 @@ pub fn compare(
         pb.set_length(manifest.tiles.len() as u64);
         pb.set_position(0);
         pb.set_message(name.clone());
-        let (mut c2m, mut m2c) = (Accum::default(), Accum::default());
-        let mut by_role: BTreeMap<String, Accum> = BTreeMap::new();
-        let mut layers: [Accum; 2] = Default::default();
-        let mut all_c2m: Vec<f64> = Vec::new();
-        let mut canvas = Canvas::new(lo, hi, PICTURE);
-        let mut rows = Vec::new();
-        let (mut faces, mut holes, mut boundary, mut nm) = (0, 0, 0, 0);
-        let mut seconds = 0.0;
+        let mut scores = Scores::new(lo, hi);
         for entry in &manifest.tiles {
             let path = store.join("tiles").join(&entry.file);
             let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
@@ -178,94 +171,25 @@ pub fn compare(
                 crate::coverage::crop_to_footprint(&mut m, &footprint, r);
             }
             let dt = t.elapsed().as_secs_f64();
-            seconds += dt;
             let (own, tags): (Vec<[f64; 3]>, Vec<crate::region_eval::PointTags>) = pts
                 .iter()
                 .zip(chunk.records())
                 .filter(|(p, _)| crate::eval::owner(plan, &keys, p) == Some(entry.key))
                 .map(|(p, r)| (*p, (r.source, r.class, r.ndvi)))
                 .unzip();
-            let source: Vec<u16> = tags.iter().map(|t| t.0).collect();
-            let d = eval::detailed(&m, &own, &pts);
-            c2m.add(&d.c2m);
-            m2c.add(&d.m2c);
-            for (x, s) in d.c2m.iter().zip(&source) {
-                let role = roles.get(*s as usize).map_or("unknown", String::as_str);
-                by_role.entry(role.to_string()).or_default().add(&[*x]);
-            }
-            for (x, t) in d.c2m.iter().zip(&tags) {
-                match plan.classes.role(t.1) {
-                    Role::Surface => layers[0].add(&[*x]),
-                    Role::Vegetation => layers[1].add(&[*x]),
-                    _ if plan.classes.vegetated(t.1, t.2) => layers[1].add(&[*x]),
-                    _ => {}
-                }
-            }
-            all_c2m.extend(d.c2m.iter().map(|&x| x as f32 as f64));
-            canvas.draw(&m, &face_errors(&m, &pts));
-            faces += m.faces.len();
-            holes += d.report.holes;
-            boundary += d.report.boundary_edges;
-            nm += d.report.non_manifold_edges;
-            rows.push(TileRow {
-                key: entry.key.to_string(),
-                points: own.len(),
-                faces: m.faces.len(),
-                c2m_mean: d.report.c2m.mean,
-                c2m_std: d.report.c2m.std,
-                holes: d.report.holes,
+            let tile = Tile {
+                key: entry.key,
+                mesh: &m,
+                points: &pts,
+                own: &own,
+                tags: &tags,
                 seconds: dt,
-            });
+            };
+            scores.add(plan, &roles, &tile);
             pb.inc(1);
         }
-        let peak = crate::memory::peak_rss_bytes();
-        let st = c2m.stats();
-        let top = (quantile(&mut all_c2m, 0.99) * 1.05).max(0.01);
-        let histogram = report_image::histogram(&all_c2m, top, BINS);
-        drop(all_c2m);
-        let picture = format!("{name}.png");
-        let histogram_picture = format!("{name}-histogram.png");
-        write(&dir, &picture, &canvas.png())?;
-        write(
-            &dir,
-            &histogram_picture,
-            &report_image::histogram_png(&histogram, 480, 140),
-        )?;
-        scored = c2m.count();
-        tracing::info!(algorithm = %name, faces, seconds, c2m_mean = st.mean, "compared");
-        out.push(AlgorithmReport {
-            algorithm: name.clone(),
-            faces,
-            seconds,
-            peak_rss_bytes: peak,
-            c2m: st,
-            m2c: m2c.stats(),
-            roles: by_role
-                .into_iter()
-                .map(|(role, a)| RoleStats {
-                    role,
-                    points: a.count(),
-                    c2m: a.stats(),
-                })
-                .collect(),
-            layers: ["surface", "vegetation"]
-                .iter()
-                .zip(&layers)
-                .map(|(layer, a)| RoleStats {
-                    role: layer.to_string(),
-                    points: a.count(),
-                    c2m: a.stats(),
-                })
-                .collect(),
-            holes,
-            boundary_edges: boundary,
-            non_manifold_edges: nm,
-            histogram,
-            histogram_top: top,
-            picture,
-            histogram_picture,
-            tiles: rows,
-        });
+        scored = scores.c2m.count();
+        out.push(scores.report(name, &dir)?);
     }
     let report = CompareReport {
         region: plan.name.clone(),
@@ -278,6 +202,145 @@ pub fn compare(
     write(&dir, "report.json", &json)?;
     write(&dir, "report.html", html(&report).as_bytes())?;
     Ok(report)
+}
+
+/// One tile meshed by one algorithm, with the points it is scored against.
+struct Tile<'a> {
+    key: TileKey,
+    mesh: &'a crate::mesh::Mesh,
+    /// The tile's points, its skirt's included (mesh → cloud distances).
+    points: &'a [[f64; 3]],
+    /// The points the tile owns (cloud → mesh distances), with their source, class and NDVI.
+    own: &'a [[f64; 3]],
+    tags: &'a [crate::region_eval::PointTags],
+    /// Meshing time (s).
+    seconds: f64,
+}
+
+/// One algorithm's scores over the region, added tile by tile.
+struct Scores {
+    c2m: Accum,
+    m2c: Accum,
+    by_role: BTreeMap<String, Accum>,
+    /// Surface and vegetation points' cloud → mesh distances.
+    layers: [Accum; 2],
+    /// Every cloud → mesh distance (f32 precision), for the histogram.
+    all_c2m: Vec<f64>,
+    canvas: Canvas,
+    rows: Vec<TileRow>,
+    faces: usize,
+    holes: usize,
+    boundary: usize,
+    non_manifold: usize,
+    seconds: f64,
+}
+
+impl Scores {
+    /// No tile yet; the picture covers `lo`–`hi` (xy).
+    fn new(lo: [f64; 2], hi: [f64; 2]) -> Scores {
+        Scores {
+            c2m: Accum::default(),
+            m2c: Accum::default(),
+            by_role: BTreeMap::new(),
+            layers: Default::default(),
+            all_c2m: Vec::new(),
+            canvas: Canvas::new(lo, hi, PICTURE),
+            rows: Vec::new(),
+            faces: 0,
+            holes: 0,
+            boundary: 0,
+            non_manifold: 0,
+            seconds: 0.0,
+        }
+    }
+
+    /// Adds one tile: its points' distances (by source role and by layer), its picture and
+    /// its row.
+    fn add(&mut self, plan: &Plan, roles: &[String], t: &Tile) {
+        let m = t.mesh;
+        self.seconds += t.seconds;
+        let d = eval::detailed(m, t.own, t.points);
+        self.c2m.add(&d.c2m);
+        self.m2c.add(&d.m2c);
+        for (x, tag) in d.c2m.iter().zip(t.tags) {
+            let role = roles.get(tag.0 as usize).map_or("unknown", String::as_str);
+            self.by_role.entry(role.to_string()).or_default().add(&[*x]);
+        }
+        for (x, tag) in d.c2m.iter().zip(t.tags) {
+            match plan.classes.role(tag.1) {
+                Role::Surface => self.layers[0].add(&[*x]),
+                Role::Vegetation => self.layers[1].add(&[*x]),
+                _ if plan.classes.vegetated(tag.1, tag.2) => self.layers[1].add(&[*x]),
+                _ => {}
+            }
+        }
+        self.all_c2m.extend(d.c2m.iter().map(|&x| x as f32 as f64));
+        self.canvas.draw(m, &face_errors(m, t.points));
+        self.faces += m.faces.len();
+        self.holes += d.report.holes;
+        self.boundary += d.report.boundary_edges;
+        self.non_manifold += d.report.non_manifold_edges;
+        self.rows.push(TileRow {
+            key: t.key.to_string(),
+            points: t.own.len(),
+            faces: m.faces.len(),
+            c2m_mean: d.report.c2m.mean,
+            c2m_std: d.report.c2m.std,
+            holes: d.report.holes,
+            seconds: t.seconds,
+        });
+    }
+
+    /// The algorithm's report; writes its picture and histogram into `dir`.
+    fn report(mut self, name: &str, dir: &Path) -> Result<AlgorithmReport> {
+        let peak = crate::memory::peak_rss_bytes();
+        let st = self.c2m.stats();
+        let mut all = std::mem::take(&mut self.all_c2m);
+        let top = (quantile(&mut all, 0.99) * 1.05).max(0.01);
+        let histogram = report_image::histogram(&all, top, BINS);
+        drop(all);
+        let picture = format!("{name}.png");
+        let histogram_picture = format!("{name}-histogram.png");
+        write(dir, &picture, &self.canvas.png())?;
+        write(
+            dir,
+            &histogram_picture,
+            &report_image::histogram_png(&histogram, 480, 140),
+        )?;
+        let (faces, seconds) = (self.faces, self.seconds);
+        tracing::info!(algorithm = %name, faces, seconds, c2m_mean = st.mean, "compared");
+        let stats = |role: String, a: &Accum| RoleStats {
+            role,
+            points: a.count(),
+            c2m: a.stats(),
+        };
+        Ok(AlgorithmReport {
+            algorithm: name.to_string(),
+            faces,
+            seconds,
+            peak_rss_bytes: peak,
+            c2m: st,
+            m2c: self.m2c.stats(),
+            roles: self
+                .by_role
+                .iter()
+                .map(|(role, a)| stats(role.clone(), a))
+                .collect(),
+            layers: ["surface", "vegetation"]
+                .iter()
+                .zip(&self.layers)
+                .map(|(layer, a)| stats(layer.to_string(), a))
+                .collect(),
+            holes: self.holes,
+            boundary_edges: self.boundary,
+            non_manifold_edges: self.non_manifold,
+            histogram,
+            histogram_top: top,
+            picture,
+            histogram_picture,
+            tiles: self.rows,
+        })
+    }
 }
 
 /// Mesh → cloud error of each face: its centroid's distance to the nearest point.

@@ -21,9 +21,10 @@
 //! test, the per-corner sector test and a check that no complete point lies inside a new
 //! triangle.
 
+use crate::mesh::unit;
 use crate::mesh::Mesh;
 use crate::normals::PointTree;
-use crate::vec3::{cross, dot, norm, sub, unit};
+use glam::DVec3;
 use std::collections::{HashSet, VecDeque};
 
 /// Greedy projection settings (PCL's names and defaults where PCL has them).
@@ -213,12 +214,12 @@ struct Seen {
 impl Grower<'_> {
     /// Triangulates the umbrella of `r` and returns the neighbours it connected to.
     fn umbrella(&mut self, r: u32, knn: &[(u32, f32)], radius: f64) -> Vec<u32> {
-        let pr = self.p[r as usize];
-        let nr = self.n[r as usize];
+        let pr = DVec3::from(self.p[r as usize]);
+        let nr = DVec3::from(self.n[r as usize]);
         let (u, v) = basis(nr);
         let project = |q: [f64; 3]| {
-            let d = sub(q, pr);
-            [dot(d, u), dot(d, v)]
+            let d = DVec3::from(q) - pr;
+            [d.dot(u), d.dot(v)]
         };
         let mut seen: Vec<Seen> = Vec::new();
         let mut done_near: Vec<[f64; 2]> = Vec::new();
@@ -232,7 +233,7 @@ impl Grower<'_> {
                 done_near.push(uv);
                 continue;
             }
-            let c = dot(nr, self.n[k as usize]);
+            let c = nr.dot(self.n[k as usize].into());
             let c = if self.params.normal_consistency {
                 c
             } else {
@@ -331,9 +332,9 @@ impl Grower<'_> {
                 return false;
             }
         }
-        let [p0, p1, p2] = f.map(|i| self.p[i as usize]);
-        let w = cross(sub(p1, p0), sub(p2, p0));
-        if dot(w, self.n[r as usize]) <= 0.0 {
+        let [p0, p1, p2] = f.map(|i| DVec3::from(self.p[i as usize]));
+        let w = (p1 - p0).cross(p2 - p0);
+        if w.dot(self.n[r as usize].into()) <= 0.0 {
             return false;
         }
         let (lo, hi) = (
@@ -343,7 +344,7 @@ impl Grower<'_> {
         [(p0, p1, p2), (p1, p2, p0), (p2, p0, p1)]
             .iter()
             .all(|&(x, y, z)| {
-                let t = angle(sub(y, x), sub(z, x));
+                let t = angle(y - x, z - x);
                 t >= lo && t <= hi
             })
     }
@@ -351,11 +352,11 @@ impl Grower<'_> {
     /// The sector (counter-clockwise from, to) face `(x, y, z)` covers around `x`, in `x`'s
     /// tangent plane.
     fn sector(&self, x: u32, y: u32, z: u32) -> (f64, f64) {
-        let px = self.p[x as usize];
-        let (u, v) = basis(self.n[x as usize]);
+        let px = DVec3::from(self.p[x as usize]);
+        let (u, v) = basis(self.n[x as usize].into());
         let ang = |q: u32| {
-            let d = sub(self.p[q as usize], px);
-            dot(d, v).atan2(dot(d, u))
+            let d = DVec3::from(self.p[q as usize]) - px;
+            d.dot(v).atan2(d.dot(u))
         };
         (ang(y), ang(z))
     }
@@ -415,18 +416,15 @@ fn inside(a: [f64; 2], b: [f64; 2], c: [f64; 2], q: [f64; 2]) -> bool {
 }
 
 /// Two unit vectors spanning the plane orthogonal to `n`.
-fn basis(n: [f64; 3]) -> ([f64; 3], [f64; 3]) {
-    let helper = if n[0].abs() < 0.9 {
-        [1.0, 0.0, 0.0]
-    } else {
-        [0.0, 1.0, 0.0]
-    };
-    let u = unit(cross(helper, n));
-    (u, cross(n, u))
+fn basis(n: DVec3) -> (DVec3, DVec3) {
+    let helper = if n.x.abs() < 0.9 { DVec3::X } else { DVec3::Y };
+    let u = unit(helper.cross(n));
+    (u, n.cross(u))
 }
 
-fn angle(a: [f64; 3], b: [f64; 3]) -> f64 {
-    norm(cross(a, b)).atan2(dot(a, b))
+/// The angle between `a` and `b` (radians).
+fn angle(a: DVec3, b: DVec3) -> f64 {
+    a.cross(b).length().atan2(a.dot(b))
 }
 
 #[cfg(test)]
@@ -460,10 +458,10 @@ mod tests {
         let full = 24.5 * 24.5;
         assert!(area > 0.9 * full && area < 1.02 * full, "{area} of {full}");
         for f in &m.faces {
-            let [a, b, c] = f.map(|v| m.vertices[v as usize]);
-            assert!(cross(sub(b, a), sub(c, a))[2] > 0.0);
+            let [a, b, c] = f.map(|v| DVec3::from(m.vertices[v as usize]));
+            assert!((b - a).cross(c - a).z > 0.0);
             for (x, y, z) in [(a, b, c), (b, c, a), (c, a, b)] {
-                let t = angle(sub(y, x), sub(z, x)).to_degrees();
+                let t = angle(y - x, z - x).to_degrees();
                 assert!((10.0 - 1e-9..=120.0 + 1e-9).contains(&t), "{t}");
             }
         }

@@ -44,7 +44,6 @@ pub mod stages;
 pub mod texture;
 pub mod texture_command;
 pub mod trees;
-pub mod vec3;
 pub mod vertex_classes;
 pub mod vertex_colours;
 

@@ -1,6 +1,6 @@
 //! The oriented points the interpolating meshers (ball pivoting, greedy projection) work on.
 
-use crate::vec3::unit;
+use crate::mesh::unit;
 
 /// Usable points in a frame at their lower corner, with unit normals.
 pub struct Oriented {
@@ -39,7 +39,7 @@ pub fn oriented(points: &[[f64; 3]], normals: &[[f32; 3]]) -> Option<Oriented> {
             .collect(),
         normals: usable
             .iter()
-            .map(|&i| unit(normals[i].map(f64::from)))
+            .map(|&i| unit(normals[i].map(f64::from).into()).to_array())
             .collect(),
     })
 }

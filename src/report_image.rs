@@ -56,10 +56,10 @@ impl Canvas {
         const LIGHT: [f64; 3] = [-0.40, 0.40, 0.82];
         for (f, &err) in mesh.faces.iter().zip(face_error) {
             let v = f.map(|i| mesh.vertices[i as usize]);
-            let n = crate::mesh::cross(sub(v[1], v[0]), sub(v[2], v[0]));
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            let n = glam::DVec3::from(mesh.face_cross(f));
+            let len = n.length();
             let lit = if len > 0.0 {
-                ((n[0] * LIGHT[0] + n[1] * LIGHT[1] + n[2] * LIGHT[2]) / len).abs()
+                (n.dot(LIGHT.into()) / len).abs()
             } else {
                 1.0
             };
@@ -189,10 +189,6 @@ fn encode_png(w: usize, h: usize, rgb: &[u8]) -> Vec<u8> {
         .write_to(&mut out, image::ImageFormat::Png)
         .expect("PNG to memory");
     out.into_inner()
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
 #[cfg(test)]

@@ -20,7 +20,8 @@
 //! (usually below; above where inside the surface is above its border, under a canopy), so the
 //! node's bounding box needs only to reach `depth` lower and higher.
 
-use crate::mesh::{cross, Mesh};
+use crate::mesh::Mesh;
+use glam::DVec3;
 use std::collections::HashMap;
 
 /// A node's outer border planes: `[[x_lo, x_hi], [y_lo, y_hi]]` (world metres, computed as
@@ -221,48 +222,39 @@ fn add_plane_skirt(
         return;
     }
     let vert = |v: u32| mesh.vertices[v as usize];
-    let sub = |a: [f64; 3], b: [f64; 3]| -> [f64; 3] { std::array::from_fn(|k| a[k] - b[k]) };
-    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let mut p = [0.0; 3];
+    let at = |v: u32| DVec3::from(vert(v));
+    let mut p = DVec3::ZERO;
     p[axis] = 1.0;
     // Per border vertex: the sum of its edges' inward directions (unit, in the plane).
-    let mut inward: std::collections::BTreeMap<u32, [f64; 3]> = Default::default();
+    let mut inward: std::collections::BTreeMap<u32, DVec3> = Default::default();
     for &[a, b, c] in &edges {
-        let e = sub(vert(b), vert(a));
-        let n = cross(e, sub(vert(c), vert(a)));
-        let mut q = cross(p, e);
-        let l = dot(q, q).sqrt();
+        let e = at(b) - at(a);
+        let n = e.cross(at(c) - at(a));
+        let mut q = p.cross(e);
+        let l = q.length();
         if l == 0.0 {
             continue;
         }
-        q = q.map(|x| x / l);
-        let qn = dot(q, n);
+        q /= l;
+        let qn = q.dot(n);
         // Inward is against the face normal; a face square to the plane's in-plane normal
         // (the surface runs along the plane) hangs the skirt straight down.
-        if qn.abs() <= 1e-9 * dot(n, n).sqrt() {
-            q = [0.0, 0.0, -1.0];
+        if qn.abs() <= 1e-9 * n.length() {
+            q = DVec3::NEG_Z;
         } else if qn > 0.0 {
-            q = q.map(|x| -x);
+            q = -q;
         }
         for v in [a, b] {
-            let s = inward.entry(v).or_insert([0.0; 3]);
-            for k in 0..3 {
-                s[k] += q[k];
-            }
+            *inward.entry(v).or_insert(DVec3::ZERO) += q;
         }
     }
     let other = 1 - axis;
     let bottom: HashMap<u32, [f64; 3]> = inward
         .into_iter()
         .map(|(v, s)| {
-            let l = dot(s, s).sqrt();
-            let q = if l > 1e-6 {
-                s.map(|x| x / l)
-            } else {
-                [0.0, 0.0, -1.0]
-            };
-            let top = vert(v);
-            let mut b: [f64; 3] = std::array::from_fn(|k| top[k] + depth * q[k]);
+            let l = s.length();
+            let q = if l > 1e-6 { s / l } else { DVec3::NEG_Z };
+            let mut b = (at(v) + depth * q).to_array();
             b[axis] = value;
             b[other] = b[other].clamp(extent[other][0], extent[other][1]);
             (v, b)
@@ -291,9 +283,10 @@ fn add_plane_skirt(
                         vert(v)
                     }
                 });
-                let n = cross(sub(pos[1], pos[0]), sub(pos[2], pos[0]));
-                let s = dot(n, p) * side;
-                if s.abs() <= 1e-9 * dot(n, n).sqrt() {
+                let [p0, p1, p2] = pos.map(DVec3::from);
+                let n = (p1 - p0).cross(p2 - p0);
+                let s = n.dot(p) * side;
+                if s.abs() <= 1e-9 * n.length() {
                     continue;
                 }
                 let mut f = t.map(|k| {

@@ -152,6 +152,7 @@ fn sniff(path: &Path) -> Result<Option<Format>> {
     })
 }
 
+/// One file of a `[[sources]]` entry (number `entry`): its format, header and CRS, checked.
 fn describe(
     region: &Region,
     entry: usize,
@@ -161,133 +162,10 @@ fn describe(
     noise: &[u8],
     labels: &mut HashMap<String, String>,
 ) -> Result<SourceInfo> {
-    let sniffed = sniff(&path)?;
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
-    // A LAS/LAZ/PLY extension declares the format as much as `format` does.
-    let declared = match (s.format, ext.as_str()) {
-        (Format::Auto, "las" | "laz") => Format::Las,
-        (Format::Auto, "ply") => Format::Ply,
-        (f, _) => f,
-    };
-    let format = match (declared, sniffed) {
-        (Format::Auto, Some(f)) => f,
-        (Format::Auto, None) if ["xyz", "txt", "csv", "pts", "asc"].contains(&ext.as_str()) => {
-            Format::Xyz
-        }
-        (Format::Auto, None) => {
-            return Err(Error::input_at(
-                &path,
-                "byte 0",
-                "unknown format (not LAS/LAZ, not PLY); set `format` in its [[sources]] entry",
-            ))
-        }
-        (Format::Las | Format::Laz, Some(Format::Las)) => Format::Las,
-        (Format::Ply, Some(Format::Ply)) => Format::Ply,
-        (Format::Xyz, None) => Format::Xyz,
-        (declared, _) => {
-            let want = match declared {
-                Format::Las | Format::Laz => "`LASF`",
-                Format::Ply => "`ply`",
-                _ => "text",
-            };
-            return Err(Error::input_at(
-                &path,
-                "byte 0",
-                format!(
-                    "wrong magic bytes for a {} file: expected {want}; the file is damaged or not what its name or `format` says",
-                    declared.name().to_uppercase()
-                ),
-            ));
-        }
-    };
-    let (mut format, count, bounds, file_crs, laz_chunk, detail) = match format {
-        Format::Las => {
-            let h = las_header(&path)?;
-            let detail = format!(
-                "LAS {} format {}{}",
-                h.version,
-                h.point_format,
-                if h.compressed { ", LAZ" } else { "" }
-            );
-            (
-                Format::Las,
-                Some(h.count),
-                Some(h.bounds),
-                h.crs,
-                h.laz_chunk,
-                (detail, h.compressed),
-            )
-        }
-        Format::Ply => {
-            let h = ply_header(&path)?;
-            let detail = format!(
-                "PLY {}{}{}",
-                h.encoding,
-                if h.has_normals { ", normals" } else { "" },
-                if h.has_rgb { ", colours" } else { "" }
-            );
-            (
-                Format::Ply,
-                Some(h.count),
-                None,
-                None,
-                None,
-                (detail, false),
-            )
-        }
-        _ => (
-            Format::Xyz,
-            None,
-            None,
-            None,
-            None,
-            ("text".to_string(), false),
-        ),
-    };
-    if detail.1 {
-        format = Format::Laz;
-    }
-    let mut label_of = |def: &str| -> std::result::Result<String, tiling::CrsError> {
-        if let Some(l) = labels.get(def) {
-            return Ok(l.clone());
-        }
-        let l = Crs::parse(def)?.label();
-        labels.insert(def.to_string(), l.clone());
-        Ok(l)
-    };
-    let (crs, crs_from, crs_label) = match (&s.crs, file_crs) {
-        (Some(c), _) => {
-            let label = label_of(c.get_ref()).map_err(|e| region.error_at(c, e))?;
-            (c.get_ref().clone(), "region.toml", label)
-        }
-        (None, Some((c, from))) => {
-            let label = label_of(&c).map_err(|e| {
-                Error::input(
-                    &path,
-                    format!("{e}; its CRS ({from}) is unusable: set `crs` in its [[sources]] entry"),
-                )
-            })?;
-            (c, from, label)
-        }
-        (None, None) => {
-            return Err(Error::input(
-                &path,
-                format!(
-                    "has no CRS ({}); add `crs = \"EPSG:xxxx\"` to its [[sources]] entry (entry {}, {}) in {}",
-                    match format {
-                        Format::Las | Format::Laz => "no WKT or GeoTIFF records in the header",
-                        _ => "this format carries none",
-                    },
-                    entry + 1,
-                    region.place(s.path.span().start),
-                    region.path.display()
-                ),
-            ))
-        }
-    };
+    let h = read_header(&path, format_of(&path, s)?)?;
+    let format = h.format;
+    let (crs, crs_from, crs_label) = crs_of(region, entry, s, &path, &h, labels)?;
+    let (count, bounds, laz_chunk) = (h.count, h.bounds, h.laz_chunk);
     let xyz = (format == Format::Xyz)
         .then(|| xyz_spec(region, s))
         .transpose()?;
@@ -322,8 +200,166 @@ fn describe(
         },
         xyz,
         laz_chunk,
-        detail: detail.0,
+        detail: h.detail,
     })
+}
+
+/// The format of `path`: what its first bytes show, checked against what its extension or
+/// the entry's `format` declares.
+fn format_of(path: &Path, s: &SourceSection) -> Result<Format> {
+    let sniffed = sniff(path)?;
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    // A LAS/LAZ/PLY extension declares the format as much as `format` does.
+    let declared = match (s.format, ext.as_str()) {
+        (Format::Auto, "las" | "laz") => Format::Las,
+        (Format::Auto, "ply") => Format::Ply,
+        (f, _) => f,
+    };
+    let format = match (declared, sniffed) {
+        (Format::Auto, Some(f)) => f,
+        (Format::Auto, None) if ["xyz", "txt", "csv", "pts", "asc"].contains(&ext.as_str()) => {
+            Format::Xyz
+        }
+        (Format::Auto, None) => {
+            return Err(Error::input_at(
+                path,
+                "byte 0",
+                "unknown format (not LAS/LAZ, not PLY); set `format` in its [[sources]] entry",
+            ))
+        }
+        (Format::Las | Format::Laz, Some(Format::Las)) => Format::Las,
+        (Format::Ply, Some(Format::Ply)) => Format::Ply,
+        (Format::Xyz, None) => Format::Xyz,
+        (declared, _) => {
+            let want = match declared {
+                Format::Las | Format::Laz => "`LASF`",
+                Format::Ply => "`ply`",
+                _ => "text",
+            };
+            return Err(Error::input_at(
+                path,
+                "byte 0",
+                format!(
+                    "wrong magic bytes for a {} file: expected {want}; the file is damaged or not what its name or `format` says",
+                    declared.name().to_uppercase()
+                ),
+            ));
+        }
+    };
+    Ok(format)
+}
+
+/// What a source's header says: its format (LAZ told from LAS), point count, bounds, CRS
+/// and LAZ chunk size where it has them, and a one-line description.
+struct Header {
+    format: Format,
+    count: Option<u64>,
+    bounds: Option<tiling::Bounds3>,
+    crs: Option<(String, &'static str)>,
+    laz_chunk: Option<u64>,
+    detail: String,
+}
+
+/// The header of `path`, read as `format`.
+fn read_header(path: &Path, format: Format) -> Result<Header> {
+    Ok(match format {
+        Format::Las => {
+            let h = las_header(path)?;
+            Header {
+                format: if h.compressed {
+                    Format::Laz
+                } else {
+                    Format::Las
+                },
+                count: Some(h.count),
+                bounds: Some(h.bounds),
+                crs: h.crs,
+                laz_chunk: h.laz_chunk,
+                detail: format!(
+                    "LAS {} format {}{}",
+                    h.version,
+                    h.point_format,
+                    if h.compressed { ", LAZ" } else { "" }
+                ),
+            }
+        }
+        Format::Ply => {
+            let h = ply_header(path)?;
+            Header {
+                format: Format::Ply,
+                count: Some(h.count),
+                bounds: None,
+                crs: None,
+                laz_chunk: None,
+                detail: format!(
+                    "PLY {}{}{}",
+                    h.encoding,
+                    if h.has_normals { ", normals" } else { "" },
+                    if h.has_rgb { ", colours" } else { "" }
+                ),
+            }
+        }
+        _ => Header {
+            format: Format::Xyz,
+            count: None,
+            bounds: None,
+            crs: None,
+            laz_chunk: None,
+            detail: "text".to_string(),
+        },
+    })
+}
+
+/// The CRS of a source (its definition, where it came from, and PROJ's label for it): the
+/// entry's `crs`, else the file's own; `labels` caches the labels by definition.
+fn crs_of(
+    region: &Region,
+    entry: usize,
+    s: &SourceSection,
+    path: &Path,
+    h: &Header,
+    labels: &mut HashMap<String, String>,
+) -> Result<(String, &'static str, String)> {
+    let format = h.format;
+    let mut label_of = |def: &str| -> std::result::Result<String, tiling::CrsError> {
+        if let Some(l) = labels.get(def) {
+            return Ok(l.clone());
+        }
+        let l = Crs::parse(def)?.label();
+        labels.insert(def.to_string(), l.clone());
+        Ok(l)
+    };
+    match (&s.crs, h.crs.clone()) {
+        (Some(c), _) => {
+            let label = label_of(c.get_ref()).map_err(|e| region.error_at(c, e))?;
+            Ok((c.get_ref().clone(), "region.toml", label))
+        }
+        (None, Some((c, from))) => {
+            let label = label_of(&c).map_err(|e| {
+                Error::input(
+                    path,
+                    format!("{e}; its CRS ({from}) is unusable: set `crs` in its [[sources]] entry"),
+                )
+            })?;
+            Ok((c, from, label))
+        }
+        (None, None) => Err(Error::input(
+                path,
+                format!(
+                    "has no CRS ({}); add `crs = \"EPSG:xxxx\"` to its [[sources]] entry (entry {}, {}) in {}",
+                    match format {
+                        Format::Las | Format::Laz => "no WKT or GeoTIFF records in the header",
+                        _ => "this format carries none",
+                    },
+                    entry + 1,
+                    region.place(s.path.span().start),
+                region.path.display()
+            ),
+        )),
+    }
 }
 
 fn xyz_spec(region: &Region, s: &SourceSection) -> Result<XyzSpec> {

@@ -183,152 +183,199 @@ pub fn compress(glb: &[u8], speed: i32) -> Result<Vec<u8>, String> {
     for (mi, m) in meshes.iter().enumerate() {
         let prims = m["primitives"].as_array().cloned().unwrap_or_default();
         for (pi, p) in prims.iter().enumerate() {
-            let acc = |i: u64| g.json["accessors"][i as usize].clone();
             let Some(pos) = p["attributes"]["POSITION"].as_u64() else {
                 continue;
             };
             if p["indices"].is_null() || p["mode"].as_u64().is_some_and(|m| m != 4) {
                 continue;
             }
-            let n = acc(pos)["count"].as_u64().unwrap_or(0) as usize;
-            let mut mesh = DracoMesh::new();
-            mesh.set_num_points(n);
-            let mut ids = serde_json::Map::new();
-            let mut floats = Vec::new(); // accessors whose decoded data become f32
-            let mut quantized = Vec::new(); // Draco attribute ids and their quantization bits
-            let attributes = p["attributes"].as_object().cloned().unwrap_or_default();
-            for (name, ai) in &attributes {
-                let a = acc(ai.as_u64().ok_or("attribute index")?);
-                let ct = a["componentType"].as_u64().unwrap_or(0);
-                let (size, dt) =
-                    component(ct).ok_or_else(|| format!("{name}: unsupported component type"))?;
-                let k = components(a["type"].as_str().unwrap_or(""))
-                    .ok_or_else(|| format!("{name}: unsupported accessor type"))?;
-                if a["count"].as_u64() != Some(n as u64) {
-                    return Err(format!("{name}: count differs from POSITION's"));
-                }
-                let normalized = a["normalized"].as_bool().unwrap_or(false);
-                let mut att = PointAttribute::new();
-                let bits = match (name.as_str(), ct, k) {
-                    // 8-bit normals become unit f32 for Draco's octahedral coding (10 bits,
-                    // finer than the 8-bit components); a normal always decodes to the same
-                    // value, so the normals neighbours share at a border stay equal.
-                    ("NORMAL", 5120, 3) if normalized => {
-                        att.init(semantic(name), 3, DataType::Float32, false, n);
-                        for i in 0..n {
-                            let e = element(&g, &a, i, 3)?;
-                            let v = [0, 1, 2].map(|c| (f32::from(e[c] as i8) / 127.0).max(-1.0));
-                            let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-                            let u = if l > 0.0 {
-                                v.map(|c| c / l)
-                            } else {
-                                [0.0, 1.0, 0.0]
-                            };
-                            att.buffer_mut().write(i * 12, bytemuck::cast_slice(&u));
-                        }
-                        Some(NORMAL_BITS)
-                    }
-                    _ => {
-                        att.init(semantic(name), k as u8, dt, normalized, n);
-                        for i in 0..n {
-                            let e = element(&g, &a, i, size * k)?;
-                            att.buffer_mut().write(i * size * k, e);
-                        }
-                        // Float data (the vegetation layer's positions and normals, texture
-                        // coordinates) are quantized by Draco; integers stay exact.
-                        (ct == 5126).then_some(match name.as_str() {
-                            "NORMAL" => NORMAL_BITS,
-                            _ => FLOAT_BITS,
-                        })
-                    }
-                };
-                let id = mesh.add_attribute(att);
-                if let Some(b) = bits {
-                    quantized.push((id, b));
-                    floats.push(ai.as_u64().unwrap_or(u64::MAX));
-                }
-                ids.insert(name.clone(), json!(mesh.attribute(id).unique_id()));
-                dropped.extend(a["bufferView"].as_u64().map(|v| v as usize));
-            }
-            let ia = acc(p["indices"].as_u64().ok_or("indices")?);
-            let (isize, _) =
-                component(ia["componentType"].as_u64().unwrap_or(0)).ok_or("index type")?;
-            let count = ia["count"].as_u64().unwrap_or(0) as usize;
-            if !count.is_multiple_of(3) {
-                return Err("index count is not a multiple of 3".into());
-            }
-            mesh.set_num_faces(count / 3);
-            for f in 0..count / 3 {
-                let mut face = [PointIndex(0); 3];
-                for (c, slot) in face.iter_mut().enumerate() {
-                    let e = element(&g, &ia, 3 * f + c, isize)?;
-                    let v = match isize {
-                        1 => u32::from(e[0]),
-                        2 => u32::from(u16::from_le_bytes([e[0], e[1]])),
-                        _ => u32::from_le_bytes([e[0], e[1], e[2], e[3]]),
-                    };
-                    if v as usize >= n {
-                        return Err(format!("index {v} out of range"));
-                    }
-                    *slot = PointIndex(v);
-                }
-                mesh.set_face(FaceIndex(f as u32), face);
-            }
-            dropped.extend(ia["bufferView"].as_u64().map(|v| v as usize));
-            let mut options = EncoderOptions::new();
-            for &(id, b) in &quantized {
-                options.set_attribute_int(id, "quantization_bits", b);
-            }
-            options.set_global_int("encoding_speed", speed);
-            options.set_global_int("decoding_speed", speed);
-            let mut encoder = MeshEncoder::new();
-            encoder.set_mesh(mesh);
-            let mut out = EncoderBuffer::new();
-            let info = encoder
-                .encode_with_info(&options, &mut out)
-                .map_err(|e| format!("Draco encoding: {e}"))?;
-            // Quantized float positions decode up to a step off: POSITION's bounds (glTF 2.0
-            // §5.1.1: required, and exact) are those of the decoded stream.
-            let bounds = if floats.contains(&pos) {
-                Some(decoded_bounds(out.data())?)
-            } else {
-                None
-            };
-            // The accessors describe the decoded data: Draco may split non-manifold vertices.
-            for ai in attributes.values() {
-                let a = accessor_mut(&mut g.json, ai.as_u64().unwrap_or(u64::MAX))?;
-                let o = a.as_object_mut().ok_or("accessor")?;
-                o.remove("bufferView");
-                o.remove("byteOffset");
-                o.insert("count".into(), json!(info.num_encoded_points));
-                if floats.contains(&ai.as_u64().unwrap_or(u64::MAX)) {
-                    o.insert("componentType".into(), json!(5126));
-                    o.remove("normalized");
-                }
-                if let (Some((lo, hi)), true) = (bounds, ai.as_u64() == Some(pos)) {
-                    o.insert("min".into(), json!(lo));
-                    o.insert("max".into(), json!(hi));
-                }
-            }
-            let ii = p["indices"].as_u64().unwrap_or(0) as usize;
-            let o = accessor_mut(&mut g.json, ii as u64)?
-                .as_object_mut()
-                .ok_or("accessor")?;
-            o.remove("bufferView");
-            o.remove("byteOffset");
-            o.insert("count".into(), json!(info.num_encoded_faces * 3));
-            if info.num_encoded_points > u16::MAX as usize {
-                o.insert("componentType".into(), json!(5125));
-            }
+            let primitive = Primitive::read(&g, p, pos, &mut dropped)?;
+            let ids = json!(primitive.ids);
+            streams.push(primitive.encode(&mut g, p, pos, speed)?);
             g.json["meshes"][mi]["primitives"][pi]["extensions"][EXTENSION] =
                 json!({ "bufferView": Value::Null, "attributes": ids });
-            streams.push(out.data().to_vec());
         }
     }
     if streams.is_empty() {
         return Ok(glb.to_vec());
     }
-    // Keep the views still used (images, the vegetation layer), in order, then the streams.
+    relayout(&mut g, &dropped, &streams)?;
+    Ok(join(g))
+}
+
+/// A triangle primitive as a Draco mesh, with what its accessors need once it is encoded.
+struct Primitive {
+    mesh: DracoMesh,
+    /// glTF attribute name → the Draco attribute's unique id.
+    ids: serde_json::Map<String, Value>,
+    /// Accessors whose decoded data become f32.
+    floats: Vec<u64>,
+    /// Draco attribute ids and their quantization bits.
+    quantized: Vec<(i32, i32)>,
+}
+
+impl Primitive {
+    /// Primitive `p` (POSITION accessor `pos`) read into a Draco mesh; the buffer views it
+    /// read are added to `dropped`.
+    fn read(g: &Glb, p: &Value, pos: u64, dropped: &mut Vec<usize>) -> Result<Primitive, String> {
+        let n = g.json["accessors"][pos as usize]["count"]
+            .as_u64()
+            .unwrap_or(0) as usize;
+        let mut mesh = DracoMesh::new();
+        mesh.set_num_points(n);
+        let mut ids = serde_json::Map::new();
+        let mut floats = Vec::new(); // accessors whose decoded data become f32
+        let mut quantized = Vec::new(); // Draco attribute ids and their quantization bits
+        let attributes = p["attributes"].as_object().cloned().unwrap_or_default();
+        for (name, ai) in &attributes {
+            let a = g.json["accessors"][ai.as_u64().ok_or("attribute index")? as usize].clone();
+            let ct = a["componentType"].as_u64().unwrap_or(0);
+            let (size, dt) =
+                component(ct).ok_or_else(|| format!("{name}: unsupported component type"))?;
+            let k = components(a["type"].as_str().unwrap_or(""))
+                .ok_or_else(|| format!("{name}: unsupported accessor type"))?;
+            if a["count"].as_u64() != Some(n as u64) {
+                return Err(format!("{name}: count differs from POSITION's"));
+            }
+            let normalized = a["normalized"].as_bool().unwrap_or(false);
+            let mut att = PointAttribute::new();
+            let bits = match (name.as_str(), ct, k) {
+                // 8-bit normals become unit f32 for Draco's octahedral coding (10 bits,
+                // finer than the 8-bit components); a normal always decodes to the same
+                // value, so the normals neighbours share at a border stay equal.
+                ("NORMAL", 5120, 3) if normalized => {
+                    att.init(semantic(name), 3, DataType::Float32, false, n);
+                    for i in 0..n {
+                        let e = element(g, &a, i, 3)?;
+                        let v = [0, 1, 2].map(|c| (f32::from(e[c] as i8) / 127.0).max(-1.0));
+                        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                        let u = if l > 0.0 {
+                            v.map(|c| c / l)
+                        } else {
+                            [0.0, 1.0, 0.0]
+                        };
+                        att.buffer_mut().write(i * 12, bytemuck::cast_slice(&u));
+                    }
+                    Some(NORMAL_BITS)
+                }
+                _ => {
+                    att.init(semantic(name), k as u8, dt, normalized, n);
+                    for i in 0..n {
+                        let e = element(g, &a, i, size * k)?;
+                        att.buffer_mut().write(i * size * k, e);
+                    }
+                    // Float data (the vegetation layer's positions and normals, texture
+                    // coordinates) are quantized by Draco; integers stay exact.
+                    (ct == 5126).then_some(match name.as_str() {
+                        "NORMAL" => NORMAL_BITS,
+                        _ => FLOAT_BITS,
+                    })
+                }
+            };
+            let id = mesh.add_attribute(att);
+            if let Some(b) = bits {
+                quantized.push((id, b));
+                floats.push(ai.as_u64().unwrap_or(u64::MAX));
+            }
+            ids.insert(name.clone(), json!(mesh.attribute(id).unique_id()));
+            dropped.extend(a["bufferView"].as_u64().map(|v| v as usize));
+        }
+        let ia = g.json["accessors"][p["indices"].as_u64().ok_or("indices")? as usize].clone();
+        let (isize, _) =
+            component(ia["componentType"].as_u64().unwrap_or(0)).ok_or("index type")?;
+        let count = ia["count"].as_u64().unwrap_or(0) as usize;
+        if !count.is_multiple_of(3) {
+            return Err("index count is not a multiple of 3".into());
+        }
+        mesh.set_num_faces(count / 3);
+        for f in 0..count / 3 {
+            let mut face = [PointIndex(0); 3];
+            for (c, slot) in face.iter_mut().enumerate() {
+                let e = element(g, &ia, 3 * f + c, isize)?;
+                let v = match isize {
+                    1 => u32::from(e[0]),
+                    2 => u32::from(u16::from_le_bytes([e[0], e[1]])),
+                    _ => u32::from_le_bytes([e[0], e[1], e[2], e[3]]),
+                };
+                if v as usize >= n {
+                    return Err(format!("index {v} out of range"));
+                }
+                *slot = PointIndex(v);
+            }
+            mesh.set_face(FaceIndex(f as u32), face);
+        }
+        dropped.extend(ia["bufferView"].as_u64().map(|v| v as usize));
+        Ok(Primitive {
+            mesh,
+            ids,
+            floats,
+            quantized,
+        })
+    }
+
+    /// Encodes the mesh at `speed` and rewrites primitive `p`'s accessors to describe the
+    /// decoded data; the Draco stream.
+    fn encode(self, g: &mut Glb, p: &Value, pos: u64, speed: i32) -> Result<Vec<u8>, String> {
+        let Primitive {
+            mesh,
+            floats,
+            quantized,
+            ..
+        } = self;
+        let attributes = p["attributes"].as_object().cloned().unwrap_or_default();
+        let mut options = EncoderOptions::new();
+        for &(id, b) in &quantized {
+            options.set_attribute_int(id, "quantization_bits", b);
+        }
+        options.set_global_int("encoding_speed", speed);
+        options.set_global_int("decoding_speed", speed);
+        let mut encoder = MeshEncoder::new();
+        encoder.set_mesh(mesh);
+        let mut out = EncoderBuffer::new();
+        let info = encoder
+            .encode_with_info(&options, &mut out)
+            .map_err(|e| format!("Draco encoding: {e}"))?;
+        // Quantized float positions decode up to a step off: POSITION's bounds (glTF 2.0
+        // §5.1.1: required, and exact) are those of the decoded stream.
+        let bounds = if floats.contains(&pos) {
+            Some(decoded_bounds(out.data())?)
+        } else {
+            None
+        };
+        // The accessors describe the decoded data: Draco may split non-manifold vertices.
+        for ai in attributes.values() {
+            let a = accessor_mut(&mut g.json, ai.as_u64().unwrap_or(u64::MAX))?;
+            let o = a.as_object_mut().ok_or("accessor")?;
+            o.remove("bufferView");
+            o.remove("byteOffset");
+            o.insert("count".into(), json!(info.num_encoded_points));
+            if floats.contains(&ai.as_u64().unwrap_or(u64::MAX)) {
+                o.insert("componentType".into(), json!(5126));
+                o.remove("normalized");
+            }
+            if let (Some((lo, hi)), true) = (bounds, ai.as_u64() == Some(pos)) {
+                o.insert("min".into(), json!(lo));
+                o.insert("max".into(), json!(hi));
+            }
+        }
+        let ii = p["indices"].as_u64().unwrap_or(0) as usize;
+        let o = accessor_mut(&mut g.json, ii as u64)?
+            .as_object_mut()
+            .ok_or("accessor")?;
+        o.remove("bufferView");
+        o.remove("byteOffset");
+        o.insert("count".into(), json!(info.num_encoded_faces * 3));
+        if info.num_encoded_points > u16::MAX as usize {
+            o.insert("componentType".into(), json!(5125));
+        }
+        Ok(out.data().to_vec())
+    }
+}
+
+/// The binary chunk laid out again: the views still used (images, the vegetation layer), in
+/// order, then one view per Draco stream; every reference to a view renumbered, and the
+/// extension listed as used and required.
+fn relayout(g: &mut Glb, dropped: &[usize], streams: &[Vec<u8>]) -> Result<(), String> {
     let views = g.json["bufferViews"]
         .as_array()
         .cloned()
@@ -357,7 +404,7 @@ pub fn compress(glb: &[u8], speed: i32) -> Result<Vec<u8>, String> {
         kept.push(v);
     }
     let mut stream_views = Vec::new();
-    for s in &streams {
+    for s in streams {
         while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
@@ -415,7 +462,7 @@ pub fn compress(glb: &[u8], speed: i32) -> Result<Vec<u8>, String> {
         list.push(json!(EXTENSION));
         g.json[key] = Value::Array(list);
     }
-    Ok(join(g))
+    Ok(())
 }
 
 /// Decodes every Draco primitive of `glb` into plain buffers (attributes padded to 4 bytes,

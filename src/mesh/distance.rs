@@ -1,7 +1,7 @@
 //! Exact unsigned point-to-mesh distance through a uniform grid of triangles.
 
 use super::Mesh;
-use crate::vec3::{dist, dot, sub};
+use glam::DVec3;
 
 /// Triangles binned into a regular grid by their bounding boxes.
 pub struct TriangleGrid<'a> {
@@ -19,7 +19,8 @@ impl<'a> TriangleGrid<'a> {
         let (lo, hi) = mesh.bounds();
         let mut edge = 0.0;
         for f in &mesh.faces {
-            edge += dist(mesh.vertices[f[0] as usize], mesh.vertices[f[1] as usize]);
+            edge += DVec3::from(mesh.vertices[f[0] as usize])
+                .distance(mesh.vertices[f[1] as usize].into());
         }
         let n = mesh.faces.len().max(1) as f64;
         let ext = (0..3).map(|a| hi[a] - lo[a]).fold(0.0, f64::max).max(1e-9);
@@ -169,60 +170,53 @@ impl<'a> TriangleGrid<'a> {
 
 /// Exact distance from `p` to triangle `t` (closest-point regions, Ericson 2004, §5.1.5).
 pub fn point_triangle(p: [f64; 3], t: [[f64; 3]; 3]) -> f64 {
-    let [a, b, c] = t;
-    let ab = sub(b, a);
-    let ac = sub(c, a);
-    let ap = sub(p, a);
-    let d1 = dot(ab, ap);
-    let d2 = dot(ac, ap);
+    let p = DVec3::from(p);
+    let [a, b, c] = t.map(DVec3::from);
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = ab.dot(ap);
+    let d2 = ac.dot(ap);
     if d1 <= 0.0 && d2 <= 0.0 {
-        return dist(p, a);
+        return p.distance(a);
     }
-    let bp = sub(p, b);
-    let d3 = dot(ab, bp);
-    let d4 = dot(ac, bp);
+    let bp = p - b;
+    let d3 = ab.dot(bp);
+    let d4 = ac.dot(bp);
     if d3 >= 0.0 && d4 <= d3 {
-        return dist(p, b);
+        return p.distance(b);
     }
     let vc = d1 * d4 - d3 * d2;
     if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
         let v = d1 / (d1 - d3);
-        return dist(p, [a[0] + v * ab[0], a[1] + v * ab[1], a[2] + v * ab[2]]);
+        return p.distance(a + v * ab);
     }
-    let cp = sub(p, c);
-    let d5 = dot(ab, cp);
-    let d6 = dot(ac, cp);
+    let cp = p - c;
+    let d5 = ab.dot(cp);
+    let d6 = ac.dot(cp);
     if d6 >= 0.0 && d5 <= d6 {
-        return dist(p, c);
+        return p.distance(c);
     }
     let vb = d5 * d2 - d1 * d6;
     if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
         let w = d2 / (d2 - d6);
-        return dist(p, [a[0] + w * ac[0], a[1] + w * ac[1], a[2] + w * ac[2]]);
+        return p.distance(a + w * ac);
     }
     let va = d3 * d6 - d5 * d4;
     if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
         let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        let bc = sub(c, b);
-        return dist(p, [b[0] + w * bc[0], b[1] + w * bc[1], b[2] + w * bc[2]]);
+        return p.distance(b + w * (c - b));
     }
     let denom = va + vb + vc;
     if denom.abs() < f64::MIN_POSITIVE {
         // Degenerate (zero-area) triangle: nearest of its edges.
-        return [dist(p, a), dist(p, b), dist(p, c)]
+        return [p.distance(a), p.distance(b), p.distance(c)]
             .into_iter()
             .fold(f64::INFINITY, f64::min);
     }
     let v = vb / denom;
     let w = vc / denom;
-    dist(
-        p,
-        [
-            a[0] + ab[0] * v + ac[0] * w,
-            a[1] + ab[1] * v + ac[1] * w,
-            a[2] + ab[2] * v + ac[2] * w,
-        ],
-    )
+    p.distance(a + ab * v + ac * w)
 }
 
 #[cfg(test)]

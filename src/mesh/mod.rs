@@ -179,17 +179,13 @@ impl Mesh {
 
     /// Twice the area vector of face `f`: `(b − a) × (c − a)`, along the face's normal.
     pub fn face_cross(&self, f: &[u32; 3]) -> [f64; 3] {
-        let [a, b, c] = f.map(|i| self.vertices[i as usize]);
-        cross(
-            [b[0] - a[0], b[1] - a[1], b[2] - a[2]],
-            [c[0] - a[0], c[1] - a[1], c[2] - a[2]],
-        )
+        let [a, b, c] = f.map(|i| glam::DVec3::from(self.vertices[i as usize]));
+        (b - a).cross(c - a).to_array()
     }
 
     /// Area of face `f`.
     pub fn face_area(&self, f: &[u32; 3]) -> f64 {
-        let x = self.face_cross(f);
-        0.5 * (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt()
+        0.5 * glam::DVec3::from(self.face_cross(f)).length()
     }
 
     /// Appends `other`'s vertices and faces (no welding; densities are dropped unless both
@@ -251,13 +247,15 @@ pub fn bounds_of(points: &[[f64; 3]]) -> ([f64; 3], [f64; 3]) {
     (lo, hi)
 }
 
-/// The cross product `u × v`.
-pub fn cross(u: [f64; 3], v: [f64; 3]) -> [f64; 3] {
-    [
-        u[1] * v[2] - u[2] * v[1],
-        u[2] * v[0] - u[0] * v[2],
-        u[0] * v[1] - u[1] * v[0],
-    ]
+/// `v / |v|`, a zero vector staying zero. It divides: glam's `normalize` multiplies by the
+/// reciprocal, which rounds differently.
+pub fn unit(v: glam::DVec3) -> glam::DVec3 {
+    let l = v.length();
+    if l > 0.0 {
+        v / l
+    } else {
+        v
+    }
 }
 
 /// Union–find over vertex indices, with path halving.

@@ -16,6 +16,7 @@
 pub mod columns;
 
 use columns::ColumnGrid;
+use glam::{DVec3, Vec3};
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use rayon::prelude::*;
 use std::num::NonZeroUsize;
@@ -230,8 +231,8 @@ pub fn outliers(mean_dist: &[f32], std_ratio: f32) -> Vec<bool> {
 }
 
 fn normalise(n: [f32; 3]) -> [f32; 3] {
-    let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-    n.map(|c| c / l)
+    let n = Vec3::from(n);
+    (n / n.length()).to_array()
 }
 
 /// A point's tangent plane: its unit normal (unoriented; zero when degenerate) and its area
@@ -274,7 +275,7 @@ fn plane_fit(points: &[[f32; 3]], tree: &ColumnGrid, i: usize, nb: &[(u32, f32)]
     if let Some((n, c)) = whole {
         let off = |j: &u32| {
             let q = points[*j as usize];
-            dot([q[0] - c[0], q[1] - c[1], q[2] - c[2]], n).abs()
+            (Vec3::from(q) - Vec3::from(c)).dot(n.into()).abs()
         };
         if all.iter().all(|j| off(j) <= tol) {
             let c = [c[0] - p[0], c[1] - p[1], c[2] - p[2]];
@@ -301,7 +302,7 @@ fn plane_fit(points: &[[f32; 3]], tree: &ColumnGrid, i: usize, nb: &[(u32, f32)]
         };
         let (on, off): (Vec<usize>, Vec<usize>) = live
             .iter()
-            .partition(|&&m| (dot(rel[m], n) - d).abs() <= tol);
+            .partition(|&&m| (Vec3::from(rel[m]).dot(n.into()) - d).abs() <= tol);
         if d.abs() <= tol {
             chosen = Some(on);
             break;
@@ -348,8 +349,9 @@ fn disk_share(c: [f32; 3], n: [f32; 3], r: f32, m: usize) -> f32 {
     if r <= 0.0 || m == 0 {
         return 1.0;
     }
-    let along = dot(c, n);
-    let inplane2 = (dot(c, c) - along * along).max(0.0) / (r * r);
+    let c = Vec3::from(c);
+    let along = c.dot(n.into());
+    let inplane2 = (c.length_squared() - along * along).max(0.0) / (r * r);
     let scatter = 1.0 / (2.0 * m as f32);
     if inplane2 <= 3.0 * scatter {
         return 1.0;
@@ -394,13 +396,13 @@ fn dominant_plane(rel: &[[f32; 3]], live: &[usize], tol: f32) -> Option<([f32; 3
         if a == b || b == c || a == c {
             continue;
         }
-        let o = rel[live[a]];
-        let u = std::array::from_fn(|x| rel[live[b]][x] - o[x]);
-        let v = std::array::from_fn(|x| rel[live[c]][x] - o[x]);
+        let o = Vec3::from(rel[live[a]]);
+        let u = Vec3::from(rel[live[b]]) - o;
+        let v = Vec3::from(rel[live[c]]) - o;
         let Some(n) = plane_normal(u, v) else {
             continue;
         };
-        let d = dot(o, n);
+        let d = o.dot(n.into());
         let (count, spread) = soa.score(n, d, tol);
         if best.is_none_or(|(_, _, bc, bs)| count > bc || (count == bc && spread < bs)) {
             best = Some((n, d, count, spread));
@@ -458,10 +460,11 @@ impl Lanes {
 
 /// Unit normal of the plane spanned by `u` and `v`; `None` when they are within ~15° of
 /// collinear (an ill-defined plane).
-fn plane_normal(u: [f32; 3], v: [f32; 3]) -> Option<[f32; 3]> {
-    let c = cross(u, v);
-    let l2 = dot(c, c);
-    (l2 > 0.07 * dot(u, u) * dot(v, v) && l2 > 0.0).then(|| c.map(|x| x / l2.sqrt()))
+fn plane_normal(u: Vec3, v: Vec3) -> Option<[f32; 3]> {
+    let c = u.cross(v);
+    let l2 = c.length_squared();
+    let wide = l2 > 0.07 * u.length_squared() * v.length_squared();
+    (wide && l2 > 0.0).then(|| (c / l2.sqrt()).to_array())
 }
 
 /// PCA plane of the points `idx`: unit normal (smallest eigenvector of the covariance) and
@@ -497,23 +500,11 @@ fn pca(points: &[[f32; 3]], idx: &[u32]) -> Option<([f32; 3], [f32; 3])> {
 
 /// `n` flipped to the side of `up` (zero stays zero).
 fn orient_up(n: [f32; 3], up: [f32; 3]) -> [f32; 3] {
-    if dot(n, up) < 0.0 {
+    if Vec3::from(n).dot(up.into()) < 0.0 {
         n.map(|c| -c)
     } else {
         n
     }
-}
-
-fn dot(u: [f32; 3], v: [f32; 3]) -> f32 {
-    u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
-}
-
-fn cross(u: [f32; 3], v: [f32; 3]) -> [f32; 3] {
-    [
-        u[1] * v[2] - u[2] * v[1],
-        u[2] * v[0] - u[0] * v[2],
-        u[0] * v[1] - u[1] * v[0],
-    ]
 }
 
 /// Whether a normal is a wall's, and whether its sign was decided.
@@ -575,8 +566,8 @@ fn propagate_wall_signs(
                     let (m, q) = (rows_ro[j as usize].0, points[j as usize]);
                     j as usize != i
                         && rows_ro[j as usize].3 != Wall::No
-                        && dot(n, m).abs() > 0.7
-                        && dot([q[0] - p[0], q[1] - p[1], q[2] - p[2]], n).abs() <= tol
+                        && Vec3::from(n).dot(m.into()).abs() > 0.7
+                        && (Vec3::from(q) - Vec3::from(p)).dot(n.into()).abs() <= tol
                 })
                 .collect()
         })
@@ -592,7 +583,7 @@ fn propagate_wall_signs(
                 .iter()
                 .map(|&j| rows[j as usize])
                 .filter(|r| r.3 == Wall::Decided)
-                .map(|r| dot(n, r.0))
+                .map(|r| Vec3::from(n).dot(r.0.into()))
                 .sum();
             if vote != 0.0 {
                 if vote < 0.0 {
@@ -616,7 +607,7 @@ fn propagate_wall_signs(
             for &j in near {
                 let r = rows_ro[j as usize];
                 if r.3 == Wall::Decided {
-                    if dot(n, r.0) > 0.0 {
+                    if Vec3::from(n).dot(r.0.into()) > 0.0 {
                         agree += 1;
                     } else {
                         oppose += 1;
@@ -662,25 +653,14 @@ pub fn smallest_eigenvector(a: [[f64; 3]; 3]) -> Option<[f64; 3]> {
     let m: [[f64; 3]; 3] = std::array::from_fn(|r| {
         std::array::from_fn(|s| a[r][s] - if r == s { l_min } else { 0.0 })
     });
-    let cross = |u: [f64; 3], v: [f64; 3]| {
-        [
-            u[1] * v[2] - u[2] * v[1],
-            u[2] * v[0] - u[0] * v[2],
-            u[0] * v[1] - u[1] * v[0],
-        ]
-    };
-    let cands = [cross(m[0], m[1]), cross(m[0], m[2]), cross(m[1], m[2])];
+    let [m0, m1, m2] = m.map(DVec3::from);
+    let cands = [m0.cross(m1), m0.cross(m2), m1.cross(m2)];
     let best = cands
-        .iter()
-        .copied()
-        .max_by(|x, y| norm2(*x).total_cmp(&norm2(*y)))
+        .into_iter()
+        .max_by(|x, y| x.length_squared().total_cmp(&y.length_squared()))
         .unwrap();
-    let l = norm2(best).sqrt();
-    (l > 0.0).then(|| best.map(|v| v / l))
-}
-
-fn norm2(v: [f64; 3]) -> f64 {
-    v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+    let l = best.length();
+    (l > 0.0).then(|| (best / l).to_array())
 }
 
 #[cfg(test)]

@@ -32,6 +32,7 @@
 
 use crate::mesh::distance::point_triangle;
 use crate::mesh::Mesh;
+use glam::DVec3;
 
 /// A collapse may turn no face further than this (cosine between its old and new normal: 60°).
 const MAX_TURN_COS: f64 = 0.5;
@@ -94,24 +95,13 @@ impl Quadric {
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    crate::mesh::cross(a, b)
-}
-
 /// Twice the area vector of a triangle, and its quality.
-fn shape(p: [[f64; 3]; 3]) -> ([f64; 3], f64) {
-    let (e0, e1, e2) = (sub(p[1], p[0]), sub(p[2], p[1]), sub(p[0], p[2]));
-    let n = cross(e0, sub(p[2], p[0]));
-    let area2 = dot(n, n).sqrt();
-    let edges = dot(e0, e0) + dot(e1, e1) + dot(e2, e2);
+fn shape(p: [[f64; 3]; 3]) -> (DVec3, f64) {
+    let [a, b, c] = p.map(DVec3::from);
+    let (e0, e1, e2) = (b - a, c - b, a - c);
+    let n = e0.cross(c - a);
+    let area2 = n.length();
+    let edges = e0.length_squared() + e1.length_squared() + e2.length_squared();
     // 4√3 · area / Σ edge², with area = area2 / 2.
     let q = if edges > 0.0 {
         2.0 * 3f64.sqrt() * area2 / edges
@@ -126,20 +116,20 @@ fn shape(p: [[f64; 3]; 3]) -> ([f64; 3], f64) {
 struct FanFace {
     face: u32,
     corners: [[f64; 3]; 3],
-    normal: [f64; 3],
+    normal: DVec3,
     offset: f64,
 }
 
 impl FanFace {
     fn new(face: u32, corners: [[f64; 3]; 3]) -> FanFace {
         let (n, _) = shape(corners);
-        let l = dot(n, n).sqrt();
-        let normal = if l > 0.0 { n.map(|x| x / l) } else { [0.0; 3] };
+        let l = n.length();
+        let normal = if l > 0.0 { n / l } else { DVec3::ZERO };
         FanFace {
             face,
             corners,
             normal,
-            offset: -dot(normal, corners[0]),
+            offset: -normal.dot(corners[0].into()),
         }
     }
 }
@@ -211,8 +201,8 @@ impl State {
             let new = t.map(|w| if w == u { pv } else { self.pos[w as usize] });
             let (n0, q0) = shape(old);
             let (n1, q1) = shape(new);
-            let (l0, l1) = (dot(n0, n0).sqrt(), dot(n1, n1).sqrt());
-            if l1 == 0.0 || (l0 > 0.0 && dot(n0, n1) < MAX_TURN_COS * l0 * l1) {
+            let (l0, l1) = (n0.length(), n1.length());
+            if l1 == 0.0 || (l0 > 0.0 && n0.dot(n1) < MAX_TURN_COS * l0 * l1) {
                 return false;
             }
             if q1 < MIN_QUALITY && q1 < q0 {
@@ -316,7 +306,7 @@ impl State {
             let (mut best, mut at) = (f64::INFINITY, fan[0].face);
             for ff in fan.iter() {
                 // The distance to a triangle is at least the distance to its plane.
-                if (dot(ff.normal, p) + ff.offset).abs() >= best {
+                if (ff.normal.dot(p.into()) + ff.offset).abs() >= best {
                     continue;
                 }
                 let d = point_triangle(p, ff.corners);
@@ -375,7 +365,11 @@ pub fn collapse_to_error(mesh: &Mesh, lock: &[bool], bound: &[f64]) -> (Vec<[u32
     let n = mesh.vertices.len();
     let (lo, hi) = mesh.bounds();
     let c: [f64; 3] = std::array::from_fn(|a| 0.5 * (lo[a] + hi[a]));
-    let pos: Vec<[f64; 3]> = mesh.vertices.iter().map(|v| sub(*v, c)).collect();
+    let pos: Vec<[f64; 3]> = mesh
+        .vertices
+        .iter()
+        .map(|v| (DVec3::from(*v) - DVec3::from(c)).to_array())
+        .collect();
     let faces: Vec<[u32; 3]> = mesh
         .faces
         .iter()
@@ -387,17 +381,17 @@ pub fn collapse_to_error(mesh: &Mesh, lock: &[bool], bound: &[f64]) -> (Vec<[u32
     let mut area = vec![0.0; n];
     for (i, f) in faces.iter().enumerate() {
         let (nrm, _) = shape(f.map(|v| pos[v as usize]));
-        let l = dot(nrm, nrm).sqrt();
+        let l = nrm.length();
         for &v in f {
             around[v as usize].push(i as u32);
         }
         if l == 0.0 {
             continue;
         }
-        let unit = nrm.map(|x| x / l);
-        let d = -dot(unit, pos[f[0] as usize]);
+        let unit = nrm / l;
+        let d = -unit.dot(pos[f[0] as usize].into());
         // Each vertex takes a third of the face's area.
-        let q = Quadric::plane(unit, d, l / 6.0);
+        let q = Quadric::plane(unit.to_array(), d, l / 6.0);
         for &v in f {
             quadric[v as usize].add(&q);
             area[v as usize] += l / 6.0;

@@ -6,6 +6,7 @@
 
 use super::camera::Pose;
 use crate::error::{Error, Io};
+use glam::DVec3;
 use std::path::Path;
 
 /// `X_world = scale · rotation · X_model + translation`.
@@ -96,8 +97,10 @@ impl Similarity {
             std::array::from_fn(|a| p.iter().map(|v| v[a]).sum::<f64>() / n)
         };
         let (cm, cw) = (mean(model), mean(world));
-        let m: Vec<[f64; 3]> = model.iter().map(|p| sub(*p, cm)).collect();
-        let w: Vec<[f64; 3]> = world.iter().map(|p| sub(*p, cw)).collect();
+        let centred = |p: &[[f64; 3]], c: [f64; 3]| -> Vec<DVec3> {
+            p.iter().map(|v| DVec3::from(*v) - DVec3::from(c)).collect()
+        };
+        let (m, w) = (centred(model, cm), centred(world, cw));
         // Cross-covariance S_ab = Σ m_a w_b.
         let mut s = [[0.0f64; 3]; 3];
         for (a, b) in m.iter().zip(&w) {
@@ -107,8 +110,8 @@ impl Similarity {
                 }
             }
         }
-        let spread_m: f64 = m.iter().map(|p| dot(*p, *p)).sum();
-        let spread_w: f64 = w.iter().map(|p| dot(*p, *p)).sum();
+        let spread_m: f64 = m.iter().map(|p| p.length_squared()).sum();
+        let spread_w: f64 = w.iter().map(|p| p.length_squared()).sum();
         // Collinear (or coincident) points leave the rotation about their line undetermined:
         // the second singular direction of the model's spread must be non-trivial.
         let mut cov = [[0.0f64; 3]; 3];
@@ -151,14 +154,6 @@ impl Similarity {
             translation,
         })
     }
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    std::array::from_fn(|i| a[i] - b[i])
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Eigenvalues and eigenvectors (as columns) of a small symmetric matrix, by cyclic Jacobi

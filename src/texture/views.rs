@@ -11,6 +11,7 @@
 
 use super::camera::{Pose, View};
 use crate::mesh::Mesh;
+use glam::DVec3;
 use rayon::prelude::*;
 
 /// Default [`SelectOptions::max_angle_parallel`] (degrees).
@@ -226,25 +227,19 @@ pub fn candidates_covered(
 }
 
 fn normal(p: [[f64; 3]; 3]) -> [f64; 3] {
-    let u: [f64; 3] = std::array::from_fn(|k| p[1][k] - p[0][k]);
-    let v: [f64; 3] = std::array::from_fn(|k| p[2][k] - p[0][k]);
-    let n = crate::mesh::cross(u, v);
-    let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-300);
-    n.map(|c| c / l)
+    let [a, b, c] = p.map(DVec3::from);
+    let n = (b - a).cross(c - a);
+    (n / n.length().max(1e-300)).to_array()
 }
 
 /// A pose looking from `eye` at `target`, image y pointing down the world's `up` projected
 /// (COLMAP's camera frame: x right, y down, z forward).
 pub fn look_at(eye: [f64; 3], target: [f64; 3], up: [f64; 3]) -> Pose {
-    let unit = |v: [f64; 3]| {
-        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        v.map(|c| c / l)
-    };
-    use crate::mesh::cross;
-    let z = unit(std::array::from_fn(|k| target[k] - eye[k]));
-    let x = unit(cross(z, up));
-    let y = cross(z, x);
-    let r = [x, y, z];
+    let unit = |v: DVec3| v / v.length();
+    let z = unit(DVec3::from(target) - DVec3::from(eye));
+    let x = unit(z.cross(up.into()));
+    let y = z.cross(x);
+    let r = [x, y, z].map(|v| v.to_array());
     let t = std::array::from_fn(|i| -(0..3).map(|k| r[i][k] * eye[k]).sum::<f64>());
     Pose { r, t }
 }

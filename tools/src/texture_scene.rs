@@ -169,7 +169,7 @@ pub fn samples(m: &Mesh) -> (Vec<[f64; 3]>, Vec<[f32; 3]>) {
         let [a, b, c] = f.map(|i| m.vertices[i as usize]);
         let u: [f64; 3] = std::array::from_fn(|k| b[k] - a[k]);
         let v: [f64; 3] = std::array::from_fn(|k| c[k] - a[k]);
-        let cr = citytile::mesh::cross(u, v);
+        let cr = m.face_cross(f);
         let area = 0.5 * (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
         let count = (4.0 * area + rng.uniform()).floor() as usize;
         for _ in 0..count {
