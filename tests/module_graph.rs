@@ -1,6 +1,7 @@
 //! The crate's modules import each other without a cycle: stages read what earlier stages
-//! wrote through `build_dir`, and algorithms import no stage (issue: one look shows the
-//! pipeline). A module and its own submodules count as one; tests are left out.
+//! wrote through `build_dir`, no stage imports another, and algorithms import no stage (issue:
+//! one look shows the pipeline). Each source file is a module; an import of a module's own
+//! ancestor is left out, and so are tests.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};

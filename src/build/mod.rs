@@ -20,7 +20,7 @@ use crate::plan::Plan;
 use crate::stages::ingest::{ingest, IngestOptions};
 use crate::stages::lod::{build_lod, LodOptions};
 use crate::stages::mesh::{mesh_tiles, MeshOptions};
-use crate::stages::publish::publish;
+use crate::stages::publish::{publish, PublishOptions};
 use crate::stages::tiles::{write_tiles, TilesOptions};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -114,29 +114,8 @@ fn stages(
 ) -> Result<()> {
     let mesh_opts = MeshOptions::from_region(region)?;
     let lod_opts = LodOptions::from_region(region)?;
-    let out = &region.file.output;
-    let keep_versions = *out.keep_versions.get_ref();
-    if keep_versions == 0 {
-        return Err(region.error_at(
-            &out.keep_versions,
-            "[output] keep_versions must be at least 1 (the version being published)",
-        ));
-    }
-    if *out.draco.get_ref() && !out.quantize {
-        return Err(region.error_at(
-            &out.draco,
-            "[output] draco = true needs quantize = true (Draco compresses the quantized \
-             integer positions losslessly); remove quantize = false or set draco = false",
-        ));
-    }
-    if let Some(url) = &out.publish {
-        if !crate::remote::is_url(url.get_ref()) {
-            return Err(region.error_at(
-                url,
-                "[output] publish must be an object store URL: s3://, gs://, az:// or file://",
-            ));
-        }
-    }
+    let tiles_opts = TilesOptions::from_region(region)?;
+    let publish_opts = PublishOptions::from_region(region)?;
     let shard = match mode {
         Mode::Shard(s) => Some(s),
         _ => None,
@@ -200,26 +179,18 @@ fn stages(
     }
     report.quality = Some(crate::stages::quality::assess(plan, pb)?);
     report.lod = Some(build_lod(plan, &lod_opts, pb)?);
-    let (written, tileset) = write_tiles(
-        plan,
-        &TilesOptions {
-            quantize: out.quantize,
-            draco: *out.draco.get_ref(),
-        },
-        texturer,
-        pb,
-    )?;
+    let (written, tileset) = write_tiles(plan, &tiles_opts, texturer, pb)?;
     // Last: the switch to the new version, then retention.
     let publish = publish(
         &plan.out_dir,
         &written.tileset_version,
         &tileset,
-        keep_versions,
+        publish_opts.keep_versions,
     )?;
     report.tiles = Some(TilesReport { written, publish });
-    if let Some(url) = &out.publish {
+    if let Some(url) = &publish_opts.mirror {
         pb.set_message("mirroring to object storage");
-        report.mirror = Some(crate::remote::mirror(&plan.out_dir, url.get_ref())?);
+        report.mirror = Some(crate::remote::mirror(&plan.out_dir, url)?);
     }
     Ok(())
 }

@@ -11,6 +11,12 @@ pub fn digest(text: &str) -> String {
     blake3::hash(text.as_bytes()).to_hex()[..32].to_string()
 }
 
+/// The shorter digest a content file's name carries instead of a record
+/// (`tiles/<node>-<digest>.glb`, reused while a file of that name exists): 16 hex digits.
+pub fn name_digest(text: &str) -> String {
+    blake3::hash(text.as_bytes()).to_hex()[..16].to_string()
+}
+
 /// A product the last build recorded, with the digest of what it was made from.
 pub trait Recorded {
     /// The digest it was made from ([`digest`]).

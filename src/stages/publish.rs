@@ -22,6 +22,41 @@ pub struct Published {
     pub versions: Vec<String>,
 }
 
+/// `[output]` settings of this stage.
+#[derive(Clone, Debug)]
+pub struct PublishOptions {
+    /// Published versions kept servable (`[output] keep_versions`).
+    pub keep_versions: usize,
+    /// Where to mirror the published tiles (`[output] publish`), an object store URL.
+    pub mirror: Option<String>,
+}
+
+impl PublishOptions {
+    /// Checks `[output] keep_versions` and `publish`; errors point at the offending key.
+    pub fn from_region(region: &crate::config::Region) -> Result<PublishOptions> {
+        let out = &region.file.output;
+        let keep_versions = *out.keep_versions.get_ref();
+        if keep_versions == 0 {
+            return Err(region.error_at(
+                &out.keep_versions,
+                "[output] keep_versions must be at least 1 (the version being published)",
+            ));
+        }
+        if let Some(url) = &out.publish {
+            if !crate::remote::is_url(url.get_ref()) {
+                return Err(region.error_at(
+                    url,
+                    "[output] publish must be an object store URL: s3://, gs://, az:// or file://",
+                ));
+            }
+        }
+        Ok(PublishOptions {
+            keep_versions,
+            mirror: out.publish.as_ref().map(|u| u.get_ref().clone()),
+        })
+    }
+}
+
 /// What publishing did.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct PublishSummary {

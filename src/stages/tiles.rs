@@ -72,6 +72,24 @@ pub struct TilesOptions {
     pub draco: bool,
 }
 
+impl TilesOptions {
+    /// Checks `[output]`'s content keys; errors point at the offending key.
+    pub fn from_region(region: &crate::config::Region) -> Result<TilesOptions> {
+        let out = &region.file.output;
+        if *out.draco.get_ref() && !out.quantize {
+            return Err(region.error_at(
+                &out.draco,
+                "[output] draco = true needs quantize = true (Draco compresses the quantized \
+                 integer positions losslessly); remove quantize = false or set draco = false",
+            ));
+        }
+        Ok(TilesOptions {
+            quantize: out.quantize,
+            draco: *out.draco.get_ref(),
+        })
+    }
+}
+
 /// A box in the local frame: centre and half extents.
 #[derive(Clone, Copy, Debug)]
 struct Box3 {
@@ -404,7 +422,7 @@ impl Nodes<'_> {
                     " shared normals {SHARED_NORMALS_VERSION} {}",
                     border_digest(&contributions[&n.key], &self.shared[&n.key.level])
                 );
-                let h = blake3::hash(text.as_bytes()).to_hex()[..16].to_string();
+                let h = crate::build_dir::reuse::name_digest(&text);
                 (n.key, format!("{}-{h}.glb", stem(&n.key)))
             })
             .collect()
