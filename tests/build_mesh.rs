@@ -254,6 +254,15 @@ fn bad_mesh_settings_are_named() {
             "[mesh]\nplane_tolerance = -0.1\n",
             "plane_tolerance must be a distance > 0",
         ),
+        ("[mesh]\niters = 0\n", "iters must be at least 1"),
+        ("[mesh]\nneighbours = 2\n", "neighbours must be at least 3"),
+        (
+            "[mesh]\nparallel_tiles = 0\n",
+            "parallel_tiles must be at least 1",
+        ),
+        ("[mesh]\nthreads = 0\n", "threads must be at least 1"),
+        ("[mesh]\ntrim = -1.0\n", "trim must be a density"),
+        ("[mesh]\noutliers = 0.0\n", "outliers must be a number"),
         (
             "[lod]\nerror_metric = \"mean\"\n",
             "error_metric `mean` is not known",

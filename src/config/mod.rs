@@ -407,24 +407,24 @@ pub struct MeshSection {
     pub degree: Spanned<u32>,
     /// Gauss–Seidel sweeps per level. Default 8.
     #[serde(default = "default_iters")]
-    pub iters: u32,
+    pub iters: Spanned<u32>,
     /// Drop faces with a vertex whose sampling density is below this many points/m² (0 = keep
     /// all). Default 0.
-    #[serde(default)]
-    pub trim: f32,
+    #[serde(default = "default_zero")]
+    pub trim: Spanned<f32>,
     /// After trimming, drop pieces with fewer faces than this. Default 0.
     #[serde(default)]
     pub min_island: usize,
     /// Neighbours for normals and point areas. Default 16.
     #[serde(default = "default_neighbours")]
-    pub neighbours: usize,
+    pub neighbours: Spanned<usize>,
     /// How far (m) a neighbour may lie off a point's plane and still be on its surface; a
     /// neighbourhood with points further off spans a crease (a wall's foot, an eave) and its
     /// points' planes are searched for. About 2.5 σ of the range noise. Default 0.25.
     #[serde(default = "default_plane_tolerance")]
     pub plane_tolerance: Spanned<f32>,
     /// Drop statistical outliers further than this many standard deviations. Default: keep all.
-    pub outliers: Option<f32>,
+    pub outliers: Option<Spanned<f32>>,
     /// Write the per-vertex `density` property into each tile's PLY. Default false.
     #[serde(default)]
     pub density: bool,
@@ -461,9 +461,9 @@ pub struct MeshSection {
     /// solve leaves a core of two idle part of the time (normals and extraction in parallel,
     /// the rest not), and two at once fill it; the output does not depend on it.
     #[serde(default = "default_parallel_tiles")]
-    pub parallel_tiles: usize,
+    pub parallel_tiles: Spanned<usize>,
     /// Worker threads for meshing. Default: `--threads`, else all cores.
-    pub threads: Option<usize>,
+    pub threads: Option<Spanned<usize>>,
 }
 
 impl Default for MeshSection {
@@ -476,7 +476,7 @@ impl Default for MeshSection {
             point_weight: default_point_weight(),
             degree: default_degree(),
             iters: default_iters(),
-            trim: 0.0,
+            trim: default_zero(),
             min_island: 0,
             neighbours: default_neighbours(),
             plane_tolerance: default_plane_tolerance(),
@@ -504,17 +504,20 @@ fn default_point_weight() -> Spanned<f64> {
 fn default_degree() -> Spanned<u32> {
     Spanned::new(0..0, 1)
 }
-fn default_iters() -> u32 {
-    crate::poisson::Params::default().iters
+fn default_iters() -> Spanned<u32> {
+    Spanned::new(0..0, crate::poisson::Params::default().iters)
 }
-fn default_neighbours() -> usize {
-    crate::normals::DEFAULT_NEIGHBOURS
+fn default_zero() -> Spanned<f32> {
+    Spanned::new(0..0, 0.0)
+}
+fn default_neighbours() -> Spanned<usize> {
+    Spanned::new(0..0, crate::normals::DEFAULT_NEIGHBOURS)
 }
 fn default_plane_tolerance() -> Spanned<f32> {
     Spanned::new(0..0, crate::normals::DEFAULT_TOLERANCE)
 }
-fn default_parallel_tiles() -> usize {
-    2
+fn default_parallel_tiles() -> Spanned<usize> {
+    Spanned::new(0..0, 2)
 }
 
 /// `[region]`.

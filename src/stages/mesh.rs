@@ -141,27 +141,73 @@ impl MeshOptions {
                 ),
             ));
         }
+        let count = |v: &toml::Spanned<usize>, least: usize, what: &str| -> Result<usize> {
+            match *v.get_ref() {
+                n if n >= least => Ok(n),
+                _ => Err(region.error_at(v, format!("[mesh] {what}"))),
+            }
+        };
+        let neighbours = count(
+            &m.neighbours,
+            3,
+            "neighbours must be at least 3 (a plane needs three points; default 16)",
+        )?;
+        let parallel_tiles = count(
+            &m.parallel_tiles,
+            1,
+            "parallel_tiles must be at least 1 (tiles meshed at once; default 2)",
+        )?;
+        let threads = match &m.threads {
+            Some(t) => Some(count(
+                t,
+                1,
+                "threads must be at least 1; remove it for all cores",
+            )?),
+            None => None,
+        };
+        if *m.iters.get_ref() == 0 {
+            return Err(region.error_at(
+                &m.iters,
+                "[mesh] iters must be at least 1 (Gauss–Seidel sweeps per level; default 8)",
+            ));
+        }
+        let trim = *m.trim.get_ref();
+        if !(trim.is_finite() && trim >= 0.0) {
+            return Err(region.error_at(
+                &m.trim,
+                "[mesh] trim must be a density ≥ 0 in points/m² (0: off)",
+            ));
+        }
+        let outliers = match &m.outliers {
+            Some(o) if !(o.get_ref().is_finite() && *o.get_ref() > 0.0) => {
+                return Err(region.error_at(
+                    o,
+                    "[mesh] outliers must be a number of standard deviations > 0; remove it to keep every point",
+                ))
+            }
+            o => o.as_ref().map(|o| *o.get_ref()),
+        };
         Ok(MeshOptions {
             settings: Settings {
                 resolution,
                 poisson: crate::poisson::Params {
                     point_weight: pw,
                     samples_per_node,
-                    iters: m.iters.max(1),
+                    iters: *m.iters.get_ref(),
                     ..Default::default()
                 },
-                k: m.neighbours.max(3),
+                k: neighbours,
                 plane_tolerance,
-                outlier_std: m.outliers,
+                outlier_std: outliers,
                 density: m.density,
-                trim: (m.trim > 0.0).then_some(m.trim),
+                trim: (trim > 0.0).then_some(trim),
                 min_island: m.min_island,
                 bounds: None,
                 clip: None,
                 cube: None,
             },
-            parallel_tiles: m.parallel_tiles.max(1),
-            threads: m.threads.filter(|&t| t > 0),
+            parallel_tiles,
+            threads,
             proxy_budget: (*region.file.lod.method.get_ref()
                 == crate::config::ProxyMethod::Extract)
                 .then(|| *region.file.lod.triangles.get_ref()),

@@ -144,7 +144,7 @@ impl LodOptions {
             vegetation_error,
             min_piece_area,
             max_gap: crate::coverage::max_gap(region)?,
-            surface_rule: (m.neighbours.max(3), *m.plane_tolerance.get_ref()),
+            surface_rule: (*m.neighbours.get_ref(), *m.plane_tolerance.get_ref()),
         })
     }
 }
