@@ -116,7 +116,6 @@ pub fn compare(
     algorithms: &[(String, Algorithm, Option<f64>)],
     pb: &ProgressBar,
 ) -> Result<CompareReport> {
-    let store = plan.store_dir();
     let manifest = Manifest::load(&plan.manifest_path())
         .map_err(|e| Error::Resumable(format!("{e}; run `citytile ingest` first")))?;
     // The build's finest cell, so the crop's reach is the build's.
@@ -147,7 +146,7 @@ pub fn compare(
         pb.set_message(name.clone());
         let mut scores = Scores::new(lo, hi);
         for entry in &manifest.tiles {
-            let path = store.join("tiles").join(&entry.file);
+            let path = plan.chunk_path(&entry.file);
             let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
             let pts: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();
             let normals: Option<Vec<[f32; 3]>> = chunk.normals().map(|n| n.to_vec());

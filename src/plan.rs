@@ -203,6 +203,16 @@ impl Plan {
         self.store_dir().join("manifest.json")
     }
 
+    /// The chunk store's tile chunks (`<store>/tiles`).
+    pub fn chunks_dir(&self) -> PathBuf {
+        self.store_dir().join("tiles")
+    }
+
+    /// A tile's chunk file, by its manifest entry's `file` (`<store>/tiles/<file>`).
+    pub fn chunk_path(&self, file: &str) -> PathBuf {
+        self.chunks_dir().join(file)
+    }
+
     /// Points announced by all headers.
     pub fn header_points(&self) -> u64 {
         self.sources.iter().filter_map(|s| s.count).sum()

@@ -353,7 +353,7 @@ impl Scoring<'_> {
             .map(|p| p.0.clone())
             .unwrap_or_else(|| e.path(plan));
         let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
-        let chunk_path = plan.store_dir().join("tiles").join(&entry.file);
+        let chunk_path = plan.chunk_path(&entry.file);
         let chunk =
             ChunkFile::open(&chunk_path).map_err(|err| Error::io(Io::Open, &chunk_path, err))?;
         let all: Vec<[f64; 3]> = chunk.records().iter().map(|r| chunk.world(r)).collect();

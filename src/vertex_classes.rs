@@ -66,7 +66,7 @@ pub fn vertex_classes(
         if !meets || (level == 0 && !own) {
             continue;
         }
-        let path = plan.store_dir().join("tiles").join(&t.file);
+        let path = plan.chunk_path(&t.file);
         let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
         for r in chunk.records().iter().step_by(step) {
             let surface = match plan.classes.role(r.class) {

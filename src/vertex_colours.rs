@@ -45,7 +45,7 @@ pub fn cloud_colours(
         let Some(entry) = manifest.tiles.iter().find(|t| t.key == key) else {
             continue;
         };
-        let path = plan.store_dir().join("tiles").join(&entry.file);
+        let path = plan.chunk_path(&entry.file);
         let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
         let (points, colours): (Vec<[f64; 3]>, Vec<[u8; 3]>) = chunk
             .records()
@@ -100,7 +100,7 @@ pub fn surface_points_in(
     use crate::classes::Role;
     let [x0, y0, x1, y1] = bounds;
     for t in tiles {
-        let path = plan.store_dir().join("tiles").join(&t.file);
+        let path = plan.chunk_path(&t.file);
         let chunk = ChunkFile::open(&path).map_err(|e| Error::io(Io::Open, &path, e))?;
         for r in chunk.records() {
             let surface = match plan.classes.role(r.class) {

@@ -385,7 +385,7 @@ pub fn mesh_tiles(
     });
     let (solves, failed) = tally_solves(&mine, solved, &mut summary);
     // Solved tiles' chunks are cold until their points or the settings change.
-    let tiles_dir = plan.store_dir().join("tiles");
+    let tiles_dir = plan.chunks_dir();
     let saved: Vec<u64> = pool.install(|| {
         solves
             .par_iter()
@@ -592,7 +592,7 @@ impl Pass<'_> {
         }
         let solved = solve_one(
             self.plan,
-            &self.plan.store_dir().join("tiles").join(&entry.file),
+            &self.plan.chunk_path(&entry.file),
             &self.settings,
             &self.rule,
             &self.world,

@@ -176,7 +176,7 @@ fn measure(
 ) -> Result<TileQuality> {
     let mesh_path = m.path(plan);
     let mesh = crate::mesh_file::read_mesh_file(&mesh_path)?;
-    let chunk_path = plan.store_dir().join("tiles").join(&entry.file);
+    let chunk_path = plan.chunk_path(&entry.file);
     let chunk = ChunkFile::open(&chunk_path).map_err(|e| Error::io(Io::Open, &chunk_path, e))?;
     let own: Vec<[f64; 3]> = chunk
         .records()

@@ -213,7 +213,7 @@ struct Job<'a> {
 pub fn ingest(plan: &Plan, opts: &IngestOptions, progress: &ProgressBar) -> Result<IngestSummary> {
     let started = Instant::now();
     let store = plan.store_dir();
-    let tiles_dir = store.join("tiles");
+    let tiles_dir = plan.chunks_dir();
     fs::create_dir_all(&tiles_dir).map_err(|e| Error::io(Io::Create, &tiles_dir, e))?;
     let _lock = lock_store(&store, opts.wait)?;
     // A run killed while writing the manifest leaves its temporary behind.

@@ -156,7 +156,7 @@ fn near_surface_points(
     let Some(file) = chunks.get(&tile.to_string()) else {
         return Ok(none());
     };
-    let path = plan.store_dir().join("tiles").join(file);
+    let path = plan.chunk_path(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
     let mask = rule.mask(&c);
     let o = plan.grid.tile_origin(tile);

@@ -45,7 +45,7 @@ pub(super) fn make_trees(
     if crate::build_dir::reuse::reusable(old, &digest, |_| path.exists()) {
         return Ok(old.cloned());
     }
-    let cpath = plan.store_dir().join("tiles").join(file);
+    let cpath = plan.chunk_path(file);
     let c = tiling::ChunkFile::open(&cpath).map_err(|err| Error::io(Io::Open, &cpath, err))?;
     let tile = tiling::TileKey { i: key.i, j: key.j };
     let Some(t) = tile_trees(plan, &c, tile, rule, p) else {

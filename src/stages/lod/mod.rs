@@ -741,7 +741,7 @@ fn vertex_bounds(
     else {
         return Ok(bounds);
     };
-    let path = plan.store_dir().join("tiles").join(file);
+    let path = plan.chunk_path(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
     let mask = rule.mask(&c);
     let kept: Vec<&tiling::PointRecord> = c
@@ -773,7 +773,7 @@ fn footprint(plan: &Plan, chunk: Option<&str>) -> Result<crate::coverage::Footpr
     let Some(file) = chunk else {
         return Ok(crate::coverage::Footprint::new([]));
     };
-    let path = plan.store_dir().join("tiles").join(file);
+    let path = plan.chunk_path(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
     Ok(crate::coverage::Footprint::new(c.records().iter().map(
         |r| {
