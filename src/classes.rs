@@ -354,6 +354,17 @@ impl SurfaceRule {
         self.classified.get(index as usize).copied().unwrap_or(true)
     }
 
+    /// The surface points' records of `chunk`, in order.
+    pub fn surface_records<'a>(&self, chunk: &'a ChunkFile) -> Vec<&'a tiling::PointRecord> {
+        chunk
+            .records()
+            .iter()
+            .zip(self.mask(chunk))
+            .filter(|(_, m)| *m)
+            .map(|(r, _)| r)
+            .collect()
+    }
+
     /// Which records of `chunk` are surface points.
     pub fn mask(&self, chunk: &ChunkFile) -> Vec<bool> {
         let records = chunk.records();

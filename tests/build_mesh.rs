@@ -346,29 +346,14 @@ fn a_changed_tile_rebuilds_only_its_neighbourhood() {
     .unwrap();
     // `plan` foresees it from the new file's header: one tile to solve, its three neighbours
     // to stitch, the other two reused.
-    let p: serde_json::Value =
-        serde_json::from_str(&ok(dir.path(), &["--json", "plan", "region.toml"])).unwrap();
-    let r = &p["rebuild"];
+    let r = &forecast(dir.path());
     assert_eq!(
         r["changed_sources"],
         serde_json::json!(["data/extra.las (new)"]),
         "{r}"
     );
-    assert_eq!(
-        (
-            r["solve"].as_u64(),
-            r["stitch"].as_u64(),
-            r["reuse"].as_u64()
-        ),
-        (Some(1), Some(3), Some(2)),
-        "{r}"
-    );
-    let solve: Vec<&serde_json::Value> = r["tiles"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|t| t["redo"] == "solve")
-        .collect();
+    assert_eq!(redo_counts(r), (Some(1), Some(3), Some(2)), "{r}");
+    let solve = to_solve(r);
     assert_eq!(solve[0]["key"], "15410_125550", "{r}");
     let v = build_json(dir.path(), &[]);
     let m = &v["mesh"];
@@ -446,34 +431,40 @@ fn a_changed_tile_rebuilds_only_its_neighbourhood() {
     let moved: Vec<common::P> = pts.iter().map(|p| common::P { z: 41.0, ..*p }).collect();
     common::write_las(&dir.path().join("data/extra.las"), &moved, 0.01);
     ok(dir.path(), &["--quiet", "ingest", "region.toml"]);
-    let p: serde_json::Value =
-        serde_json::from_str(&ok(dir.path(), &["--json", "plan", "region.toml"])).unwrap();
-    let r = &p["rebuild"];
-    assert_eq!(
-        (
-            r["solve"].as_u64(),
-            r["stitch"].as_u64(),
-            r["reuse"].as_u64()
-        ),
-        (Some(1), Some(3), Some(2)),
+    let r = &forecast(dir.path());
+    assert_eq!(redo_counts(r), (Some(1), Some(3), Some(2)), "{r}");
+    let why: Vec<&serde_json::Value> = to_solve(r).into_iter().map(|t| &t["why"]).collect();
+    assert_eq!(why, ["its points changed since it was meshed"], "{r}");
+    assert!(
+        r["ingest"].as_str().unwrap().starts_with("up to date"),
         "{r}"
     );
-    let why: Vec<&serde_json::Value> = r["tiles"]
+}
+
+/// `citytile plan --json`'s forecast (`rebuild`) for the region in `dir`.
+fn forecast(dir: &std::path::Path) -> serde_json::Value {
+    let p: serde_json::Value =
+        serde_json::from_str(&ok(dir, &["--json", "plan", "region.toml"])).unwrap();
+    p["rebuild"].clone()
+}
+
+/// A forecast's tiles to solve, to stitch and reused.
+fn redo_counts(r: &serde_json::Value) -> (Option<u64>, Option<u64>, Option<u64>) {
+    (
+        r["solve"].as_u64(),
+        r["stitch"].as_u64(),
+        r["reuse"].as_u64(),
+    )
+}
+
+/// A forecast's tiles to solve.
+fn to_solve(r: &serde_json::Value) -> Vec<&serde_json::Value> {
+    r["tiles"]
         .as_array()
         .unwrap()
         .iter()
         .filter(|t| t["redo"] == "solve")
-        .map(|t| &t["why"])
-        .collect();
-    assert_eq!(why, ["its points changed since it was meshed"], "{r}");
-    assert!(
-        p["rebuild"]["ingest"]
-            .as_str()
-            .unwrap()
-            .starts_with("up to date"),
-        "{}",
-        p["rebuild"]
-    );
+        .collect()
 }
 
 /// The content URIs of a tileset, in tree order.

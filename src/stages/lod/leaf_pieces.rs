@@ -158,17 +158,10 @@ fn near_surface_points(
     };
     let path = plan.chunk_path(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
-    let mask = rule.mask(&c);
     let o = plan.grid.tile_origin(tile);
     let local =
         |p: [f64; 3]| -> [f32; 3] { [(p[0] - o[0]) as f32, (p[1] - o[1]) as f32, p[2] as f32] };
-    let kept: Vec<&tiling::PointRecord> = c
-        .records()
-        .iter()
-        .zip(&mask)
-        .filter(|(_, &m)| m)
-        .map(|(r, _)| r)
-        .collect();
+    let kept = rule.surface_records(&c);
     let of_class = |r: &&&tiling::PointRecord| {
         plan.classes.role(r.class) == crate::classes::Role::Surface || !rule.classifies(r.source)
     };

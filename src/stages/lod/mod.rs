@@ -743,14 +743,7 @@ fn vertex_bounds(
     };
     let path = plan.chunk_path(file);
     let c = tiling::ChunkFile::open(&path).map_err(|err| Error::io(Io::Open, &path, err))?;
-    let mask = rule.mask(&c);
-    let kept: Vec<&tiling::PointRecord> = c
-        .records()
-        .iter()
-        .zip(&mask)
-        .filter(|(_, &m)| m)
-        .map(|(r, _)| r)
-        .collect();
+    let kept = rule.surface_records(&c);
     let Some(first) = kept.first() else {
         return Ok(bounds);
     };
