@@ -9,6 +9,11 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+/// mimalloc's per-thread heaps: glibc's malloc locked between the threads on the normals'
+/// and the simplifier's small buffers and faulted back the pages it returned (issue 27).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Turns city-scale point clouds into streamable, georeferenced 3D cities (3D Tiles).
 #[derive(Parser)]
 #[command(name = "citytile", version, about, long_about = None)]

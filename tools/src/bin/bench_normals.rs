@@ -40,6 +40,10 @@ fn timed<T>(reps: usize, mut f: impl FnMut() -> T) -> (f64, f64, T) {
     (best.0, best.1, out.expect("reps ≥ 1"))
 }
 
+/// The allocator `citytile` runs with, so the pass is measured as a build runs it.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let size: f64 = args.first().map_or(Ok(200.0), |s| s.parse())?;
