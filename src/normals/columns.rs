@@ -100,11 +100,12 @@ impl ColumnGrid {
     /// closer than the k-th of them are gathered.
     pub fn nearest(&self, q: &[f32; 3], k: usize) -> Vec<(u32, f32)> {
         let k = k.min(self.pos.len());
-        let mut found: Vec<(u32, f32)> = Vec::with_capacity(4 * k + 16);
+        // Candidates as `key(index, d²)`: one integer compare orders them by distance, then
+        // index (half the time of comparing the pairs).
+        let mut found: Vec<u64> = Vec::with_capacity(4 * k + 16);
         if k == 0 {
-            return found;
+            return Vec::new();
         }
-        let by_key = |a: &(u32, f32), b: &(u32, f32)| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0));
         let (cx, cy) = self.cell_xy(q);
         // Squared distance of the k-th candidate so far (∞ until there are k).
         let mut bound = f32::INFINITY;
@@ -134,10 +135,10 @@ impl ColumnGrid {
             }
             if found.len() >= k {
                 if found.len() > k {
-                    found.select_nth_unstable_by(k - 1, by_key);
+                    found.select_nth_unstable(k - 1);
                     found.truncate(k);
                 }
-                bound = found.iter().map(|r| r.1).fold(f32::NEG_INFINITY, f32::max);
+                bound = found.iter().map(|&c| distance2(c)).fold(0.0, f32::max);
             }
             // Ungathered points lie outside the square of columns gathered so far: at least
             // `margin` from q horizontally (none beyond the grid's sides).
@@ -160,8 +161,11 @@ impl ColumnGrid {
                 break;
             }
         }
-        found.sort_unstable_by(by_key);
+        found.sort_unstable();
         found
+            .into_iter()
+            .map(|c| (c as u32, distance2(c)))
+            .collect()
     }
 
     /// How many points lie within horizontal distance `r` of `c` and higher than `z`.
@@ -195,7 +199,7 @@ impl ColumnGrid {
 
     /// Adds column (x, y)'s points within squared distance `bound` of q to `found`: up and
     /// down from q's height, stopping where the height difference alone exceeds it.
-    fn gather(&self, x: usize, y: usize, q: &[f32; 3], bound: f32, found: &mut Vec<(u32, f32)>) {
+    fn gather(&self, x: usize, y: usize, q: &[f32; 3], bound: f32, found: &mut Vec<u64>) {
         let c = y * self.nx + x;
         let (s, e) = (self.start[c] as usize, self.start[c + 1] as usize);
         if s == e {
@@ -218,7 +222,7 @@ impl ColumnGrid {
             d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
         };
         if bound == f32::INFINITY {
-            found.extend(col.iter().zip(ids).map(|(p, &i)| (i, d2(p))));
+            found.extend(col.iter().zip(ids).map(|(p, &i)| key(i, d2(p))));
             return;
         }
         let mid = col.partition_point(|p| p[2] < q[2]);
@@ -228,7 +232,7 @@ impl ColumnGrid {
             }
             let d = d2(p);
             if d <= bound {
-                found.push((i, d));
+                found.push(key(i, d));
             }
         }
         for (p, &i) in col[..mid].iter().zip(&ids[..mid]).rev() {
@@ -237,10 +241,21 @@ impl ColumnGrid {
             }
             let d = d2(p);
             if d <= bound {
-                found.push((i, d));
+                found.push(key(i, d));
             }
         }
     }
+}
+
+/// A candidate's sort key: its squared distance's bits above its index. Squared distances are
+/// finite and ≥ +0, whose bit patterns order as the values do.
+fn key(index: u32, d2: f32) -> u64 {
+    u64::from(d2.to_bits()) << 32 | u64::from(index)
+}
+
+/// The squared distance of a [`key`].
+fn distance2(key: u64) -> f32 {
+    f32::from_bits((key >> 32) as u32)
 }
 
 #[cfg(test)]
