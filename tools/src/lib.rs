@@ -172,11 +172,25 @@ pub fn run_build(dir: &Path) -> anyhow::Result<(f64, serde_json::Value)> {
 /// workspace, or `$CITYTILE_BIN` for an A/B comparison of two builds) and returns the wall
 /// time (s) and the JSON summary.
 pub fn run_citytile(dir: &Path, command: &str) -> anyhow::Result<(f64, serde_json::Value)> {
-    use anyhow::Context;
-    let bin = std::env::var_os("CITYTILE_BIN").map_or_else(
+    run_citytile_bin(&citytile_bin(), dir, command)
+}
+
+/// The `citytile` binary the benchmarks run: `$CITYTILE_BIN`, else this workspace's release
+/// build.
+pub fn citytile_bin() -> std::path::PathBuf {
+    std::env::var_os("CITYTILE_BIN").map_or_else(
         || Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/release/citytile"),
         std::path::PathBuf::from,
-    );
+    )
+}
+
+/// [`run_citytile`] with the binary `bin`.
+pub fn run_citytile_bin(
+    bin: &Path,
+    dir: &Path,
+    command: &str,
+) -> anyhow::Result<(f64, serde_json::Value)> {
+    use anyhow::Context;
     let t = std::time::Instant::now();
     let out = std::process::Command::new(bin)
         .args([command, "region.toml", "--json", "--quiet"])

@@ -9,6 +9,9 @@
 //! Run: `cargo build --release && cargo run --release -p citytile-tools --bin bench_scale
 //! [MILLIONS ...]` (default `10 50 200`; data and builds go to tools/data/scale_<n>m/, about
 //! 150 bytes of disk per point at the largest size; `--keep` keeps each build).
+//! `--reference BIN` builds each size with another `citytile` binary first, on the same data
+//! in the same run, and prints both rows and their ratios (this host's speed drifts between
+//! runs by more than most changes move it).
 
 use anyhow::Result;
 use citytile::mesh::distance::TriangleGrid;
@@ -124,7 +127,7 @@ fn accuracy(build: &Path, city: &City) -> Result<Accuracy> {
     })
 }
 
-fn run(millions: u64, keep: bool) -> Result<Row> {
+fn run(millions: u64, keep: bool, bin: &Path) -> Result<Row> {
     let dir = root().join(format!("tools/data/scale_{millions}m"));
     let o = Options {
         out: dir.clone(),
@@ -143,7 +146,7 @@ fn run(millions: u64, keep: bool) -> Result<Row> {
         t.elapsed().as_secs_f64()
     );
     let _ = std::fs::remove_dir_all(dir.join("build"));
-    let (wall, v) = citytile_tools::run_build(&dir)?;
+    let (wall, v) = citytile_tools::run_citytile_bin(bin, &dir, "build")?;
     let b = dir.join("build");
     let inter = ["chunks", "meshes", "lod"]
         .iter()
@@ -175,19 +178,54 @@ fn run(millions: u64, keep: bool) -> Result<Row> {
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let keep = args.iter().any(|a| a == "--keep");
+    let reference = args
+        .iter()
+        .position(|a| a == "--reference")
+        .map(|i| {
+            args.get(i + 1)
+                .map(PathBuf::from)
+                .ok_or_else(|| anyhow::anyhow!("--reference needs a citytile binary"))
+        })
+        .transpose()?;
     let mut sizes: Vec<u64> = args
         .iter()
-        .filter(|a| !a.starts_with("--"))
-        .map(|a| a.parse())
+        .enumerate()
+        .filter(|(i, a)| !a.starts_with("--") && (*i == 0 || args[i - 1] != "--reference"))
+        .map(|(_, a)| a.parse())
         .collect::<Result<_, _>>()?;
     if sizes.is_empty() {
         sizes = vec![10, 50, 200];
     }
+    let bin = citytile_tools::citytile_bin();
     let mut rows = Vec::new();
+    let mut refs = Vec::new();
     for m in sizes {
-        let r = run(m, keep)?;
+        if let Some(other) = &reference {
+            eprintln!("reference: {}", other.display());
+            let r = run(m, keep, other)?;
+            print_row(&r);
+            refs.push(r);
+        }
+        let r = run(m, keep, &bin)?;
         print_row(&r);
         rows.push(r);
+    }
+    for (r, o) in rows.iter().zip(&refs) {
+        let s = |r: &Row, k: &str, f: &str| r.v[k][f].as_f64().unwrap_or(0.0);
+        println!(
+            "\n{:.1}M against the reference, same run: wall {:.2}×, throughput {:.2}×, \
+             peak RSS {:.2}×; stages' wall: solve {:.2}×, stitch {:.2}×, quality {:.2}×, \
+             LOD {:.2}×, GLB {:.2}×",
+            r.points / 1e6,
+            r.wall / o.wall,
+            o.wall / r.wall,
+            r.rss / o.rss,
+            s(r, "mesh", "solve_seconds") / s(o, "mesh", "solve_seconds").max(1e-9),
+            s(r, "mesh", "stitch_seconds") / s(o, "mesh", "stitch_seconds").max(1e-9),
+            s(r, "quality", "seconds") / s(o, "quality", "seconds").max(1e-9),
+            s(r, "lod", "seconds") / s(o, "lod", "seconds").max(1e-9),
+            s(r, "tiles", "seconds") / s(o, "tiles", "seconds").max(1e-9),
+        );
     }
     println!();
     print_header();
