@@ -10,7 +10,9 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// mimalloc's per-thread heaps: glibc's malloc locked between the threads on the normals'
-/// and the simplifier's small buffers and faulted back the pages it returned (issue 27).
+/// and the simplifier's small buffers and faulted back the pages it returned (issue 27). It
+/// also returns large freed buffers to the system, as glibc did only with its mmap threshold
+/// pinned (peak memory set by the largest tile, not by the number of tiles).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -798,20 +800,7 @@ fn reconstruct(g: &Global, a: &ReconstructArgs) -> Result<(), Error> {
     Ok(())
 }
 
-/// glibc raises its mmap threshold each time a large block is freed, after which large
-/// buffers come from the heap and are never returned: peak memory then creeps up with the
-/// number of tiles processed. A fixed 1 MiB threshold keeps large buffers in their own mappings,
-/// returned on free, so peak memory depends on the largest tile, not on the city.
-fn pin_malloc_mmap_threshold() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt is called once, before any other thread exists.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
-    }
-}
-
 fn main() -> ExitCode {
-    pin_malloc_mmap_threshold();
     let cli = Cli::parse();
     init_logs(&cli.global);
     match run(&cli) {
