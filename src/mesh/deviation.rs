@@ -28,27 +28,34 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
     let gc = TriangleGrid::new(children);
     let nv = children.vertices.len();
     let n = nv + node.faces.len();
-    let query = |i: usize, floor: f64| -> Option<f64> {
+    // Each run of queries keeps the triangle that answered its last query on either grid
+    // (consecutive vertices and faces are mostly neighbours): tried first, it usually ends
+    // the search at once.
+    let query = |i: usize, floor: f64, hint: &mut [u32; 2]| -> Option<f64> {
         if i < nv {
-            return gn.distance_above(children.vertices[i], floor);
+            return gn.distance_above_from(children.vertices[i], floor, &mut hint[0]);
         }
         let f = node.faces[i - nv];
         let c: [f64; 3] = std::array::from_fn(|a| {
             f.iter().map(|&v| node.vertices[v as usize][a]).sum::<f64>() / 3.0
         });
-        gc.distance_above(c, floor)
+        gc.distance_above_from(c, floor, &mut hint[1])
     };
     let above = |floor: f64| -> Vec<f64> {
         (0..n)
             .into_par_iter()
             .with_min_len(1024)
-            .filter_map(|i| query(i, floor))
+            .map_init(|| [0; 2], |hint, i| query(i, floor, hint))
+            .flatten()
             .collect()
     };
     const STEP: usize = 64;
     let mut sample: Vec<f64> = (0..n.div_ceil(STEP))
         .into_par_iter()
-        .map(|s| query(s * STEP, -1.0).expect("no floor"))
+        .map_init(
+            || [0; 2],
+            |hint, s| query(s * STEP, -1.0, hint).expect("no floor"),
+        )
         .collect();
     sample.sort_by(f64::total_cmp);
     let quantile = |q: f64| sample[((sample.len() - 1) as f64 * q) as usize];

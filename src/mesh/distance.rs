@@ -11,6 +11,9 @@ pub struct TriangleGrid<'a> {
     dims: [usize; 3],
     start: Vec<u32>,
     ids: Vec<u32>,
+    /// Each triangle's bounding box about `origin`, lower then upper corner, rounded outward
+    /// to `f32` (a lower bound of its distance at half the memory).
+    boxes: Vec<[[f32; 3]; 2]>,
 }
 
 impl<'a> TriangleGrid<'a> {
@@ -32,18 +35,47 @@ impl<'a> TriangleGrid<'a> {
         };
         let total = dims[0] * dims[1] * dims[2];
         let mut count = vec![0u32; total + 1];
-        let ranges: Vec<([usize; 3], [usize; 3])> = mesh
+        let bounds = |f: &[u32; 3]| {
+            let p = f.map(|i| mesh.vertices[i as usize]);
+            let a: [f64; 3] = std::array::from_fn(|k| p[0][k].min(p[1][k]).min(p[2][k]));
+            let b: [f64; 3] = std::array::from_fn(|k| p[0][k].max(p[1][k]).max(p[2][k]));
+            (a, b)
+        };
+        let ranges = || {
+            mesh.faces.iter().map(|f| {
+                let (a, b) = bounds(f);
+                (cell_of(a), cell_of(b))
+            })
+        };
+        let boxes = mesh
             .faces
             .iter()
             .map(|f| {
-                let p = f.map(|i| mesh.vertices[i as usize]);
-                let a: [f64; 3] = std::array::from_fn(|k| p[0][k].min(p[1][k]).min(p[2][k]));
-                let b: [f64; 3] = std::array::from_fn(|k| p[0][k].max(p[1][k]).max(p[2][k]));
-                (cell_of(a), cell_of(b))
+                let (a, b) = bounds(f);
+                let down = |x: f64| {
+                    let y = x as f32;
+                    if f64::from(y) > x {
+                        y.next_down()
+                    } else {
+                        y
+                    }
+                };
+                let up = |x: f64| {
+                    let y = x as f32;
+                    if f64::from(y) < x {
+                        y.next_up()
+                    } else {
+                        y
+                    }
+                };
+                [
+                    std::array::from_fn(|k| down(a[k] - lo[k])),
+                    std::array::from_fn(|k| up(b[k] - lo[k])),
+                ]
             })
             .collect();
         let idx = |c: [usize; 3]| c[0] + dims[0] * (c[1] + dims[1] * c[2]);
-        for (a, b) in &ranges {
+        for (a, b) in ranges() {
             for z in a[2]..=b[2] {
                 for y in a[1]..=b[1] {
                     for x in a[0]..=b[0] {
@@ -57,7 +89,7 @@ impl<'a> TriangleGrid<'a> {
         }
         let mut fill = count.clone();
         let mut ids = vec![0u32; count[total] as usize];
-        for (t, (a, b)) in ranges.iter().enumerate() {
+        for (t, (a, b)) in ranges().enumerate() {
             for z in a[2]..=b[2] {
                 for y in a[1]..=b[1] {
                     for x in a[0]..=b[0] {
@@ -75,6 +107,7 @@ impl<'a> TriangleGrid<'a> {
             dims,
             start: count,
             ids,
+            boxes,
         }
     }
 
@@ -88,8 +121,27 @@ impl<'a> TriangleGrid<'a> {
     /// makes the largest distance over many points cheap (early-break Hausdorff: Taha and
     /// Hanbury 2015): only points farther than the floor are searched to the end.
     pub fn distance_above(&self, p: [f64; 3], floor: f64) -> Option<f64> {
+        self.distance_above_from(p, floor, &mut 0)
+    }
+
+    /// [`TriangleGrid::distance_above`] that tries triangle `hint` first and leaves in it the
+    /// triangle that decided the answer (the nearest, or the one within `floor`). Queries in
+    /// surface order often end at the previous query's triangle; the answer is the same.
+    pub fn distance_above_from(&self, p: [f64; 3], floor: f64, hint: &mut u32) -> Option<f64> {
         if self.mesh.faces.is_empty() {
             return Some(f64::INFINITY);
+        }
+        let triangle = |t: u32| {
+            let f = self.mesh.faces[t as usize];
+            point_triangle(p, f.map(|k| self.mesh.vertices[k as usize]))
+        };
+        if *hint as usize >= self.mesh.faces.len() {
+            *hint = 0;
+        }
+        let rel: [f64; 3] = std::array::from_fn(|a| p[a] - self.origin[a]);
+        let mut best = triangle(*hint);
+        if best <= floor {
+            return None;
         }
         // Distance from p to the grid box: cells are at least this far.
         let outside = (0..3)
@@ -102,7 +154,6 @@ impl<'a> TriangleGrid<'a> {
         let c: [i64; 3] = std::array::from_fn(|a| {
             (((p[a] - self.origin[a]) / self.cell).floor() as i64).clamp(0, self.dims[a] as i64 - 1)
         });
-        let mut best = f64::INFINITY;
         let max_r = *self.dims.iter().max().unwrap() as i64;
         let span = |a: usize, r: i64| (c[a] - r).max(0)..=(c[a] + r).min(self.dims[a] as i64 - 1);
         for r in 0..=max_r {
@@ -135,11 +186,24 @@ impl<'a> TriangleGrid<'a> {
                         let i =
                             x as usize + self.dims[0] * (y as usize + self.dims[1] * z as usize);
                         for &t in &self.ids[self.start[i] as usize..self.start[i + 1] as usize] {
-                            let f = self.mesh.faces[t as usize];
-                            let tri = f.map(|k| self.mesh.vertices[k as usize]);
-                            best = best.min(point_triangle(p, tri));
-                            if best <= floor {
-                                return None;
+                            // A triangle is at least as far as its box (with a margin for
+                            // rounding, so that no triangle nearer than `best` is skipped).
+                            let [lo, hi] = &self.boxes[t as usize];
+                            let gap: f64 = (0..3)
+                                .map(|a| {
+                                    let (lo, hi) = (f64::from(lo[a]), f64::from(hi[a]));
+                                    (lo - rel[a]).max(rel[a] - hi).max(0.0).powi(2)
+                                })
+                                .sum();
+                            if gap > best * best * (1.0 + 1e-9) {
+                                continue;
+                            }
+                            let d = triangle(t);
+                            if d < best {
+                                (best, *hint) = (d, t);
+                                if best <= floor {
+                                    return None;
+                                }
                             }
                         }
                     }
@@ -267,6 +331,52 @@ mod tests {
                 "{q:?}"
             );
             assert_eq!(g.distance_above(q, brute), None, "{q:?}");
+        }
+    }
+
+    /// Whatever triangle the search starts from, it finds the exact nearest distance (the
+    /// boxes and cells it skips hold nothing nearer) and leaves the nearest triangle in the
+    /// hint; with a floor it answers as without a hint.
+    #[test]
+    fn hinted_search_is_exact() {
+        let mut m = Mesh::default();
+        let mut rng = crate::test_rng::Lcg(7);
+        for i in 0..30 {
+            for j in 0..30 {
+                let z = 2.0 * rng.uniform() + if (i / 5 + j / 7) % 2 == 0 { 6.0 } else { 0.0 };
+                m.vertices.push([i as f64 * 0.7, j as f64 * 0.5, z]);
+            }
+        }
+        for i in 0..29u32 {
+            for j in 0..29u32 {
+                let v = i * 30 + j;
+                m.faces.push([v, v + 30, v + 1]);
+                m.faces.push([v + 1, v + 30, v + 31]);
+            }
+        }
+        let g = TriangleGrid::new(&m);
+        let tri = |t: u32| m.faces[t as usize].map(|k| m.vertices[k as usize]);
+        let mut hint = 0;
+        for n in 0..400 {
+            let q = [
+                25.0 * rng.uniform() - 2.0,
+                18.0 * rng.uniform() - 2.0,
+                12.0 * rng.uniform() - 2.0,
+            ];
+            let brute = (0..m.faces.len() as u32)
+                .map(|t| point_triangle(q, tri(t)))
+                .fold(f64::INFINITY, f64::min);
+            if n % 3 == 0 {
+                hint = [0, 1000, u32::MAX][n % 9 / 3];
+            }
+            assert_eq!(g.distance_above_from(q, -1.0, &mut hint), Some(brute));
+            assert_eq!(point_triangle(q, tri(hint)), brute, "hint is the nearest");
+            let floor = brute * 1.001;
+            assert_eq!(g.distance_above_from(q, floor, &mut hint), None);
+            assert_eq!(
+                g.distance_above_from(q, brute * 0.999, &mut hint),
+                Some(brute)
+            );
         }
     }
 }
