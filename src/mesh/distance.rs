@@ -11,9 +11,6 @@ pub struct TriangleGrid<'a> {
     dims: [usize; 3],
     start: Vec<u32>,
     ids: Vec<u32>,
-    /// Each triangle's bounding box about `origin`, lower then upper corner, rounded outward
-    /// to `f32` (a lower bound of its distance at half the memory).
-    boxes: Vec<[[f32; 3]; 2]>,
 }
 
 impl<'a> TriangleGrid<'a> {
@@ -47,33 +44,6 @@ impl<'a> TriangleGrid<'a> {
                 (cell_of(a), cell_of(b))
             })
         };
-        let boxes = mesh
-            .faces
-            .iter()
-            .map(|f| {
-                let (a, b) = bounds(f);
-                let down = |x: f64| {
-                    let y = x as f32;
-                    if f64::from(y) > x {
-                        y.next_down()
-                    } else {
-                        y
-                    }
-                };
-                let up = |x: f64| {
-                    let y = x as f32;
-                    if f64::from(y) < x {
-                        y.next_up()
-                    } else {
-                        y
-                    }
-                };
-                [
-                    std::array::from_fn(|k| down(a[k] - lo[k])),
-                    std::array::from_fn(|k| up(b[k] - lo[k])),
-                ]
-            })
-            .collect();
         let idx = |c: [usize; 3]| c[0] + dims[0] * (c[1] + dims[1] * c[2]);
         for (a, b) in ranges() {
             for z in a[2]..=b[2] {
@@ -87,19 +57,22 @@ impl<'a> TriangleGrid<'a> {
         for i in 0..total {
             count[i + 1] += count[i];
         }
-        let mut fill = count.clone();
+        // `count[c]` is where cell c starts; filling moves it to where c ends, which is where
+        // c + 1 starts: shifted by one, it is the start again (no second array of cells).
         let mut ids = vec![0u32; count[total] as usize];
         for (t, (a, b)) in ranges().enumerate() {
             for z in a[2]..=b[2] {
                 for y in a[1]..=b[1] {
                     for x in a[0]..=b[0] {
                         let c = idx([x, y, z]);
-                        ids[fill[c] as usize] = t as u32;
-                        fill[c] += 1;
+                        ids[count[c] as usize] = t as u32;
+                        count[c] += 1;
                     }
                 }
             }
         }
+        count.copy_within(0..total, 1);
+        count[0] = 0;
         TriangleGrid {
             mesh,
             origin: lo,
@@ -107,7 +80,6 @@ impl<'a> TriangleGrid<'a> {
             dims,
             start: count,
             ids,
-            boxes,
         }
     }
 
@@ -131,15 +103,11 @@ impl<'a> TriangleGrid<'a> {
         if self.mesh.faces.is_empty() {
             return Some(f64::INFINITY);
         }
-        let triangle = |t: u32| {
-            let f = self.mesh.faces[t as usize];
-            point_triangle(p, f.map(|k| self.mesh.vertices[k as usize]))
-        };
+        let corners = |t: u32| self.mesh.faces[t as usize].map(|k| self.mesh.vertices[k as usize]);
         if *hint as usize >= self.mesh.faces.len() {
             *hint = 0;
         }
-        let rel: [f64; 3] = std::array::from_fn(|a| p[a] - self.origin[a]);
-        let mut best = triangle(*hint);
+        let mut best = point_triangle(p, corners(*hint));
         if best <= floor {
             return None;
         }
@@ -188,17 +156,18 @@ impl<'a> TriangleGrid<'a> {
                         for &t in &self.ids[self.start[i] as usize..self.start[i + 1] as usize] {
                             // A triangle is at least as far as its box (with a margin for
                             // rounding, so that no triangle nearer than `best` is skipped).
-                            let [lo, hi] = &self.boxes[t as usize];
+                            let tri = corners(t);
                             let gap: f64 = (0..3)
                                 .map(|a| {
-                                    let (lo, hi) = (f64::from(lo[a]), f64::from(hi[a]));
-                                    (lo - rel[a]).max(rel[a] - hi).max(0.0).powi(2)
+                                    let lo = tri[0][a].min(tri[1][a]).min(tri[2][a]);
+                                    let hi = tri[0][a].max(tri[1][a]).max(tri[2][a]);
+                                    (lo - p[a]).max(p[a] - hi).max(0.0).powi(2)
                                 })
                                 .sum();
                             if gap > best * best * (1.0 + 1e-9) {
                                 continue;
                             }
-                            let d = triangle(t);
+                            let d = point_triangle(p, tri);
                             if d < best {
                                 (best, *hint) = (d, t);
                                 if best <= floor {
