@@ -265,22 +265,28 @@ mod tests {
         assert!((point_triangle([0.5, -2.0, 0.0], t) - 2.0).abs() < 1e-12);
     }
 
+    /// An `n`×`n` grid of vertices `spacing` apart, heights `z(i, j)`, two triangles a cell.
+    fn height_field(n: u32, spacing: [f64; 2], mut z: impl FnMut(u32, u32) -> f64) -> Mesh {
+        let mut m = Mesh::default();
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = (f64::from(i) * spacing[0], f64::from(j) * spacing[1]);
+                m.vertices.push([x, y, z(i, j)]);
+            }
+        }
+        for i in 0..n - 1 {
+            for j in 0..n - 1 {
+                let v = i * n + j;
+                m.faces.push([v, v + n, v + 1]);
+                m.faces.push([v + 1, v + n, v + n + 1]);
+            }
+        }
+        m
+    }
+
     #[test]
     fn grid_matches_brute_force() {
-        let mut m = Mesh::default();
-        for i in 0..20 {
-            for j in 0..20 {
-                m.vertices
-                    .push([i as f64, j as f64, ((i * j) % 7) as f64 * 0.3]);
-            }
-        }
-        for i in 0..19u32 {
-            for j in 0..19u32 {
-                let v = i * 20 + j;
-                m.faces.push([v, v + 20, v + 1]);
-                m.faces.push([v + 1, v + 20, v + 21]);
-            }
-        }
+        let m = height_field(20, [1.0, 1.0], |i, j| ((i * j) % 7) as f64 * 0.3);
         let g = TriangleGrid::new(&m);
         for q in [
             [3.3, 4.7, 2.0],
@@ -308,21 +314,10 @@ mod tests {
     /// hint; with a floor it answers as without a hint.
     #[test]
     fn hinted_search_is_exact() {
-        let mut m = Mesh::default();
         let mut rng = crate::test_rng::Lcg(7);
-        for i in 0..30 {
-            for j in 0..30 {
-                let z = 2.0 * rng.uniform() + if (i / 5 + j / 7) % 2 == 0 { 6.0 } else { 0.0 };
-                m.vertices.push([i as f64 * 0.7, j as f64 * 0.5, z]);
-            }
-        }
-        for i in 0..29u32 {
-            for j in 0..29u32 {
-                let v = i * 30 + j;
-                m.faces.push([v, v + 30, v + 1]);
-                m.faces.push([v + 1, v + 30, v + 31]);
-            }
-        }
+        let m = height_field(30, [0.7, 0.5], |i, j| {
+            2.0 * rng.uniform() + if (i / 5 + j / 7) % 2 == 0 { 6.0 } else { 0.0 }
+        });
         let g = TriangleGrid::new(&m);
         let tri = |t: u32| m.faces[t as usize].map(|k| m.vertices[k as usize]);
         let mut hint = 0;
