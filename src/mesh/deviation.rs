@@ -29,8 +29,8 @@ pub fn deviation(node: &Mesh, children: &Mesh, metric: ErrorMetric) -> f64 {
     let nv = children.vertices.len();
     let n = nv + node.faces.len();
     // Each run of queries keeps the triangle that answered its last query on either grid
-    // (consecutive vertices and faces are mostly neighbours): tried first, it usually ends
-    // the search at once.
+    // (consecutive vertices are mostly neighbours): tried first, it ends a quarter of a
+    // leaf's vertex queries at once and gives the others a near bound to start from.
     let query = |i: usize, floor: f64, hint: &mut [u32; 2]| -> Option<f64> {
         if i < nv {
             return gn.distance_above_from(children.vertices[i], floor, &mut hint[0]);
