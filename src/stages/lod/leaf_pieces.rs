@@ -177,13 +177,14 @@ fn near_surface_points(
             .collect()
     };
     let classed: Vec<[f32; 3]> = kept.iter().filter(of_class).map(|r| r.pos).collect();
-    // Every surface point of a surface class (the common case): one search answers both.
-    if classed.len() == kept.len() {
-        let all_near = near(classed);
-        return Ok((all_near.clone(), all_near));
-    }
     let all_near = near(kept.iter().map(|r| r.pos).collect());
-    Ok((all_near, near(classed)))
+    // Every surface point of a surface class (the common case): the same search answers both.
+    let class_near = if classed.len() == kept.len() {
+        all_near.clone()
+    } else {
+        near(classed)
+    };
+    Ok((all_near, class_near))
 }
 
 /// One published leaf: the simplified leaf less its removed pieces (`lod/leaf_<key>.ply.zst`).
